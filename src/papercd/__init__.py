@@ -1,0 +1,20 @@
+"""papercd: cross-direction basis weight control for paper machines.
+
+The core is the modified predictive active disturbance rejection controller
+(M-PADRC) of the paper in ``shared/paper``, with an exact dead-time process
+simulator, the paper's rival controllers and classic baselines, analysis,
+tuning and the paper's reproduction.
+
+>>> import papercd as pc
+>>> plant = pc.FOPDT(1.14, 2.43, 8.0)
+"""
+
+from . import control, plant, sim
+from .control import PI, Controller, LinearForm
+from .plant import FOPDT, Constant, FilteredNoise, Ramp, Sine, Step, WhiteNoise
+from .sim import SimResult, simulate
+
+__version__ = "0.1.0"
+
+__all__ = ["FOPDT", "Step", "Ramp", "Sine", "Constant", "WhiteNoise", "FilteredNoise", "Controller",
+           "LinearForm", "PI", "simulate", "SimResult", "control", "plant", "sim", "__version__"]

@@ -1,0 +1,1 @@
+"""LTI forms of the controllers, margins with the exact delay, robustness maps."""

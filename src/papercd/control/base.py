@@ -1,0 +1,336 @@
+"""The discrete-time controller interface every papercd controller shares.
+
+A controller is called once per sample, ``u = controller.step(r, y)``. The
+base class does the parts every real implementation needs and that are easy
+to get wrong when each controller re-does them:
+
+* **batch axis**: parameters may be 1-D arrays; states are arrays of shape
+  ``(B,)``, so one object runs ``B`` independent loops (one loop, CD zones,
+  a Monte Carlo batch all use the same code);
+* **non-finite measurements**: a NaN or inf ``y`` is replaced by the last
+  valid one and counted in :attr:`nan_count`; the command stays finite;
+* **limits**: range ``[u_min, u_max]`` and rate ``|du| <= rate_limit * ts``;
+  the *applied, limited* command is what :meth:`_commit` hands to every
+  observer and internal model, so nothing winds up;
+* **manual mode and bumpless transfer**: :meth:`set_manual` /
+  :meth:`set_auto`; :meth:`set_params` changes tuning without a bump;
+* **state save / restore**: :meth:`state` / :meth:`load_state`.
+
+A subclass implements ``_reset_states(B)``, ``_control(r, y)`` (observer
+correction and the raw command), ``_commit(u)`` (propagate internal states
+with the applied command), ``_bumpless(r, y, u)`` and ``linear_form()``.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+
+from .._validation import as_param, batch_size_of, check_no_kwargs, check_scalar_positive
+
+__all__ = ["Controller", "LinearForm"]
+
+
+@dataclass
+class LinearForm:
+    """Linear structure of a controller, internal dead times kept exact.
+
+    The controller is the interconnection ``[u; z] = P [r; y; w]`` with
+    ``w_i(t) = z_i(t - delays[i])``: a delay-free state-space ``P`` (inputs
+    ``r, y, w_1..w_m``; outputs ``u, z_1..z_m``) and ``m`` exact delays.
+    Controllers without internal delays have ``m = 0``.
+
+    Attributes
+    ----------
+    continuous : control.StateSpace
+        Continuous-time ``P`` (the equivalent the discrete controller
+        approximates for small ``ts``).
+    discrete : control.StateSpace
+        Discrete-time ``P`` with sample time ``ts``; its delays are
+        ``round(delay / ts)`` samples.
+    delays : tuple of float
+        Dead time of each delay port in seconds.
+    """
+
+    continuous: Any
+    discrete: Any
+    delays: tuple[float, ...] = field(default_factory=tuple)
+
+    def _eval(self, sys: Any, s: np.ndarray, delay_factor: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        a, b, c, d = (np.asarray(m, dtype=complex) for m in (sys.A, sys.B, sys.C, sys.D))
+        nx = a.shape[0]
+        m = len(self.delays)
+        cr = np.empty(s.size, dtype=complex)
+        cy = np.empty(s.size, dtype=complex)
+        eye = np.eye(nx)
+        for i, si in enumerate(s):
+            p = d + c @ np.linalg.solve(si * eye - a, b) if nx else d.copy()
+            if m:
+                dly = np.diag(delay_factor[:, i])
+                p_uw, p_zw = p[0, 2:], p[1:, 2:]
+                rhs = p[1:, :2]
+                zsol = np.linalg.solve(np.eye(m) - p_zw @ dly, rhs)
+                g = p[0, :2] + p_uw @ dly @ zsol
+            else:
+                g = p[0, :2]
+            cr[i], cy[i] = g[0], g[1]
+        return cr, cy
+
+    def frequency_response(self, omega: Any, *, discrete: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Exact complex gains ``(C_r, C_y)`` with ``u = C_r r + C_y y``.
+
+        Parameters
+        ----------
+        omega : array_like
+            Frequencies in rad/s.
+        discrete : bool
+            Evaluate the discrete form at ``z = exp(j omega ts)`` instead of the
+            continuous one at ``s = j omega``.
+
+        Returns
+        -------
+        tuple of numpy.ndarray
+            ``C_r(j omega)`` and ``C_y(j omega)``. The feedback part is
+            ``C_fb = -C_y``.
+        """
+        w = np.atleast_1d(np.asarray(omega, dtype=float))
+        if discrete:
+            ts = float(self.discrete.dt)
+            z = np.exp(1j * w * ts)
+            n = np.array([round(tau / ts) for tau in self.delays], dtype=float)
+            return self._eval(self.discrete, z, z[None, :] ** (-n[:, None]) if len(n) else np.zeros((0, w.size)))
+        s = 1j * w
+        tau = np.asarray(self.delays, dtype=float)
+        return self._eval(self.continuous, s, np.exp(-s[None, :] * tau[:, None]) if tau.size else np.zeros((0, w.size)))
+
+
+class Controller:
+    """Base class of papercd's discrete-time controllers.
+
+    Parameters
+    ----------
+    ts : float
+        Sample time in seconds, ``> 0``.
+    u_min, u_max : float or array_like, optional
+        Output limits (``u_min < u_max``); ``None`` means unlimited.
+    rate_limit : float or array_like, optional
+        Largest ``|u[k] - u[k-1]| / ts``, ``> 0``.
+    u0 : float or array_like
+        Command before the first sample (and the manual output at start).
+    """
+
+    #: names of the tunable parameters (batchable, changed by :meth:`set_params`)
+    param_names: ClassVar[tuple[str, ...]] = ()
+    #: names of the state attributes saved by :meth:`state`
+    state_names: ClassVar[tuple[str, ...]] = ()
+    #: whether the controller reads the measured machine speed (see :meth:`set_speed`)
+    uses_speed: ClassVar[bool] = False
+
+    def __init__(self, ts: float, *, u_min: Any = None, u_max: Any = None, rate_limit: Any = None,
+                 u0: Any = 0.0) -> None:
+        self.ts = check_scalar_positive("ts", ts)
+        self.u_min = as_param("u_min", u_min, allow_none=True)
+        self.u_max = as_param("u_max", u_max, allow_none=True)
+        if self.u_min is not None and self.u_max is not None and np.any(self.u_min >= self.u_max):
+            raise ValueError(f"u_min must be < u_max, got u_min={u_min!r}, u_max={u_max!r}")
+        self.rate_limit = as_param("rate_limit", rate_limit, lo=0.0, lo_open=True, allow_none=True)
+        self.u0 = as_param("u0", u0)
+        self._manual = False
+        self._u_manual: np.ndarray | None = None
+
+    # ----------------------------------------------------------------- set-up
+    def _finish_init(self) -> None:
+        """Call at the end of a subclass ``__init__``: fixes the batch size and resets."""
+        arrays = [getattr(self, n) for n in self.param_names]
+        arrays += [self.u_min, self.u_max, self.rate_limit, self.u0]
+        self.batch_size = batch_size_of(*[a for a in arrays if isinstance(a, np.ndarray)])
+        self.reset()
+
+    def reset(self, batch_size: int | None = None) -> None:
+        """Return to the initial state (optionally for a different batch size).
+
+        Parameters
+        ----------
+        batch_size : int, optional
+            Number of loops; only allowed to differ from the parameters' batch
+            size when all parameters are scalars.
+        """
+        if batch_size is not None and batch_size != self.batch_size:
+            if self.batch_size != 1:
+                raise ValueError(
+                    f"controller parameters have batch size {self.batch_size}, cannot run {batch_size} loops")
+            self.batch_size = int(batch_size)
+        b = self.batch_size
+        u0 = self._clip_range(np.broadcast_to(self.u0, (b,)).astype(float))
+        self._u_last = u0.copy()
+        self._y_last = np.zeros(b)
+        self._r_last = np.zeros(b)
+        self._have_y = np.zeros(b, dtype=bool)
+        self.nan_count = np.zeros(b, dtype=np.int64)
+        self._reset_states(b)
+
+    # ------------------------------------------------------------ main entry
+    def step(self, r: Any, y: Any) -> np.ndarray | float:
+        """One sample: read setpoint ``r`` and measurement ``y``, return the command.
+
+        Parameters
+        ----------
+        r, y : float or array_like
+            Setpoint and measurement, scalars or arrays of shape ``(B,)``.
+
+        Returns
+        -------
+        float or numpy.ndarray
+            The applied (limited) command; a float for a single loop fed scalars.
+        """
+        scalar = np.ndim(r) == 0 and np.ndim(y) == 0 and self.batch_size == 1
+        u = self.step_array(r, y)
+        return float(u[0]) if scalar else u.copy()
+
+    def step_array(self, r: Any, y: Any) -> np.ndarray:
+        """Like :meth:`step` but always returns the internal ``(B,)`` array (the engine's entry)."""
+        b = self.batch_size
+        r = np.asarray(r, dtype=float)
+        y = np.asarray(y, dtype=float)
+        if r.shape != (b,):
+            r = np.broadcast_to(r, (b,))
+        if y.shape != (b,):
+            y = np.broadcast_to(y, (b,))
+        good = np.isfinite(y)
+        if not good.all():
+            # Hold the last valid measurement (0 before any) and count the bad sample.
+            self.nan_count += ~good
+            y = np.where(good, y, self._y_last)
+        if not np.isfinite(r).all():
+            r = np.where(np.isfinite(r), r, self._r_last)
+        with np.errstate(all="ignore"):
+            u_raw = self._control(r, y)
+        u = self._limit(u_raw)
+        if self._manual:
+            u = self._limit(self._u_manual)
+        self._commit(u)
+        self._u_last = u
+        self._y_last = y
+        self._r_last = r
+        return u
+
+    def _limit(self, u_raw: np.ndarray) -> np.ndarray:
+        u = u_raw
+        if not np.isfinite(u).all():
+            u = np.where(np.isfinite(u), u, self._u_last)
+        if self.rate_limit is not None:
+            du = self.rate_limit * self.ts
+            u = np.clip(u, self._u_last - du, self._u_last + du)
+        return self._clip_range(u)
+
+    def _clip_range(self, u: np.ndarray) -> np.ndarray:
+        if self.u_min is not None or self.u_max is not None:
+            u = np.clip(u, self.u_min if self.u_min is not None else -np.inf,
+                        self.u_max if self.u_max is not None else np.inf)
+        return u
+
+    # ------------------------------------------------- modes and parameters
+    def set_manual(self, u: Any) -> None:
+        """Switch to manual: the output is ``u`` (limited) while observers keep tracking."""
+        self._manual = True
+        self._u_manual = np.broadcast_to(as_param("u", u), (self.batch_size,)).astype(float)
+
+    def set_auto(self) -> None:
+        """Switch back to automatic without a bump in the command."""
+        if self._manual:
+            self._manual = False
+            self._bumpless(self._r_last, self._y_last, self._u_last)
+
+    @property
+    def manual(self) -> bool:
+        """Whether the controller is in manual mode."""
+        return self._manual
+
+    def set_params(self, **params: Any) -> None:
+        """Change tuning parameters while running, without a bump in the command.
+
+        Parameters
+        ----------
+        **params
+            Any of :attr:`param_names`; validated like the constructor's.
+        """
+        unknown = set(params) - set(self.param_names)
+        check_no_kwargs(f"{type(self).__name__}.set_params()", {k: params[k] for k in unknown}, self.param_names)
+        new = copy.copy(self)
+        for k, v in params.items():
+            setattr(new, k, v)
+        new._validate_params()
+        for k in params:
+            setattr(self, k, getattr(new, k))
+        self._params_changed()
+        self._bumpless(self._r_last, self._y_last, self._u_last)
+
+    def _validate_params(self) -> None:
+        """Re-validate parameters set by :meth:`set_params` (subclasses override)."""
+
+    def _params_changed(self) -> None:
+        """Recompute derived coefficients after a parameter change (subclasses override)."""
+
+    def set_speed(self, speed: Any) -> None:
+        """Receive the measured relative machine speed (ignored unless :attr:`uses_speed`)."""
+
+    # --------------------------------------------------------- state
+    def state(self) -> dict[str, Any]:
+        """Deep copy of everything needed to continue exactly (see :meth:`load_state`)."""
+        st = {n: copy.deepcopy(getattr(self, n)) for n in self.state_names}
+        st.update(_u_last=self._u_last.copy(), _y_last=self._y_last.copy(), _r_last=self._r_last.copy(),
+                  _have_y=self._have_y.copy(), nan_count=self.nan_count.copy(), _manual=self._manual,
+                  _u_manual=None if self._u_manual is None else self._u_manual.copy(),
+                  batch_size=self.batch_size, cls=type(self).__name__)
+        return st
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        """Restore a state from :meth:`state` of a controller of the same kind and batch size."""
+        if state.get("cls") != type(self).__name__ or state.get("batch_size") != self.batch_size:
+            raise ValueError(f"state is of a {state.get('cls')} with batch size {state.get('batch_size')}, "
+                             f"not of this {type(self).__name__} with batch size {self.batch_size}")
+        for k, v in state.items():
+            if k not in ("cls", "batch_size"):
+                setattr(self, k, copy.deepcopy(v))
+
+    # ------------------------------------------------------- subclass hooks
+    def _reset_states(self, batch_size: int) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _control(self, r: np.ndarray, y: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _commit(self, u: np.ndarray) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _bumpless(self, r: np.ndarray, y: np.ndarray, u: np.ndarray) -> None:  # pragma: no cover
+        raise NotImplementedError
+
+    def linear_form(self, index: int = 0) -> LinearForm:  # pragma: no cover - abstract
+        """Linear structure of loop ``index`` (see :class:`LinearForm`)."""
+        raise NotImplementedError
+
+    # ------------------------------------------------------------ helpers
+    def _p(self, name: str, index: int) -> float:
+        """Scalar value of parameter ``name`` for batch element ``index``."""
+        v = getattr(self, name)
+        return float(v[index] if v.size > 1 else v[0])
+
+    def params(self, index: int | None = None) -> dict[str, Any]:
+        """Tuning parameters as plain values (lists for batched ones unless ``index`` is given)."""
+        out: dict[str, Any] = {}
+        for n in self.param_names:
+            v = getattr(self, n)
+            if isinstance(v, np.ndarray):
+                out[n] = self._p(n, index) if index is not None else (float(v[0]) if v.size == 1 else v.tolist())
+            else:
+                out[n] = v
+        return out
+
+    def __repr__(self) -> str:
+        inner = ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}=[{len(v)}]" if isinstance(v, list)
+                          else f"{k}={v!r}" for k, v in self.params().items())
+        return f"{type(self).__name__}({inner}, ts={self.ts:g})"

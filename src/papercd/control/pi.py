@@ -1,0 +1,83 @@
+"""PI controller with anti-windup (the engine's reference controller and the SIMC baseline)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .._validation import as_param, check_no_kwargs
+from .base import Controller, LinearForm
+
+__all__ = ["PI"]
+
+
+class PI(Controller):
+    """Discrete PI controller ``u = kp e + ki * integral(e)`` with anti-windup.
+
+    The integral is a forward-Euler sum. Anti-windup is by tracking: after
+    limiting, the integrator is set so that it would have produced the
+    applied command (back-calculation with tracking time ``ts``), so the
+    integral never runs past what the actuator can do.
+
+    Parameters
+    ----------
+    kp : float or array_like
+        Proportional gain (finite; may be 0 for pure I control).
+    ki : float or array_like
+        Integral gain in 1/s, ``>= 0``.
+    ts : float
+        Sample time in seconds, ``> 0``.
+    u_min, u_max, rate_limit, u0
+        See :class:`~papercd.control.base.Controller`.
+
+    Examples
+    --------
+    >>> import papercd as pc
+    >>> pi = pc.PI(kp=0.133, ki=0.133 / 2.43, ts=0.1)
+    >>> u = pi.step(1.0, 0.0)
+    >>> round(u, 3)
+    0.133
+    """
+
+    param_names = ("kp", "ki")
+    state_names = ("integral",)
+
+    def __init__(self, kp: Any, ki: Any, ts: float, u_min: Any = None, u_max: Any = None, *,
+                 rate_limit: Any = None, u0: Any = 0.0, **kwargs: Any) -> None:
+        check_no_kwargs("PI()", kwargs, ("kp", "ki", "ts", "u_min", "u_max", "rate_limit", "u0"))
+        super().__init__(ts, u_min=u_min, u_max=u_max, rate_limit=rate_limit, u0=u0)
+        self.kp, self.ki = kp, ki
+        self._validate_params()
+        self._finish_init()
+
+    def _validate_params(self) -> None:
+        self.kp = as_param("kp", self.kp)
+        self.ki = as_param("ki", self.ki, lo=0.0)
+
+    def _reset_states(self, batch_size: int) -> None:
+        # Start so that the first command with zero error equals u0 (bumpless start).
+        self.integral = np.broadcast_to(self._u_last, (batch_size,)).astype(float).copy()
+        self._e = np.zeros(batch_size)
+
+    def _control(self, r: np.ndarray, y: np.ndarray) -> np.ndarray:
+        e = r - y
+        self._e = e
+        return self.kp * e + self.integral
+
+    def _commit(self, u: np.ndarray) -> None:
+        # Tracking anti-windup: the integrator follows the applied command.
+        self.integral = u - self.kp * self._e + self.ki * self.ts * self._e
+
+    def _bumpless(self, r: np.ndarray, y: np.ndarray, u: np.ndarray) -> None:
+        e = r - y
+        self.integral = u - self.kp * e + self.ki * self.ts * e
+
+    def linear_form(self, index: int = 0) -> LinearForm:
+        """Continuous ``kp + ki/s`` and the discrete forward-Euler PI, inputs ``(r, y)``."""
+        import control
+
+        kp, ki, ts = self._p("kp", index), self._p("ki", index), self.ts
+        cont = control.ss([[0.0]], [[1.0, -1.0]], [[ki]], [[kp, -kp]])
+        disc = control.ss([[1.0]], [[ki * ts, -ki * ts]], [[1.0]], [[kp, -kp]], ts)
+        return LinearForm(cont, disc)

@@ -1,0 +1,351 @@
+"""First-order-plus-dead-time process with an exact transport delay.
+
+The paper's process (eq. 8, eq. 25) is ``G(s) = K / (T s + 1) e^{-l s}``. Here
+the lag is discretised by zero-order hold (exact for a piecewise-constant
+input) and the dead time is a real delay line, never a Pade approximation.
+
+Two delay paths share one interface:
+
+* **constant speed** (the fast path): the delay ``l / v`` is split into
+  ``n`` whole steps and a fraction ``f``. Over one step the delayed input
+  is ``u[k-n-1]`` for the first ``f dt`` and ``u[k-n]`` for the rest; the
+  ZOH integral of that two-piece input is exact (a modified z-transform), so
+  fractional delays are simulated *exactly*, not interpolated.
+* **varying speed** (transport): the web moves at ``v(t)`` (relative to
+  nominal) everywhere at once, so material leaving the actuator at ``tau``
+  reaches the gauge at ``t`` when ``X(t) - X(tau) = l_nom`` with
+  ``X(t) = integral of v``. The delay line is indexed by *position*, not
+  time: the lag is fed the exact mean of the transported input over each
+  step (the integral of a piecewise-constant-in-position signal), so nothing
+  is lost or duplicated and a speed step never makes the delay jump.
+  Within a step the switching instant is represented by that mean; this is
+  the one approximation (``O(dt/T)`` in the timing of an edge, zero for
+  delays that stay whole multiples of ``dt``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .._validation import as_param, batch_size_of, check_no_kwargs, check_scalar_positive
+
+__all__ = ["FOPDT", "DiscreteFOPDT", "TransportDelay"]
+
+
+class FOPDT:
+    """First-order-plus-dead-time process ``K / (T s + 1) e^{-l s}``.
+
+    Parameters
+    ----------
+    gain : float or array_like
+        Static gain ``K`` (finite, non-zero). An array gives a batch of plants.
+    time_constant : float or array_like
+        Lag ``T`` in seconds, ``> 0``.
+    delay : float or array_like
+        Dead time ``l`` in seconds at nominal machine speed, ``>= 0``.
+
+    Notes
+    -----
+    ``a = 1/T`` and ``b = K/T`` as in the paper's eq. (8) are available as
+    :attr:`a` and :attr:`b`.
+
+    Examples
+    --------
+    >>> import papercd as pc
+    >>> plant = pc.FOPDT(1.14, 2.43, 8.0)
+    >>> round(float(plant.b[0]), 4)
+    0.4691
+    """
+
+    def __init__(self, gain: Any, time_constant: Any, delay: Any, **kwargs: Any) -> None:
+        check_no_kwargs("FOPDT()", kwargs, ("gain", "time_constant", "delay"))
+        self.gain = as_param("gain", gain)
+        if np.any(self.gain == 0):
+            raise ValueError("gain must be non-zero (a zero-gain process cannot be controlled)")
+        self.time_constant = as_param("time_constant", time_constant, lo=0.0, lo_open=True)
+        self.delay = as_param("delay", delay, lo=0.0)
+        self.batch_size = batch_size_of(self.gain, self.time_constant, self.delay)
+
+    @property
+    def a(self) -> np.ndarray:
+        """Pole ``a = 1/T`` of eq. (8)."""
+        return 1.0 / self.time_constant
+
+    @property
+    def b(self) -> np.ndarray:
+        """High-frequency gain ``b = K/T`` of eq. (8)."""
+        return self.gain / self.time_constant
+
+    def __getitem__(self, i: int) -> "FOPDT":
+        """One plant of a batch."""
+        pick = lambda p: float(p[i] if p.size > 1 else p[0])  # noqa: E731
+        return FOPDT(pick(self.gain), pick(self.time_constant), pick(self.delay))
+
+    def scaled(self, gain: float = 1.0, time_constant: float = 1.0, delay: float = 1.0) -> "FOPDT":
+        """A copy with each parameter multiplied by the given factor (e.g. the paper's mismatch cases)."""
+        return FOPDT(self.gain * gain, self.time_constant * time_constant, self.delay * delay)
+
+    def transfer_function(self):
+        """The delay-free part as a python-control ``TransferFunction`` (first plant of a batch).
+
+        The dead time is returned separately by :attr:`delay`; python-control has no exact delay.
+        """
+        import control
+
+        p = self[0]
+        return control.tf([float(p.gain[0])], [float(p.time_constant[0]), 1.0])
+
+    def frequency_response(self, omega: np.ndarray) -> np.ndarray:
+        """Exact complex response ``G(j omega)`` including the dead time, shape ``(B, len(omega))``."""
+        w = np.asarray(omega, dtype=float)[None, :]
+        k, t, l = (np.broadcast_to(p, (self.batch_size,))[:, None] for p in (self.gain, self.time_constant, self.delay))
+        return k / (1j * w * t + 1.0) * np.exp(-1j * w * l)
+
+    def discretize(self, dt: float, *, batch_size: int | None = None, speed: Any = None,
+                   n_steps: int | None = None, u0: Any = 0.0) -> "DiscreteFOPDT":
+        """Build the step-by-step simulator (see :class:`DiscreteFOPDT`)."""
+        return DiscreteFOPDT(self, dt, batch_size=batch_size, speed=speed, n_steps=n_steps, u0=u0)
+
+    def __repr__(self) -> str:
+        f = lambda p: f"{float(p[0]):g}" if p.size == 1 else f"array({p.size})"  # noqa: E731
+        return f"FOPDT(gain={f(self.gain)}, time_constant={f(self.time_constant)}, delay={f(self.delay)})"
+
+    def to_dict(self) -> dict[str, Any]:
+        """Parameters as plain Python values (lists for batches)."""
+        c = lambda p: float(p[0]) if p.size == 1 else p.tolist()  # noqa: E731
+        return {"gain": c(self.gain), "time_constant": c(self.time_constant), "delay": c(self.delay)}
+
+
+@dataclass
+class _Lag:
+    """ZOH coefficients of the lag for a delay split ``l = (n + f) dt``."""
+
+    phi: np.ndarray
+    c_old: np.ndarray  # weight of u[k-n-1] (first f*dt of the step)
+    c_new: np.ndarray  # weight of u[k-n]
+
+
+def _lag_coefficients(gain: np.ndarray, tau: np.ndarray, dt: float, frac: np.ndarray) -> _Lag:
+    phi = np.exp(-dt / tau)
+    tail = np.exp(-(1.0 - frac) * dt / tau)  # decay over the part of the step after the switch
+    return _Lag(phi=phi, c_old=gain * (tail - phi), c_new=gain * (1.0 - tail))
+
+
+class DiscreteFOPDT:
+    """Step-by-step simulator of a (batch of) FOPDT process(es).
+
+    Call :meth:`output` for ``y[k]`` (it does not depend on ``u[k]``), then
+    :meth:`advance` with the input held over ``[t_k, t_k + dt)``.
+
+    Parameters
+    ----------
+    plant : FOPDT
+        Process parameters.
+    dt : float
+        Simulation step in seconds.
+    batch_size : int, optional
+        Number of loops; defaults to the plant's own batch size.
+    speed : None, float or array_like
+        ``None`` or a scalar: constant relative machine speed (the delay is
+        ``delay / speed``, simulated exactly). An array of shape ``(n_steps,)``
+        or ``(n_steps, B)``: relative speed per step, with the dead time
+        following transport (see the module docstring).
+    n_steps : int, optional
+        Number of steps (required with a speed array).
+    u0 : float or array_like
+        Input before ``t = 0``; the process starts at its steady state ``K u0``.
+    """
+
+    def __init__(self, plant: FOPDT, dt: float, *, batch_size: int | None = None, speed: Any = None,
+                 n_steps: int | None = None, u0: Any = 0.0) -> None:
+        self.dt = check_scalar_positive("dt", dt)
+        b = plant.batch_size if batch_size is None else int(batch_size)
+        if plant.batch_size not in (1, b):
+            raise ValueError(f"plant batch size {plant.batch_size} does not match batch_size={b}")
+        self.batch_size = b
+        bc = lambda p: np.broadcast_to(p, (b,)).astype(float)  # noqa: E731
+        self.gain, self.tau, self.delay_nominal = bc(plant.gain), bc(plant.time_constant), bc(plant.delay)
+        u0 = bc(as_param("u0", u0))
+        self.x = self.gain * u0
+        self.transport: TransportDelay | None = None
+        speed_arr = None if speed is None else np.asarray(speed, dtype=float)
+        if speed_arr is not None and speed_arr.ndim == 0:
+            v = float(speed_arr)
+            if not np.isfinite(v) or v <= 0:
+                raise ValueError(f"speed must be a finite relative speed in (0, inf), got {speed!r}")
+            speed_arr = None
+            self.delay = self.delay_nominal / v
+        else:
+            self.delay = self.delay_nominal.copy()
+        if speed_arr is not None:
+            self.transport = TransportDelay(self.delay_nominal, dt, speed_arr, n_steps=n_steps, u0=u0)
+            self._lag = _lag_coefficients(self.gain, self.tau, self.dt, np.zeros(b))
+            return
+        steps = self.delay / self.dt
+        n = np.floor(steps + 1e-9)
+        frac = np.clip(steps - n, 0.0, 1.0)
+        frac[frac < 1e-9] = 0.0
+        self.n = n.astype(np.int64)
+        self.frac = frac
+        self._lag = _lag_coefficients(self.gain, self.tau, self.dt, frac)
+        self._fractional = bool(np.any(frac > 0))
+        self._size = int(self.n.max()) + 2
+        self.buffer = np.tile(u0, (self._size, 1))
+        self.k = 0
+        self._cols = np.arange(b)
+        self._uniform = bool(np.all(self.n == self.n[0]))
+
+    def output(self) -> np.ndarray:
+        """Process output ``y[k]`` (before any output disturbance or noise), shape ``(B,)``."""
+        return self.x
+
+    def advance(self, u: np.ndarray, speed: Any = None) -> None:
+        """Apply input ``u[k]`` (held over the step, before the dead time) and move to ``k+1``.
+
+        ``speed`` is the relative machine speed over the step; it is used (and
+        required) only by a simulator built with a time-varying speed.
+        """
+        lag = self._lag
+        if self.transport is not None:
+            if speed is None:
+                raise ValueError("speed is required at every step for a time-varying-speed plant")
+            self.x = lag.phi * self.x + lag.c_new * self.transport.push(u, speed)
+            return
+        size, k = self._size, self.k
+        buf = self.buffer
+        buf[k % size] = u
+        if self._uniform:
+            n0 = int(self.n[0])
+            new = buf[(k - n0) % size]
+            old = buf[(k - n0 - 1) % size] if self._fractional else None
+        else:
+            new = buf[(k - self.n) % size, self._cols]
+            old = buf[(k - self.n - 1) % size, self._cols] if self._fractional else None
+        x = lag.phi * self.x + lag.c_new * new
+        if old is not None:
+            x = x + lag.c_old * old
+        self.x = x
+        self.k = k + 1
+
+    def state(self) -> dict[str, Any]:
+        """A deep copy of the simulator state (for :meth:`load_state`)."""
+        if self.transport is not None:
+            return {"x": self.x.copy(), "transport": self.transport.state()}
+        return {"x": self.x.copy(), "buffer": self.buffer.copy(), "k": self.k}
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        """Restore a state returned by :meth:`state`."""
+        self.x = np.array(state["x"], dtype=float)
+        if self.transport is not None:
+            self.transport.load_state(state["transport"])
+        else:
+            if state["buffer"].shape != self.buffer.shape or "transport" in state:
+                raise ValueError("state does not match this plant (delay-line size differs)")
+            self.buffer = state["buffer"].copy()
+            self.k = int(state["k"])
+
+
+class TransportDelay:
+    """Delay line indexed by web position, for a time-varying machine speed.
+
+    Parameters
+    ----------
+    delay : array_like, shape (B,)
+        Dead time at nominal speed: the path length in "nominal seconds".
+    dt : float
+        Step.
+    speed : array_like, shape (n_steps,) or (n_steps, B)
+        Relative machine speed over the run, ``> 0``: its first value is the
+        speed before ``t = 0`` and its minimum sizes the delay line. The speed
+        of each step is passed to :meth:`push`.
+    n_steps : int, optional
+        Checked against ``speed``.
+    u0 : array_like, shape (B,)
+        Input before ``t = 0`` (the web already carries it).
+
+    Notes
+    -----
+    ``X_j`` is the web position at ``t_j`` and ``C_j`` the integral of the
+    input over position up to ``X_j``; ``U(p)`` is piecewise linear between
+    them, so the mean of the transported input over step ``k``,
+    ``(U(X_{k+1} - L) - U(X_k - L)) / (X_{k+1} - X_k)``, is exact.
+    """
+
+    def __init__(self, delay: np.ndarray, dt: float, speed: np.ndarray, *, n_steps: int | None = None,
+                 u0: np.ndarray | float = 0.0) -> None:
+        self.length = np.asarray(delay, dtype=float)
+        b = self.length.size
+        v = np.asarray(speed, dtype=float)
+        if v.ndim == 1:
+            v = v[:, None]
+        if v.ndim != 2 or v.shape[1] not in (1, b):
+            raise ValueError(f"speed must have shape (n_steps,) or (n_steps, {b}), got {np.shape(speed)}")
+        if n_steps is not None and v.shape[0] < n_steps:
+            raise ValueError(f"speed has {v.shape[0]} samples but the run needs {n_steps}")
+        if not np.all(np.isfinite(v)) or np.any(v <= 0):
+            raise ValueError("speed must be finite and in (0, inf) at every step (relative to nominal)")
+        self.dt = dt
+        v0 = np.broadcast_to(v[0], (b,))
+        self.min_speed = float(v.min())
+        # Ring sized for the slowest web: the oldest material still in transit.
+        self._size = int(np.ceil(self.length.max() / (self.min_speed * dt))) + 4
+        size = self._size
+        u0 = np.broadcast_to(np.asarray(u0, dtype=float), (b,))
+        # Virtual past at the initial speed and input, so t < 0 behaves like steady running.
+        j = np.arange(-size + 1, 1)  # absolute indices of the ring's initial contents, ending at 0
+        self.X = np.zeros((size, b))
+        self.C = np.zeros((size, b))
+        self.U = np.tile(u0, (size, 1))
+        self.X[j % size] = j[:, None] * v0 * dt
+        self.C[j % size] = u0 * self.X[j % size]
+        self.k = 0  # X_k is at slot k % size
+        self.cols = np.arange(b)
+        target = -self.length
+        self.ptr = np.floor(target / (v0 * dt) + 1e-12).astype(np.int64)
+        self.U_prev = u0 * target
+
+    def push(self, u: np.ndarray, speed: Any) -> np.ndarray:
+        """Append ``u[k]``, move the web at ``speed`` for one step, return the mean arriving input."""
+        size, k, cols = self._size, self.k, self.cols
+        s0, s1 = k % size, (k + 1) % size
+        v = np.asarray(speed, dtype=float)
+        if np.any(v < self.min_speed * (1 - 1e-12)):
+            raise ValueError(f"speed {float(np.min(v)):g} is below the minimum {self.min_speed:g} "
+                             "this delay line was sized for")
+        vdt = v * self.dt
+        self.U[s0] = u
+        self.X[s1] = self.X[s0] + vdt
+        self.C[s1] = self.C[s0] + u * vdt
+        target = self.X[s1] - self.length
+        ptr = self.ptr
+        # Advance each pointer to the interval [X_j, X_{j+1}) that holds the target position.
+        while True:
+            ahead = self.X[(ptr + 1) % size, cols] <= target
+            ahead &= ptr + 1 <= k
+            if not ahead.any():
+                break
+            ptr = ptr + ahead
+        self.ptr = ptr
+        slot = ptr % size
+        U_new = self.C[slot, cols] + self.U[slot, cols] * (target - self.X[slot, cols])
+        mean = (U_new - self.U_prev) / vdt
+        self.U_prev = U_new
+        self.k = k + 1
+        return mean
+
+    def state(self) -> dict[str, Any]:
+        """Deep copy of the delay line."""
+        return {k: (v.copy() if isinstance(v, np.ndarray) else v)
+                for k, v in {"X": self.X, "C": self.C, "U": self.U, "k": self.k, "ptr": self.ptr,
+                             "U_prev": self.U_prev}.items()}
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state`."""
+        if state["X"].shape != self.X.shape:
+            raise ValueError("state does not match this delay line (ring size differs)")
+        for name in ("X", "C", "U", "ptr", "U_prev"):
+            setattr(self, name, np.array(state[name]))
+        self.k = int(state["k"])

@@ -1,0 +1,93 @@
+"""Figures, kept apart from computation: each function takes results and draws them."""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import numpy as np
+
+__all__ = ["plot_response", "plot_comparison"]
+
+
+def _mpl():
+    import matplotlib
+
+    if matplotlib.get_backend().lower() not in ("agg", "module://matplotlib_inline.backend_inline"):
+        try:
+            matplotlib.use("Agg")
+        except Exception:  # pragma: no cover - an interactive backend already in use
+            pass
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_response(result: Any, ax: Any = None, label: str | None = None, show_setpoint: bool = True):
+    """Output (top) and command (bottom) against time, one line per loop.
+
+    Parameters
+    ----------
+    result : SimResult
+        A simulation result.
+    ax : pair of matplotlib Axes, optional
+        Axes to draw on; new ones are made if omitted.
+    label : str, optional
+        Legend label.
+    show_setpoint : bool
+        Draw the setpoint dashed.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    plt = _mpl()
+    if ax is None:
+        fig, ax = plt.subplots(2, 1, sharex=True, figsize=(8, 5.5))
+    else:
+        fig = ax[0].figure
+    y = result.y if result.y.ndim == 2 else result.y[:, None]
+    u = result.u if result.u.ndim == 2 else result.u[:, None]
+    ax[0].plot(result.t, y, label=label, lw=1.2)
+    if show_setpoint:
+        r = result.r if result.r.ndim == 1 else result.r[:, 0]
+        ax[0].plot(result.t, r, "k--", lw=0.8, label="setpoint")
+    ax[1].plot(result.t, u, lw=1.0, label=label)
+    ax[0].set_ylabel("basis weight deviation y")
+    ax[1].set_ylabel("command u")
+    ax[1].set_xlabel("time [s]")
+    for a in ax:
+        a.grid(True, alpha=0.3)
+    return fig
+
+
+def plot_comparison(results: dict[str, Any], title: str = "", ylim: Sequence[float] | None = None,
+                    ulim: Sequence[float] | None = None):
+    """Several controllers' responses on one figure, in the style of the paper's figs. 6-8.
+
+    Diverging runs are clipped to the axis limits and marked "(unstable)" in the legend.
+    """
+    from ..sim.metrics import is_unstable
+
+    plt = _mpl()
+    fig, ax = plt.subplots(2, 1, sharex=True, figsize=(8, 6))
+    first = next(iter(results.values()))
+    ax[0].plot(first.t, first.r if first.r.ndim == 1 else first.r[:, 0], "k--", lw=0.8, label="setpoint")
+    for name, res in results.items():
+        y, u = np.asarray(res.y, float), np.asarray(res.u, float)
+        bad = bool(np.any(is_unstable(np.atleast_2d(y.T).T, np.atleast_2d(u.T).T, np.atleast_2d(res.r.T).T)))
+        lab = f"{name} (unstable)" if bad else name
+        ax[0].plot(res.t, y, lw=1.2, label=lab)
+        ax[1].plot(res.t, u, lw=1.0, label=lab)
+    ax[0].set_ylim(*(ylim or (-0.5, 2.0)))
+    if ulim:
+        ax[1].set_ylim(*ulim)
+    ax[0].set_ylabel("basis weight deviation y")
+    ax[1].set_ylabel("command u")
+    ax[1].set_xlabel("time [s]")
+    ax[0].legend(fontsize=8, loc="best")
+    if title:
+        ax[0].set_title(title)
+    for a in ax:
+        a.grid(True, alpha=0.3)
+    fig.tight_layout()
+    return fig

@@ -1,0 +1,202 @@
+"""The closed-loop engine: one code path for one loop, many CD zones or a Monte Carlo batch."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .._validation import check_multiple, check_no_kwargs, check_scalar_positive
+from ..control.base import Controller
+from ..plant.disturbances import Signal, as_signal
+from ..plant.fopdt import FOPDT
+from .result import SimResult
+
+__all__ = ["simulate", "time_grid"]
+
+
+def time_grid(t_end: float, dt: float, t_start: float = 0.0) -> np.ndarray:
+    """Uniform grid ``t_start, t_start + dt, ..., t_end`` (``t_end - t_start`` a multiple of ``dt``)."""
+    dt = check_scalar_positive("dt", dt)
+    span = float(t_end) - float(t_start)
+    if not np.isfinite(span) or span <= 0:
+        raise ValueError(f"t_end must be a finite time after t_start={t_start!r}, got {t_end!r}")
+    n = int(round(span / dt))
+    if abs(n * dt - span) > 1e-9 * max(1.0, span):
+        raise ValueError(f"t_end - t_start = {span!r} must be an integer multiple of dt={dt!r}")
+    return t_start + dt * np.arange(n + 1)
+
+
+def _sampled(sig: Any, t: np.ndarray, name: str, batch: int) -> np.ndarray | None:
+    if sig is None:
+        return None
+    try:
+        v = as_signal(sig).sample(t)
+    except ValueError as exc:
+        raise ValueError(f"{name}: {exc}") from exc
+    if v.ndim == 2 and v.shape[1] not in (1, batch):
+        raise ValueError(f"{name} has {v.shape[1]} columns but the run has {batch} loops")
+    if not np.all(np.isfinite(v)):
+        raise ValueError(f"{name} must be finite")
+    return v
+
+
+def _signal_batch(sig: Any) -> int:
+    if isinstance(sig, Signal):
+        for attr in ("size", "value"):
+            v = getattr(sig, attr, None)
+            if isinstance(v, np.ndarray) and v.size > 1:
+                return v.size
+        return getattr(sig, "batch_size", 1)
+    arr = None if callable(sig) or sig is None else np.asarray(sig)
+    return arr.shape[1] if arr is not None and arr.ndim == 2 else 1
+
+
+def simulate(
+    plant: FOPDT,
+    controller: Controller,
+    t_end: float,
+    dt: float,
+    *,
+    setpoint: Any = 1.0,
+    disturbance: Any = None,
+    output_disturbance: Any = None,
+    speed: Any = None,
+    noise: Any = None,
+    t_start: float = 0.0,
+    state: dict[str, Any] | None = None,
+    u0: Any = 0.0,
+    **kwargs: Any,
+) -> SimResult:
+    """Simulate a closed loop of a FOPDT process and a discrete controller.
+
+    At each step ``k`` the measurement ``y[k] = x[k] + output_disturbance[k] +
+    noise[k]`` is read; every ``ts / dt`` steps the controller computes a new
+    command, held in between (zero-order hold). The process then advances
+    with ``u + disturbance`` applied *before* the dead time (the paper's
+    eq. (9), ``b w(t - l)``).
+
+    Parameters
+    ----------
+    plant : FOPDT
+        The process (a batch of plants gives a batch of loops).
+    controller : Controller
+        Any papercd controller; its sample time ``ts`` must be a whole
+        multiple of ``dt``.
+    t_end, dt : float
+        End time and simulation step, seconds.
+    setpoint, disturbance, output_disturbance, noise : number, array, callable or Signal
+        Setpoint (default: unit step at ``t = 0``), input load disturbance,
+        output disturbance, measurement noise. Arrays are per step, shape
+        ``(N,)`` or ``(N, B)``.
+    speed : None, number, array, callable or Signal
+        Relative machine speed (1.0 nominal). A constant scales the dead
+        time by ``1/speed``; a time-varying speed makes the dead time follow
+        the material (transport delay). Controllers with
+        ``uses_speed = True`` receive the measured speed every sample.
+    t_start : float
+        Start time (for continuing a run).
+    state : dict, optional
+        :attr:`SimResult.final_state` of an earlier run: continue it exactly.
+    u0 : float or array_like
+        Steady input before the start: the process starts at ``K u0``.
+
+    Returns
+    -------
+    SimResult
+        Time series ``t, r, y, u`` (one column per loop for a batch), with
+        ``.metrics()``, ``.to_pandas()``, ``.to_parquet()`` and ``.plot()``.
+
+    Examples
+    --------
+    >>> import papercd as pc
+    >>> plant = pc.FOPDT(1.14, 2.43, 8.0)
+    >>> res = pc.simulate(plant, pc.PI(0.133, 0.0547, ts=0.1), t_end=160, dt=0.01,
+    ...                   disturbance=pc.Step(80, -0.5))
+    >>> abs(res.y[7990] - 1.0) < 0.01
+    True
+    """
+    check_no_kwargs("simulate()", kwargs, ("setpoint", "disturbance", "output_disturbance", "speed", "noise",
+                                           "t_start", "state", "u0"))
+    if not isinstance(plant, FOPDT):
+        raise TypeError(f"plant must be a papercd FOPDT, got {type(plant).__name__}")
+    if not isinstance(controller, Controller):
+        raise TypeError(f"controller must be a papercd Controller, got {type(controller).__name__}")
+    t = time_grid(t_end, dt, t_start)
+    dt = float(dt)
+    m = check_multiple("controller ts", controller.ts, "dt", dt)
+    n = t.size
+    batch_candidates = [plant.batch_size, controller.batch_size] + [
+        _signal_batch(s) for s in (setpoint, disturbance, output_disturbance, noise, speed)]
+    batch = max(batch_candidates)
+    bad = [c for c in batch_candidates if c not in (1, batch)]
+    if bad:
+        raise ValueError(f"batch sizes do not match: plant {plant.batch_size}, controller "
+                         f"{controller.batch_size}, signals {batch_candidates[2:]}")
+
+    r = _sampled(setpoint, t, "setpoint", batch)
+    d_in = _sampled(disturbance, t, "disturbance", batch)
+    d_out = _sampled(output_disturbance, t, "output_disturbance", batch)
+    nz = _sampled(noise, t, "noise", batch)
+    v = _sampled(speed, t, "speed", batch)
+    speed_arg: Any = None
+    if v is not None:
+        if np.any(v <= 0):
+            raise ValueError("speed must be > 0 (relative to nominal) at every step")
+        speed_arg = float(v.flat[0]) if np.all(v == v.flat[0]) else v
+
+    sim = plant.discretize(dt, batch_size=batch, speed=speed_arg, n_steps=n, u0=u0)
+    if state is None:
+        controller.reset(batch_size=batch)
+    else:
+        sim.load_state(state["plant"])
+        controller.load_state(state["controller"])
+
+    def col(a: np.ndarray | None, k: int):
+        if a is None:
+            return 0.0
+        return a[k]
+
+    y_rec = np.empty((n, batch))
+    u_rec = np.empty((n, batch))
+    if state is None:
+        u = np.broadcast_to(np.asarray(u0, dtype=float), (batch,)).astype(float)
+        phase0 = 0
+    else:
+        u = np.asarray(state["u"], dtype=float).copy()
+        phase0 = int(state["phase"])
+    speed_ctrl = controller.uses_speed
+    final_state: dict[str, Any] = {}
+    with np.errstate(over="ignore", invalid="ignore"):
+        for k in range(n):
+            if k == n - 1:
+                # Snapshot before the last sample: a run continued from t_end re-does
+                # exactly this sample, so the two halves join without a seam.
+                final_state = {"plant": sim.state(), "controller": controller.state(), "u": u.copy(),
+                               "phase": (k + phase0) % m}
+            y = sim.output()
+            if d_out is not None:
+                y = y + d_out[k]
+            if nz is not None:
+                y = y + nz[k]
+            if (k + phase0) % m == 0:
+                if speed_ctrl:
+                    controller.set_speed(1.0 if v is None else v[k])
+                u = controller.step_array(col(r, k), y)
+            y_rec[k] = y
+            u_rec[k] = u
+            if k < n - 1:
+                ui = u + d_in[k] if d_in is not None else u
+                sim.advance(ui, None if v is None else v[k])
+
+    def full(a: np.ndarray | None, default: float = 0.0) -> np.ndarray:
+        if a is None:
+            return np.full((n, batch), default)
+        return np.broadcast_to(a if a.ndim == 2 else a[:, None], (n, batch)).copy()
+
+    return SimResult(
+        t=t, r=full(r), y=y_rec, u=u_rec, disturbance=full(d_in), speed=full(v, 1.0),
+        nan_count=controller.nan_count.copy(), dt=dt, ts=controller.ts,
+        squeeze=batch == 1, final_state=final_state,
+        meta={"plant": repr(plant), "controller": repr(controller)},
+    )

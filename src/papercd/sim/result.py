@@ -1,0 +1,128 @@
+"""The result of a closed-loop run: time series, metrics and export."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["SimResult"]
+
+
+@dataclass
+class SimResult:
+    """Time series of a closed-loop simulation.
+
+    Attributes
+    ----------
+    t : numpy.ndarray
+        Time grid, shape ``(N,)``.
+    r, y, u, disturbance, speed : numpy.ndarray
+        Setpoint, measurement, applied command, input disturbance and relative
+        speed. Shape ``(N,)`` for a single loop, ``(N, B)`` for a batch
+        (one column per loop).
+    nan_count : numpy.ndarray
+        Non-finite measurements the controller replaced, per loop.
+    dt, ts : float
+        Simulation step and controller sample time.
+    final_state : dict
+        State to pass as ``simulate(..., state=...)`` to continue from ``t[-1]``.
+    meta : dict
+        Descriptions of the plant and controller.
+    """
+
+    t: np.ndarray
+    r: np.ndarray
+    y: np.ndarray
+    u: np.ndarray
+    disturbance: np.ndarray
+    speed: np.ndarray
+    nan_count: np.ndarray
+    dt: float
+    ts: float
+    squeeze: bool = True
+    final_state: dict[str, Any] = field(default_factory=dict, repr=False)
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.squeeze:
+            for name in ("r", "y", "u", "disturbance", "speed"):
+                a = getattr(self, name)
+                if a.ndim == 2 and a.shape[1] == 1:
+                    setattr(self, name, a[:, 0])
+
+    @property
+    def batch_size(self) -> int:
+        """Number of loops."""
+        return 1 if self.y.ndim == 1 else self.y.shape[1]
+
+    def _2d(self, name: str) -> np.ndarray:
+        a = getattr(self, name)
+        return a[:, None] if a.ndim == 1 else a
+
+    def loop(self, i: int) -> "SimResult":
+        """The single-loop result of loop ``i`` of a batch."""
+        pick = lambda a: self._2d(a)[:, i].copy()  # noqa: E731
+        return SimResult(t=self.t, r=pick("r"), y=pick("y"), u=pick("u"), disturbance=pick("disturbance"),
+                         speed=pick("speed"), nan_count=np.atleast_1d(self.nan_count)[[i]], dt=self.dt,
+                         ts=self.ts, squeeze=True, meta=dict(self.meta))
+
+    @property
+    def unstable(self) -> np.ndarray:
+        """Per-loop flag: ``y`` or ``u`` non-finite or beyond 1e3 times the setpoint scale."""
+        from .metrics import is_unstable
+
+        return is_unstable(self._2d("y"), self._2d("u"), self._2d("r"))
+
+    def metrics(self, windows: Any = None, names: Any = None, **kwargs: Any):
+        """Metrics of ``../shared/spec/scenarios.md`` per loop and window (a pandas DataFrame).
+
+        Parameters
+        ----------
+        windows : sequence of (t0, t1), optional
+            Default: tracking ``[0, 80)`` and disturbance ``[80, 160]`` when the
+            run covers them, else the whole run as one window.
+        names : sequence of str, optional
+            Window names.
+        **kwargs
+            Passed to :func:`papercd.sim.metrics.compute_metrics` (``band``, ``bound``).
+        """
+        from .metrics import DEFAULT_WINDOWS, compute_metrics
+
+        if windows is None:
+            if self.t[0] <= 0.0 and self.t[-1] >= 160.0 - 1e-9:
+                windows = DEFAULT_WINDOWS
+            else:
+                windows, names = ((float(self.t[0]), float(self.t[-1])),), names or ("all",)
+        return compute_metrics(self.t, self._2d("r"), self._2d("y"), self._2d("u"), windows=windows,
+                               names=names, **kwargs)
+
+    def to_pandas(self):
+        """Long-form table: one row per (loop, time) with ``t, loop, r, y, u, disturbance, speed``."""
+        import pandas as pd
+
+        n, b = self.t.size, self.batch_size
+        data = {"t": np.tile(self.t, b), "loop": np.repeat(np.arange(b), n)}
+        for name in ("r", "y", "u", "disturbance", "speed"):
+            data[name] = self._2d(name).T.reshape(-1)
+        return pd.DataFrame(data)
+
+    def to_parquet(self, path: str | Path) -> Path:
+        """Write :meth:`to_pandas` to a Parquet file (via pyarrow) and return its path."""
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        path = Path(path)
+        table = pa.Table.from_pandas(self.to_pandas(), preserve_index=False)
+        table = table.replace_schema_metadata({**(table.schema.metadata or {}),
+                                               b"papercd": repr(self.meta).encode()})
+        pq.write_table(table, path)
+        return path
+
+    def plot(self, ax: Any = None, **kwargs: Any):
+        """Output and command against time (see :func:`papercd.report.plots.plot_response`)."""
+        from ..report.plots import plot_response
+
+        return plot_response(self, ax=ax, **kwargs)
