@@ -168,7 +168,6 @@ class Controller:
         self._u_last = u0.copy()
         self._y_last = np.zeros(b)
         self._r_last = np.zeros(b)
-        self._have_y = np.zeros(b, dtype=bool)
         self.nan_count = np.zeros(b, dtype=np.int64)
         self._reset_states(b)
 
@@ -187,30 +186,29 @@ class Controller:
             The applied (limited) command; a float for a single loop fed scalars.
         """
         scalar = np.ndim(r) == 0 and np.ndim(y) == 0 and self.batch_size == 1
-        u = self.step_array(r, y)
+        r = np.asarray(r, dtype=float)
+        if not np.isfinite(r).all():
+            r = np.where(np.isfinite(r), r, self._r_last)
+        y = np.broadcast_to(np.asarray(y, dtype=float), (self.batch_size,))
+        with np.errstate(all="ignore"):
+            u = self.step_array(r, y)
         return float(u[0]) if scalar else u.copy()
 
-    def step_array(self, r: Any, y: Any) -> np.ndarray:
-        """Like :meth:`step` but always returns the internal ``(B,)`` array (the engine's entry)."""
-        b = self.batch_size
-        r = np.asarray(r, dtype=float)
-        y = np.asarray(y, dtype=float)
-        if r.shape != (b,):
-            r = np.broadcast_to(r, (b,))
-        if y.shape != (b,):
-            y = np.broadcast_to(y, (b,))
-        good = np.isfinite(y)
-        if not good.all():
+    def step_array(self, r: Any, y: np.ndarray) -> np.ndarray:
+        """Like :meth:`step`, for the engine: ``y`` of shape ``(B,)``, ``r`` finite, returns the internal array.
+
+        The engine runs this under ``numpy.errstate`` and has validated ``r``;
+        this path skips those checks because it runs once per sample.
+        """
+        # One reduction detects any NaN/inf (a sum of finite values is finite unless it
+        # overflows, in which case the element-wise check below finds nothing to replace).
+        if not np.isfinite(y.sum()):
+            good = np.isfinite(y)
             # Hold the last valid measurement (0 before any) and count the bad sample.
             self.nan_count += ~good
             y = np.where(good, y, self._y_last)
-        if not np.isfinite(r).all():
-            r = np.where(np.isfinite(r), r, self._r_last)
-        with np.errstate(all="ignore"):
-            u_raw = self._control(r, y)
-        u = self._limit(u_raw)
-        if self._manual:
-            u = self._limit(self._u_manual)
+        u_raw = self._control(r, y)
+        u = self._limit(self._u_manual) if self._manual else self._limit(u_raw)
         self._commit(u)
         self._u_last = u
         self._y_last = y
@@ -219,17 +217,19 @@ class Controller:
 
     def _limit(self, u_raw: np.ndarray) -> np.ndarray:
         u = u_raw
-        if not np.isfinite(u).all():
+        if not np.isfinite(u.sum()):
             u = np.where(np.isfinite(u), u, self._u_last)
         if self.rate_limit is not None:
             du = self.rate_limit * self.ts
-            u = np.clip(u, self._u_last - du, self._u_last + du)
+            u = np.minimum(np.maximum(u, self._u_last - du), self._u_last + du)
         return self._clip_range(u)
 
     def _clip_range(self, u: np.ndarray) -> np.ndarray:
-        if self.u_min is not None or self.u_max is not None:
-            u = np.clip(u, self.u_min if self.u_min is not None else -np.inf,
-                        self.u_max if self.u_max is not None else np.inf)
+        # np.minimum/np.maximum: several times cheaper than np.clip on small arrays.
+        if self.u_min is not None:
+            u = np.maximum(u, self.u_min)
+        if self.u_max is not None:
+            u = np.minimum(u, self.u_max)
         return u
 
     # ------------------------------------------------- modes and parameters
@@ -281,8 +281,8 @@ class Controller:
     def state(self) -> dict[str, Any]:
         """Deep copy of everything needed to continue exactly (see :meth:`load_state`)."""
         st = {n: copy.deepcopy(getattr(self, n)) for n in self.state_names}
-        st.update(_u_last=self._u_last.copy(), _y_last=self._y_last.copy(), _r_last=self._r_last.copy(),
-                  _have_y=self._have_y.copy(), nan_count=self.nan_count.copy(), _manual=self._manual,
+        st.update(_u_last=self._u_last.copy(), _y_last=self._y_last.copy(), _r_last=np.array(self._r_last, dtype=float),
+                  nan_count=self.nan_count.copy(), _manual=self._manual,
                   _u_manual=None if self._u_manual is None else self._u_manual.copy(),
                   batch_size=self.batch_size, cls=type(self).__name__)
         return st

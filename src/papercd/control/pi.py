@@ -54,6 +54,7 @@ class PI(Controller):
     def _validate_params(self) -> None:
         self.kp = as_param("kp", self.kp)
         self.ki = as_param("ki", self.ki, lo=0.0)
+        self._params_changed()
 
     def _reset_states(self, batch_size: int) -> None:
         # Start so that the first command with zero error equals u0 (bumpless start).
@@ -65,9 +66,13 @@ class PI(Controller):
         self._e = e
         return self.kp * e + self.integral
 
+    def _params_changed(self) -> None:
+        self._c_track = self.ki * self.ts - self.kp
+
     def _commit(self, u: np.ndarray) -> None:
-        # Tracking anti-windup: the integrator follows the applied command.
-        self.integral = u - self.kp * self._e + self.ki * self.ts * self._e
+        # Tracking anti-windup: the integrator follows the applied command,
+        # integral = u - kp e + ki ts e (equal to integral + ki ts e when unsaturated).
+        self.integral = u + self._c_track * self._e
 
     def _bumpless(self, r: np.ndarray, y: np.ndarray, u: np.ndarray) -> None:
         e = r - y

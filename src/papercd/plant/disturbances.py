@@ -223,8 +223,8 @@ class Samples(Signal):
         v = np.asarray(values, dtype=float)
         if v.ndim not in (1, 2):
             raise ValueError(f"a sampled signal must have shape (N,) or (N, B), got {v.shape}")
-        if not np.all(np.isfinite(v)):
-            raise ValueError("a sampled signal must be finite")
+        # Finiteness is checked by the user of the signal: a NaN in measurement noise models
+        # a sensor dropout on purpose, a NaN in a setpoint is an error.
         self.values = v
 
     def sample(self, t: np.ndarray) -> np.ndarray:
@@ -241,8 +241,8 @@ class _Function(Signal):
         v = np.asarray(self.f(t), dtype=float)
         if v.shape == ():
             v = np.full(t.shape, float(v))
-        if v.shape[0] != t.size or not np.all(np.isfinite(v)):
-            raise ValueError("a signal function must return finite values of shape (N,) or (N, B) for t of shape (N,)")
+        if v.shape[0] != t.size:
+            raise ValueError("a signal function must return values of shape (N,) or (N, B) for t of shape (N,)")
         return v
 
     def __repr__(self) -> str:

@@ -27,7 +27,7 @@ def time_grid(t_end: float, dt: float, t_start: float = 0.0) -> np.ndarray:
     return t_start + dt * np.arange(n + 1)
 
 
-def _sampled(sig: Any, t: np.ndarray, name: str, batch: int) -> np.ndarray | None:
+def _sampled(sig: Any, t: np.ndarray, name: str, batch: int, allow_nonfinite: bool = False) -> np.ndarray | None:
     if sig is None:
         return None
     try:
@@ -36,7 +36,7 @@ def _sampled(sig: Any, t: np.ndarray, name: str, batch: int) -> np.ndarray | Non
         raise ValueError(f"{name}: {exc}") from exc
     if v.ndim == 2 and v.shape[1] not in (1, batch):
         raise ValueError(f"{name} has {v.shape[1]} columns but the run has {batch} loops")
-    if not np.all(np.isfinite(v)):
+    if not allow_nonfinite and not np.all(np.isfinite(v)):
         raise ValueError(f"{name} must be finite")
     return v
 
@@ -87,7 +87,8 @@ def simulate(
         End time and simulation step, seconds.
     setpoint, disturbance, output_disturbance, noise : number, array, callable or Signal
         Setpoint (default: unit step at ``t = 0``), input load disturbance,
-        output disturbance, measurement noise. Arrays are per step, shape
+        output disturbance, measurement noise (NaN or inf samples in the noise
+        model sensor dropouts). Arrays are per step, shape
         ``(N,)`` or ``(N, B)``.
     speed : None, number, array, callable or Signal
         Relative machine speed (1.0 nominal). A constant scales the dead
@@ -137,7 +138,8 @@ def simulate(
     r = _sampled(setpoint, t, "setpoint", batch)
     d_in = _sampled(disturbance, t, "disturbance", batch)
     d_out = _sampled(output_disturbance, t, "output_disturbance", batch)
-    nz = _sampled(noise, t, "noise", batch)
+    # Non-finite noise samples model sensor dropouts: the controller must ride through them.
+    nz = _sampled(noise, t, "noise", batch, allow_nonfinite=True)
     v = _sampled(speed, t, "speed", batch)
     speed_arg: Any = None
     if v is not None:
@@ -190,9 +192,10 @@ def simulate(
                 sim.advance(ui, None if v is None else v[k])
 
     def full(a: np.ndarray | None, default: float = 0.0) -> np.ndarray:
+        # Shared signals stay (N,) in memory: a read-only broadcast view, not a (N, B) copy.
         if a is None:
-            return np.full((n, batch), default)
-        return np.broadcast_to(a if a.ndim == 2 else a[:, None], (n, batch)).copy()
+            return np.broadcast_to(np.full((n, 1), default), (n, batch))
+        return np.broadcast_to(a if a.ndim == 2 else a[:, None], (n, batch))
 
     return SimResult(
         t=t, r=full(r), y=y_rec, u=u_rec, disturbance=full(d_in), speed=full(v, 1.0),

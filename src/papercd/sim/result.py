@@ -23,8 +23,8 @@ class SimResult:
         Setpoint, measurement, applied command, input disturbance and relative
         speed. Shape ``(N,)`` for a single loop, ``(N, B)`` for a batch
         (one column per loop).
-    nan_count : numpy.ndarray
-        Non-finite measurements the controller replaced, per loop.
+    nan_count : int or numpy.ndarray
+        Non-finite measurements the controller replaced (per loop for a batch).
     dt, ts : float
         Simulation step and controller sample time.
     final_state : dict
@@ -52,6 +52,8 @@ class SimResult:
                 a = getattr(self, name)
                 if a.ndim == 2 and a.shape[1] == 1:
                     setattr(self, name, a[:, 0])
+            if np.size(self.nan_count) == 1:
+                self.nan_count = int(np.asarray(self.nan_count).reshape(-1)[0])
 
     @property
     def batch_size(self) -> int:
@@ -64,7 +66,7 @@ class SimResult:
 
     def loop(self, i: int) -> "SimResult":
         """The single-loop result of loop ``i`` of a batch."""
-        pick = lambda a: self._2d(a)[:, i].copy()  # noqa: E731
+        pick = lambda a: np.array(self._2d(a)[:, i])  # noqa: E731
         return SimResult(t=self.t, r=pick("r"), y=pick("y"), u=pick("u"), disturbance=pick("disturbance"),
                          speed=pick("speed"), nan_count=np.atleast_1d(self.nan_count)[[i]], dt=self.dt,
                          ts=self.ts, squeeze=True, meta=dict(self.meta))
