@@ -1,0 +1,996 @@
+"""TOML configuration of a closed-loop simulation: schema, validation and object building.
+
+A configuration is a TOML file with these tables (``[plant]``, ``[controller]``
+and ``[simulation]`` are required, the rest optional)::
+
+    description = "free text"          # optional
+
+    [simulation]                       # t_end > t_start, dt > 0, (t_end - t_start) a multiple of dt
+    t_end = 160.0
+    dt = 0.01
+    t_start = 0.0
+
+    [plant]                            # FOPDT K / (T s + 1) e^{-l s}; scalars or lists (a batch)
+    gain = 1.14                        # non-zero
+    time_constant = 2.43               # > 0
+    delay = 8.0                        # >= 0
+
+    [controller]
+    kind = "pi"                        # a kind of papercd.control.registry
+    ts = 0.01                          # > 0, a multiple of simulation.dt (default: dt)
+    kp = 0.133                         # the kind's own parameters (its constructor's arguments)
+    ki = 0.0548
+    u_min = -10.0                      # optional limits
+    u_max = 10.0
+    rate_limit = 5.0
+
+    [controller.model]                 # predictor kinds only; default: [plant]
+    gain = 1.14
+    time_constant = 2.43
+    delay = 8.0
+
+    setpoint = 1.0                     # top-level number, or a signal table (default: unit step at 0)
+
+    [[disturbance]]                    # summed input load disturbances (before the dead time)
+    type = "step"
+    time = 80.0
+    size = -0.5
+
+    [[output_disturbance]]             # summed disturbances added to the measurement
+    type = "sine"
+    amplitude = 0.1
+    period = 30.0
+
+    [noise]                            # white measurement noise
+    std = 0.01
+    seed = 0
+
+    speed = 1.0                        # relative machine speed (> 0), or a table
+                                       # [speed] times = [...], values = [...] (piecewise linear)
+
+    [metrics]                          # optional; default: tracking/disturbance windows split at
+    windows = [[0.0, 80.0], [80.0, 160.0]]   # the first step disturbance
+    names = ["tracking", "disturbance"]
+
+Signal tables have a ``type`` (``constant``, ``step``, ``ramp``, ``sine``,
+``filtered_noise``, ``white_noise``) and the arguments of the classes in
+:mod:`papercd.plant.disturbances`.
+
+Every table rejects unknown keys. Errors are collected into one
+:class:`ConfigError` whose text is a single line naming the field path and
+what is allowed, e.g. ``config error: plant.time_constant: must be > 0 (got -2.43)``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+import math
+import re
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, Callable, ClassVar, Literal, Union
+
+import numpy as np
+from pydantic import (BaseModel, BeforeValidator, ConfigDict, Discriminator, Field, Tag, ValidationError,
+                      model_validator)
+from pydantic_core import PydanticCustomError
+
+__all__ = [
+    "ConfigError",
+    "SimulationConfig",
+    "load_config",
+    "validate_config",
+    "build_simulation",
+    "metrics_kwargs",
+    "normalised_config",
+    "dump_toml",
+    "controller_kinds",
+]
+
+
+class ConfigError(ValueError):
+    """An invalid configuration; ``str()`` is one line naming the field path.
+
+    Parameters
+    ----------
+    path : str
+        Dotted field path (``plant.time_constant``), or a file name for file errors.
+    message : str
+        What is wrong and what is allowed.
+    more : int
+        Number of further errors not shown.
+    """
+
+    def __init__(self, path: str, message: str, more: int = 0) -> None:
+        self.path, self.message, self.more = path, message, more
+        tail = f" (and {more} more error{'s' if more > 1 else ''})" if more else ""
+        text = f"{path}: {message}" if path else message
+        super().__init__(f"config error: {text}{tail}".replace("\n", " "))
+
+
+# --------------------------------------------------------------------- value checks
+def _show(v: Any) -> str:
+    """A value as the user wrote it in TOML."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return repr(v)
+    if isinstance(v, float):
+        return repr(v)
+    if isinstance(v, (list, tuple)):
+        inner = ", ".join(_show(x) for x in list(v)[:5])
+        return f"[{inner}{', ...' if len(v) > 5 else ''}]"
+    if isinstance(v, dict):
+        return "a table"
+    return repr(v)
+
+
+def _bound_text(lo: float | None, lo_open: bool, nonzero: bool) -> str | None:
+    if nonzero:
+        return "must be non-zero"
+    if lo is None:
+        return None
+    return f"must be {'>' if lo_open else '>='} {lo:g}"
+
+
+def _real(v: Any, lo: float | None, lo_open: bool, nonzero: bool) -> float:
+    # TOML has real types: a bool or a string where a number belongs is a mistake, not a
+    # value to coerce (pydantic's lax mode would turn true into 1.0 and "2" into 2.0).
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ValueError(f"must be a number (got {_show(v)})")
+    x = float(v)
+    if not math.isfinite(x):
+        raise ValueError(f"must be finite (got {_show(v)})")
+    bad = (x == 0) if nonzero else (lo is not None and (x <= lo if lo_open else x < lo))
+    if bad:
+        raise ValueError(f"{_bound_text(lo, lo_open, nonzero)} (got {_show(v)})")
+    return x
+
+
+def _scalar(lo: float | None = None, lo_open: bool = False, nonzero: bool = False) -> Callable[[Any], float]:
+    def check(v: Any) -> float:
+        return _real(v, lo, lo_open, nonzero)
+
+    return check
+
+
+def _param(lo: float | None = None, lo_open: bool = False, nonzero: bool = False) -> Callable[[Any], Any]:
+    """A scalar or a non-empty 1-D list (one value per loop of a batch)."""
+
+    def check(v: Any) -> float | list[float]:
+        if isinstance(v, (list, tuple)):
+            if not v:
+                raise ValueError("must be a number or a non-empty list of numbers (got [])")
+            out = []
+            for i, x in enumerate(v):
+                try:
+                    out.append(_real(x, lo, lo_open, nonzero))
+                except ValueError as exc:
+                    raise ValueError(f"element {i} {exc}") from None
+            return out
+        return _real(v, lo, lo_open, nonzero)
+
+    return check
+
+
+def _integer(lo: int | None = None) -> Callable[[Any], int]:
+    def check(v: Any) -> int:
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise ValueError(f"must be an integer (got {_show(v)})")
+        if lo is not None and v < lo:
+            raise ValueError(f"must be an integer >= {lo} (got {v})")
+        return int(v)
+
+    return check
+
+
+Real = Annotated[float, BeforeValidator(_scalar())]
+PosReal = Annotated[float, BeforeValidator(_scalar(0.0, True))]
+NonNegReal = Annotated[float, BeforeValidator(_scalar(0.0))]
+Param = Annotated[Union[float, list[float]], BeforeValidator(_param())]
+PosParam = Annotated[Union[float, list[float]], BeforeValidator(_param(0.0, True))]
+NonNegParam = Annotated[Union[float, list[float]], BeforeValidator(_param(0.0))]
+NonZeroParam = Annotated[Union[float, list[float]], BeforeValidator(_param(nonzero=True))]
+Seed = Annotated[int, BeforeValidator(_integer(0))]
+Count = Annotated[int, BeforeValidator(_integer(1))]
+
+
+def _field_error(path: str, message: str) -> PydanticCustomError:
+    """An error whose field path is given explicitly (cross-field checks)."""
+    return PydanticCustomError("field_error", "{message}", {"path": path, "message": message})
+
+
+class _Table(BaseModel):
+    """Base of every table: unknown keys are errors that list the allowed keys."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    _table: ClassVar[str] = ""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _known_keys(cls, data: Any) -> Any:
+        if isinstance(data, dict):
+            allowed = list(cls.model_fields)
+            for key in data:
+                if key not in allowed:
+                    raise PydanticCustomError("unknown_key", "unknown key {key!r}",
+                                              {"key": key, "allowed": ", ".join(allowed)})
+        elif not isinstance(data, BaseModel):
+            raise PydanticCustomError("not_table", "must be a table (got {got})", {"got": _show(data)})
+        return data
+
+
+# ------------------------------------------------------------------------- tables
+class SimulationTable(_Table):
+    """``[simulation]``: time grid."""
+
+    t_end: PosReal
+    dt: PosReal
+    t_start: Real = 0.0
+
+
+class PlantTable(_Table):
+    """``[plant]`` and ``[controller.model]``: FOPDT parameters (scalars or per-loop lists)."""
+
+    gain: NonZeroParam
+    time_constant: PosParam
+    delay: NonNegParam
+
+    def build(self):
+        """The :class:`papercd.FOPDT`."""
+        from .plant.fopdt import FOPDT
+
+        return FOPDT(self.gain, self.time_constant, self.delay)
+
+
+class _SignalTable(_Table):
+    def build(self):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def batch_fields(self) -> dict[str, Any]:
+        """Fields that may be per-loop lists."""
+        return {}
+
+
+class ConstantSignal(_SignalTable):
+    """``type = "constant"``: :class:`papercd.Constant`."""
+
+    type: Literal["constant"]
+    value: Param
+
+    def build(self):
+        from .plant.disturbances import Constant
+
+        return Constant(self.value)
+
+    def batch_fields(self) -> dict[str, Any]:
+        return {"value": self.value}
+
+
+class StepSignal(_SignalTable):
+    """``type = "step"``: :class:`papercd.Step`."""
+
+    type: Literal["step"]
+    time: Real = 0.0
+    size: Param = 1.0
+
+    def build(self):
+        from .plant.disturbances import Step
+
+        return Step(self.time, self.size)
+
+    def batch_fields(self) -> dict[str, Any]:
+        return {"size": self.size}
+
+
+class RampSignal(_SignalTable):
+    """``type = "ramp"``: :class:`papercd.Ramp`."""
+
+    type: Literal["ramp"]
+    time: Real = 0.0
+    slope: Real
+    until: Real | None = None
+
+    @model_validator(mode="after")
+    def _order(self) -> "RampSignal":
+        if self.until is not None and self.until < self.time:
+            raise _field_error("until", f"must be >= time = {self.time!r} (got {self.until!r})")
+        return self
+
+    def build(self):
+        from .plant.disturbances import Ramp
+
+        return Ramp(self.time, self.slope, self.until)
+
+
+class SineSignal(_SignalTable):
+    """``type = "sine"``: :class:`papercd.Sine`."""
+
+    type: Literal["sine"]
+    amplitude: Real
+    period: PosReal
+    phase: Real = 0.0
+    time: Real = 0.0
+
+    def build(self):
+        from .plant.disturbances import Sine
+
+        return Sine(self.amplitude, self.period, self.phase, self.time)
+
+
+class WhiteNoiseSignal(_SignalTable):
+    """``type = "white_noise"``: :class:`papercd.WhiteNoise`."""
+
+    type: Literal["white_noise"]
+    std: NonNegReal
+    seed: Seed = 0
+    batch_size: Count = 1
+
+    def build(self):
+        from .plant.disturbances import WhiteNoise
+
+        return WhiteNoise(self.std, self.seed, self.batch_size)
+
+
+class FilteredNoiseSignal(_SignalTable):
+    """``type = "filtered_noise"``: :class:`papercd.FilteredNoise`."""
+
+    type: Literal["filtered_noise"]
+    std: NonNegReal
+    time_constant: PosReal
+    seed: Seed = 0
+    batch_size: Count = 1
+
+    def build(self):
+        from .plant.disturbances import FilteredNoise
+
+        return FilteredNoise(self.std, self.time_constant, self.seed, self.batch_size)
+
+
+SIGNAL_TYPES: dict[str, type[_SignalTable]] = {
+    "constant": ConstantSignal, "step": StepSignal, "ramp": RampSignal, "sine": SineSignal,
+    "white_noise": WhiteNoiseSignal, "filtered_noise": FilteredNoiseSignal,
+}
+
+Signal = Annotated[Union[ConstantSignal, StepSignal, RampSignal, SineSignal, WhiteNoiseSignal,
+                         FilteredNoiseSignal], Field(discriminator="type")]
+
+
+def _setpoint_in(v: Any) -> Any:
+    # A bare number is the common case: a constant setpoint.
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        return {"type": "constant", "value": v}
+    return v
+
+
+def _signal_list_in(v: Any) -> Any:
+    # One [disturbance] table is accepted as a list of one.
+    return [v] if isinstance(v, dict) else v
+
+
+class NoiseTable(_Table):
+    """``[noise]``: white measurement noise (:class:`papercd.WhiteNoise`)."""
+
+    std: NonNegReal
+    seed: Seed = 0
+    batch_size: Count = 1
+
+    def build(self):
+        """The :class:`papercd.WhiteNoise`."""
+        from .plant.disturbances import WhiteNoise
+
+        return WhiteNoise(self.std, self.seed, self.batch_size)
+
+
+class SpeedProfile(_Table):
+    """``[speed]``: piecewise-linear relative speed through ``(times[i], values[i])``, held outside."""
+
+    times: list[Real]
+    values: list[PosReal]
+
+    @model_validator(mode="after")
+    def _shape(self) -> "SpeedProfile":
+        if not self.times:
+            raise _field_error("times", "must list at least one time (got [])")
+        if len(self.values) != len(self.times):
+            raise _field_error("values", f"must have one value per time: {len(self.times)} times, "
+                                         f"{len(self.values)} values")
+        if any(b <= a for a, b in zip(self.times, self.times[1:])):
+            raise _field_error("times", f"must be strictly increasing (got {_show(self.times)})")
+        return self
+
+    def build(self) -> Callable[[np.ndarray], np.ndarray]:
+        """A function of time for :func:`papercd.simulate` (``numpy.interp`` holds the end values)."""
+        times, values = np.array(self.times), np.array(self.values)
+
+        def speed(t: np.ndarray) -> np.ndarray:
+            return np.interp(t, times, values)
+
+        return speed
+
+
+def _speed_kind(v: Any) -> str:
+    return "profile" if isinstance(v, (dict, SpeedProfile)) else "value"
+
+
+def _speed_in(v: Any) -> Any:
+    if isinstance(v, bool):
+        raise ValueError(f"must be a relative speed > 0 or a table {{times, values}} (got {_show(v)})")
+    if isinstance(v, (int, float)):
+        return _real(v, 0.0, True, False)
+    if not isinstance(v, (dict, SpeedProfile)):
+        raise ValueError(f"must be a relative speed > 0 or a table {{times, values}} (got {_show(v)})")
+    return v
+
+
+class MetricsTable(_Table):
+    """``[metrics]``: windows and band of :meth:`papercd.SimResult.metrics`."""
+
+    windows: list[tuple[Real, Real]] | None = None
+    names: list[str] | None = None
+    band: PosReal = 0.02
+    bound: PosReal = 1e3
+    ss_span: PosReal = 10.0
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "MetricsTable":
+        if self.windows is not None:
+            if not self.windows:
+                raise _field_error("windows", "must list at least one window [t0, t1]")
+            for i, (a, b) in enumerate(self.windows):
+                if b <= a:
+                    raise _field_error(f"windows[{i}]", f"must be [t0, t1] with t0 < t1 (got [{a!r}, {b!r}])")
+        if self.names is not None:
+            if self.windows is None:
+                raise _field_error("names", "needs windows")
+            if len(self.names) != len(self.windows):
+                raise _field_error("names", f"must name each window: {len(self.windows)} windows, "
+                                            f"{len(self.names)} names")
+        return self
+
+
+# --------------------------------------------------------------- controller kinds
+# Arguments every controller takes through the base class, given their own keys.
+_COMMON = ("ts", "u_min", "u_max", "rate_limit", "model")
+
+
+def controller_kinds() -> dict[str, type]:
+    """Controller kinds the configuration accepts, ``{kind: class}``.
+
+    Taken from :mod:`papercd.control.registry` when it is present, else just ``"pi"``.
+    """
+    registry = _registry()
+    if registry is None:
+        from .control.pi import PI
+
+        return {"pi": PI}
+    return dict(registry.CONTROLLERS)
+
+
+def _registry() -> Any:
+    """The registry module, or ``None`` while it does not exist (a broken one still raises)."""
+    try:
+        return importlib.import_module("papercd.control.registry")
+    except ModuleNotFoundError as exc:
+        if exc.name != "papercd.control.registry":
+            raise
+        return None
+
+
+def _make_controller(kind: str, cls: type, params: dict[str, Any]):
+    registry = _registry()
+    if registry is None:
+        return cls(**params)
+    return registry.make_controller(kind, **params)
+
+
+def _signature(cls: type) -> tuple[list[str], list[str]]:
+    """``(accepted, required)`` keyword names of a controller constructor."""
+    sig = inspect.signature(cls)
+    accepted, required = [], []
+    for p in sig.parameters.values():
+        if p.kind in (p.VAR_KEYWORD, p.VAR_POSITIONAL):
+            continue
+        accepted.append(p.name)
+        if p.default is p.empty:
+            required.append(p.name)
+    return accepted, required
+
+
+ParamValue = Union[bool, int, float, str, list[float]]
+
+
+def _param_value(v: Any) -> Any:
+    if isinstance(v, bool) or isinstance(v, str):
+        return v
+    if isinstance(v, (int, float)):
+        return _real(v, None, False, False) if isinstance(v, float) else v
+    if isinstance(v, list):
+        return _param()(v)
+    raise ValueError(f"must be a number, a list of numbers, a string or a boolean (got {_show(v)})")
+
+
+class ControllerTable(_Table):
+    """``[controller]``: the kind, its sample time, limits, internal model and own parameters.
+
+    Keys other than ``kind``, ``ts``, ``u_min``, ``u_max``, ``rate_limit`` and
+    ``model`` are the kind's parameters, checked against its constructor.
+    """
+
+    kind: str
+    ts: PosReal | None = None
+    u_min: Param | None = None
+    u_max: Param | None = None
+    rate_limit: PosParam | None = None
+    model: PlantTable | None = None
+    params: dict[str, Annotated[ParamValue, BeforeValidator(_param_value)]] = Field(default_factory=dict)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _known_keys(cls, data: Any) -> Any:
+        # Overrides the base check: unknown keys are the kind's parameters, checked below.
+        if isinstance(data, BaseModel):
+            return data
+        if not isinstance(data, dict):
+            raise PydanticCustomError("not_table", "must be a table (got {got})", {"got": _show(data)})
+        if "params" in data:
+            raise PydanticCustomError("unknown_key", "unknown key {key!r}",
+                                      {"key": "params", "allowed": "kind, ts, u_min, u_max, rate_limit, "
+                                                                   "model and the kind's parameters"})
+        fixed = {k: v for k, v in data.items() if k in cls.model_fields}
+        fixed["params"] = {k: v for k, v in data.items() if k not in cls.model_fields}
+        return fixed
+
+    @model_validator(mode="after")
+    def _kind_params(self) -> "ControllerTable":
+        kinds = controller_kinds()
+        if self.kind not in kinds:
+            raise _field_error("kind", f"unknown controller kind {self.kind!r} (allowed: {', '.join(sorted(kinds))})")
+        accepted, required = _signature(kinds[self.kind])
+        own = [a for a in accepted if a not in _COMMON]
+        for key in self.params:
+            if key not in own:
+                raise _field_error(key, f"unknown parameter for controller kind {self.kind!r} "
+                                        f"(allowed: {', '.join(own + [c for c in _COMMON if c in accepted])})")
+        for key in required:
+            if key not in _COMMON and key not in self.params:
+                raise _field_error(key, f"required by controller kind {self.kind!r}")
+        for key in ("u_min", "u_max", "rate_limit"):
+            if getattr(self, key) is not None and key not in accepted:
+                raise _field_error(key, f"not accepted by controller kind {self.kind!r}")
+        if self.model is not None and "model" not in accepted:
+            raise _field_error("model", f"controller kind {self.kind!r} has no internal model")
+        return self
+
+    def flat(self) -> dict[str, Any]:
+        """The table as written in TOML (parameters beside the fixed keys)."""
+        out = {"kind": self.kind}
+        for k in ("ts", "u_min", "u_max", "rate_limit"):
+            if getattr(self, k) is not None:
+                out[k] = getattr(self, k)
+        out.update(self.params)
+        if self.model is not None:
+            out["model"] = self.model.model_dump()
+        return out
+
+
+# ------------------------------------------------------------------- the whole file
+_BATCH_EXEMPT = ()
+
+
+class SimulationConfig(_Table):
+    """A whole simulation configuration (see the module docstring)."""
+
+    description: str | None = None
+    simulation: SimulationTable
+    plant: PlantTable
+    controller: ControllerTable
+    setpoint: Annotated[Signal, BeforeValidator(_setpoint_in)] = Field(
+        default_factory=lambda: StepSignal(type="step", time=0.0, size=1.0))
+    disturbance: Annotated[list[Signal], BeforeValidator(_signal_list_in)] = Field(default_factory=list)
+    output_disturbance: Annotated[list[Signal], BeforeValidator(_signal_list_in)] = Field(default_factory=list)
+    noise: NoiseTable | None = None
+    speed: Annotated[Union[Annotated[float, Tag("value")], Annotated[SpeedProfile, Tag("profile")]],
+                     Discriminator(_speed_kind), BeforeValidator(_speed_in)] | None = None
+    metrics: MetricsTable | None = None
+
+    @model_validator(mode="after")
+    def _cross(self) -> "SimulationConfig":
+        sim = self.simulation
+        span = sim.t_end - sim.t_start
+        if span <= 0:
+            raise _field_error("simulation.t_end", f"must be > t_start = {sim.t_start!r} (got {sim.t_end!r})")
+        n = round(span / sim.dt)
+        if n < 1 or abs(n * sim.dt - span) > 1e-9 * max(1.0, span):
+            raise _field_error("simulation.t_end", f"t_end - t_start = {span!r} must be an integer multiple "
+                                                   f"of simulation.dt = {sim.dt!r}")
+        ts = self.controller.ts if self.controller.ts is not None else sim.dt
+        ratio = ts / sim.dt
+        m = round(ratio)
+        if m < 1 or abs(ratio - m) > 1e-9 * max(1.0, ratio):
+            raise _field_error("controller.ts", f"must be a positive integer multiple of simulation.dt = "
+                                                f"{sim.dt!r} (got {ts!r}, ratio {ratio:.6g})")
+        self._check_batch()
+        return self
+
+    def _check_batch(self) -> None:
+        """Per-loop lists must all have one length (the batch size)."""
+        fields: list[tuple[str, Any]] = []
+        for k in ("gain", "time_constant", "delay"):
+            fields.append((f"plant.{k}", getattr(self.plant, k)))
+            if self.controller.model is not None:
+                fields.append((f"controller.model.{k}", getattr(self.controller.model, k)))
+        for k in ("u_min", "u_max", "rate_limit"):
+            fields.append((f"controller.{k}", getattr(self.controller, k)))
+        for name in ("disturbance", "output_disturbance"):
+            for i, s in enumerate(getattr(self, name)):
+                fields += [(f"{name}[{i}].{k}", v) for k, v in s.batch_fields().items()]
+        fields += [(f"setpoint.{k}", v) for k, v in self.setpoint.batch_fields().items()]
+        first: tuple[str, int] | None = None
+        for path, v in fields:
+            if isinstance(v, list) and len(v) > 1:
+                if first is None:
+                    first = (path, len(v))
+                elif len(v) != first[1]:
+                    raise _field_error(path, f"has {len(v)} values but {first[0]} has {first[1]}: "
+                                             "per-loop lists must all have the batch size (or one value)")
+
+
+# --------------------------------------------------------------------- errors
+_TAGS = set(SIGNAL_TYPES)
+_BRANCHES = _TAGS | {"value", "profile"}  # union branch labels pydantic puts into error locations
+
+
+def _loc_text(loc: tuple[Any, ...], appending: bool = False) -> str:
+    """Dotted path of an error location; ``appending``: a key name will be added after it."""
+    parts: list[str] = []
+    last = len(loc) if appending else len(loc) - 1
+    for i, p in enumerate(loc):
+        if isinstance(p, int):
+            parts[-1:] = [f"{parts[-1]}[{p}]"] if parts else [f"[{p}]"]
+        elif p in _BRANCHES and 0 < i < last:
+            continue  # a discriminated union's branch name is not a key the user wrote
+        elif p == "params" and parts == ["controller"]:
+            continue  # internal container of the controller's own parameters
+        else:
+            parts.append(str(p))
+    return ".".join(parts)
+
+
+def _join(prefix: str, path: str) -> str:
+    return f"{prefix}.{path}" if prefix and path else prefix or path
+
+
+def _error_line(err: dict[str, Any]) -> tuple[str, str]:
+    loc = tuple(err.get("loc", ()))
+    typ = err.get("type", "")
+    path = _loc_text(loc, appending=typ in ("field_error", "unknown_key"))
+    ctx = err.get("ctx") or {}
+    if typ == "field_error":
+        return _join(path, ctx["path"]), ctx["message"]
+    if typ == "unknown_key":
+        where = f"[{path}]" if path else "the top level"
+        return _join(path, ctx["key"]), f"unknown key (allowed in {where}: {ctx['allowed']})"
+    if typ == "missing":
+        return path, "required key is missing"
+    if typ == "value_error":
+        return path, str(ctx.get("error", err.get("msg")))
+    if typ == "union_tag_invalid":
+        return _join(path, "type"), (f"unknown signal type {ctx.get('tag')!r} (allowed: "
+                                     f"{', '.join(sorted(_TAGS))})")
+    if typ == "union_tag_not_found":
+        return _join(path, "type"), f"required key is missing (allowed: {', '.join(sorted(_TAGS))})"
+    if typ in ("string_type",):
+        return path, f"must be a string (got {_show(err.get('input'))})"
+    if typ in ("list_type", "tuple_type"):
+        return path, f"must be a list (got {_show(err.get('input'))})"
+    if typ in ("too_short", "too_long"):
+        return path, f"must be a pair [t0, t1] (got {_show(err.get('input'))})"
+    if typ in ("model_type", "dict_type", "model_attributes_type"):
+        return path, f"must be a table (got {_show(err.get('input'))})"
+    return path, str(err.get("msg", typ))
+
+
+def _from_validation_error(exc: ValidationError) -> ConfigError:
+    errors = exc.errors()
+    # A union reports one error per branch: keep the first per field path.
+    lines: list[tuple[str, str]] = []
+    seen: set[str] = set()
+    for err in errors:
+        path, msg = _error_line(err)
+        if path not in seen:
+            seen.add(path)
+            lines.append((path, msg))
+    path, msg = lines[0]
+    return ConfigError(path, msg, more=len(lines) - 1)
+
+
+# ------------------------------------------------------------------------ public API
+def load_config(path: str | Path) -> dict[str, Any]:
+    """Read a TOML configuration file into a plain dict (not yet validated).
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The ``.toml`` file.
+
+    Returns
+    -------
+    dict
+        The parsed TOML.
+
+    Raises
+    ------
+    ConfigError
+        If the file is missing, unreadable or not valid TOML (one line, with line and column).
+    """
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except FileNotFoundError:
+        raise ConfigError(str(p), "file not found") from None
+    except IsADirectoryError:
+        raise ConfigError(str(p), "is a directory, not a TOML file") from None
+    except OSError as exc:
+        raise ConfigError(str(p), f"cannot read: {exc.strerror or exc}") from None
+    try:
+        return tomllib.loads(data.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ConfigError(str(p), f"not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(str(p), f"TOML syntax error: {exc}") from None
+
+
+def validate_config(data: dict[str, Any] | SimulationConfig) -> SimulationConfig:
+    """Validate a configuration dict.
+
+    Parameters
+    ----------
+    data : dict or SimulationConfig
+        Parsed TOML (see :func:`load_config`), or an already validated config.
+
+    Returns
+    -------
+    SimulationConfig
+
+    Raises
+    ------
+    ConfigError
+        The first problem, as one line naming the field path (plus a count of any others).
+    """
+    if isinstance(data, SimulationConfig):
+        return data
+    try:
+        return SimulationConfig.model_validate(data)
+    except ValidationError as exc:
+        raise _from_validation_error(exc) from None
+
+
+_LEADING_NAME = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)\b\s*(.*)$")
+
+
+def _constructor_error(prefix: str, exc: Exception, names: list[str]) -> ConfigError:
+    """Turn a constructor's ``ValueError('ki must be ...')`` into ``controller.ki: must be ...``."""
+    msg = str(exc).replace("\n", " ")
+    m = _LEADING_NAME.match(msg)
+    if m and m.group(1) in names:
+        return ConfigError(f"{prefix}.{m.group(1)}", m.group(2))
+    for name in names:
+        # e.g. "u_min must be < u_max, ..." or "PI() got unexpected keyword argument(s): x"
+        if re.search(rf"\b{re.escape(name)}\b", msg):
+            return ConfigError(f"{prefix}.{name}", msg)
+    return ConfigError(prefix, msg)
+
+
+def build_simulation(config: dict[str, Any] | SimulationConfig) -> dict[str, Any]:
+    """Build the objects of a configuration: ``pc.simulate(**build_simulation(cfg))`` runs it.
+
+    Parameters
+    ----------
+    config : dict or SimulationConfig
+        Parsed TOML or a validated config.
+
+    Returns
+    -------
+    dict
+        ``plant`` (:class:`papercd.FOPDT`), ``controller``, and the keyword
+        arguments of :func:`papercd.simulate`: ``t_end``, ``dt``, ``t_start``,
+        ``setpoint``, ``disturbance``, ``output_disturbance``, ``noise``, ``speed``
+        (``None`` where the config has none).
+
+    Raises
+    ------
+    ConfigError
+        Invalid configuration, including parameter checks of the constructors,
+        reported with the field name.
+    """
+    cfg = validate_config(config)
+    try:
+        plant = cfg.plant.build()
+    except (ValueError, TypeError) as exc:
+        raise _constructor_error("plant", exc, ["gain", "time_constant", "delay"]) from None
+    ctl = cfg.controller
+    kinds = controller_kinds()
+    cls = kinds[ctl.kind]
+    accepted, _ = _signature(cls)
+    params: dict[str, Any] = dict(ctl.params)
+    params["ts"] = ctl.ts if ctl.ts is not None else cfg.simulation.dt
+    for k in ("u_min", "u_max", "rate_limit"):
+        if getattr(ctl, k) is not None:
+            params[k] = getattr(ctl, k)
+    if "model" in accepted:
+        # The controller's internal model defaults to the nominal plant of the config.
+        try:
+            params["model"] = (ctl.model or cfg.plant).build()
+        except (ValueError, TypeError) as exc:
+            raise _constructor_error("controller.model", exc, ["gain", "time_constant", "delay"]) from None
+    try:
+        controller = _make_controller(ctl.kind, cls, params)
+    except (ValueError, TypeError) as exc:
+        raise _constructor_error("controller", exc, accepted) from None
+
+    def signal(items: list[Any]) -> Any:
+        if not items:
+            return None
+        total = items[0].build()
+        for s in items[1:]:
+            total = total + s.build()
+        return total
+
+    paths = {"setpoint": [cfg.setpoint], "disturbance": cfg.disturbance,
+             "output_disturbance": cfg.output_disturbance}
+    built: dict[str, Any] = {}
+    for name, items in paths.items():
+        try:
+            built[name] = signal(items)
+        except (ValueError, TypeError) as exc:
+            raise ConfigError(name, str(exc)) from None
+    speed = cfg.speed.build() if isinstance(cfg.speed, SpeedProfile) else cfg.speed
+    return dict(plant=plant, controller=controller, t_end=cfg.simulation.t_end, dt=cfg.simulation.dt,
+                t_start=cfg.simulation.t_start, noise=None if cfg.noise is None else cfg.noise.build(),
+                speed=speed, **built)
+
+
+def metrics_kwargs(config: dict[str, Any] | SimulationConfig) -> dict[str, Any]:
+    """Keyword arguments of :meth:`papercd.SimResult.metrics` for a configuration.
+
+    Windows come from ``[metrics]``; without them, the run is split at the first
+    step disturbance inside it into ``tracking`` and ``disturbance`` windows (the
+    paper's ``[0, 80)`` / ``[80, 160]`` for its protocol), or is one window
+    ``all`` when there is none.
+    """
+    cfg = validate_config(config)
+    m = cfg.metrics or MetricsTable()
+    out: dict[str, Any] = {"band": m.band, "bound": m.bound, "ss_span": m.ss_span}
+    if m.windows is not None:
+        out["windows"] = [tuple(w) for w in m.windows]
+        out["names"] = list(m.names) if m.names is not None else [f"w{i}" for i in range(len(m.windows))]
+        return out
+    t0, t1 = cfg.simulation.t_start, cfg.simulation.t_end
+    steps = [s.time for s in cfg.disturbance + cfg.output_disturbance
+             if isinstance(s, StepSignal) and t0 < s.time < t1]
+    if steps:
+        td = min(steps)
+        out["windows"], out["names"] = [(t0, td), (td, t1)], ["tracking", "disturbance"]
+    else:
+        out["windows"], out["names"] = [(t0, t1)], ["all"]
+    return out
+
+
+def normalised_config(config: dict[str, Any] | SimulationConfig) -> dict[str, Any]:
+    """The configuration with every default made explicit, ready for :func:`dump_toml`.
+
+    Loading the result gives the same simulation: the controller's ``ts`` and
+    (for predictor kinds) ``model``, and the metric windows, are written out.
+    """
+    cfg = validate_config(config)
+    out: dict[str, Any] = {}
+    if cfg.description is not None:
+        out["description"] = cfg.description
+    if isinstance(cfg.speed, float):
+        out["speed"] = cfg.speed
+    out["simulation"] = cfg.simulation.model_dump()
+    out["plant"] = cfg.plant.model_dump()
+    ctl = cfg.controller.flat()
+    ts = cfg.controller.ts if cfg.controller.ts is not None else cfg.simulation.dt
+    ctl = {"kind": ctl.pop("kind"), "ts": ts, **{k: v for k, v in ctl.items() if k != "ts"}}
+    accepted, _ = _signature(controller_kinds()[cfg.controller.kind])
+    if "model" in accepted and "model" not in ctl:
+        ctl["model"] = cfg.plant.model_dump()
+    out["controller"] = ctl
+    out["setpoint"] = cfg.setpoint.model_dump(exclude_none=True)
+    for name in ("disturbance", "output_disturbance"):
+        if getattr(cfg, name):
+            out[name] = [s.model_dump(exclude_none=True) for s in getattr(cfg, name)]
+    if cfg.noise is not None:
+        out["noise"] = cfg.noise.model_dump()
+    if isinstance(cfg.speed, SpeedProfile):
+        out["speed"] = cfg.speed.model_dump()
+    mk = metrics_kwargs(cfg)
+    out["metrics"] = {"windows": [list(w) for w in mk["windows"]], "names": mk["names"], "band": mk["band"],
+                      "bound": mk["bound"], "ss_span": mk["ss_span"]}
+    return out
+
+
+# --------------------------------------------------------------------- TOML writer
+# Python's standard library reads TOML (tomllib) but cannot write it. The configs are
+# small trees of tables, numbers, strings and lists, so a short writer is enough and
+# avoids a dependency (tomli-w); the tests round-trip it through tomllib.
+_BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
+
+
+def _key(k: str) -> str:
+    return k if _BARE_KEY.match(k) else _string(k)
+
+
+def _string(s: str) -> str:
+    out = ['"']
+    for ch in s:
+        code = ord(ch)
+        if ch == '"':
+            out.append('\\"')
+        elif ch == "\\":
+            out.append("\\\\")
+        elif ch == "\n":
+            out.append("\\n")
+        elif ch == "\t":
+            out.append("\\t")
+        elif code < 0x20 or code == 0x7F:
+            out.append(f"\\u{code:04X}")
+        else:
+            out.append(ch)
+    out.append('"')
+    return "".join(out)
+
+
+def _value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        x = float(v)
+        if math.isnan(x):
+            return "nan"
+        if math.isinf(x):
+            return "inf" if x > 0 else "-inf"
+        return repr(x)  # shortest round-trip repr, always has '.' or 'e': a TOML float
+    if isinstance(v, str):
+        return _string(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{_key(k)} = {_value(x)}" for k, x in v.items() if x is not None) + "}"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def _is_table_array(v: Any) -> bool:
+    return isinstance(v, list) and bool(v) and all(isinstance(x, dict) for x in v)
+
+
+def _emit(lines: list[str], prefix: list[str], table: dict[str, Any]) -> None:
+    plain = {k: v for k, v in table.items() if v is not None and not isinstance(v, dict) and not _is_table_array(v)}
+    for k, v in plain.items():
+        lines.append(f"{_key(k)} = {_value(v)}")
+    for k, v in table.items():
+        if isinstance(v, dict):
+            lines.append("")
+            lines.append("[" + ".".join(_key(p) for p in prefix + [k]) + "]")
+            _emit(lines, prefix + [k], v)
+        elif _is_table_array(v):
+            for item in v:
+                lines.append("")
+                lines.append("[[" + ".".join(_key(p) for p in prefix + [k]) + "]]")
+                _emit(lines, prefix + [k], item)
+
+
+def dump_toml(data: dict[str, Any]) -> str:
+    """Write a dict of tables, arrays of tables and plain values as TOML text.
+
+    ``None`` values are left out (TOML has no null). Floats are written with
+    ``repr`` so that they read back bit for bit.
+    """
+    lines: list[str] = []
+    _emit(lines, [], data)
+    return "\n".join(lines).lstrip("\n") + "\n"
