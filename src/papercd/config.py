@@ -914,9 +914,10 @@ def normalised_config(config: dict[str, Any] | SimulationConfig) -> dict[str, An
 
 
 # --------------------------------------------------------------------- TOML writer
-# Python's standard library reads TOML (tomllib) but cannot write it. The configs are
-# small trees of tables, numbers, strings and lists, so a short writer is enough and
-# avoids a dependency (tomli-w); the tests round-trip it through tomllib.
+# Python's standard library reads TOML (tomllib) but cannot write it. tomli-w would, but it
+# writes [[disturbance]] arrays as inline tables; this short writer keeps the layout of the
+# documented schema (one [table] / [[array]] per section) so a saved config reads like an
+# input file. The tests round-trip it through tomllib.
 _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
 
 
