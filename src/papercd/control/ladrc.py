@@ -1,0 +1,295 @@
+"""First-order linear ADRC (paper eqs. 1-7) and the ESO core the predictive variants share.
+
+The discrete form is the spec's (``shared/spec/controllers.md`` section 1):
+zero-order-hold model of the extended plant and a *current* observer, i.e. the
+observer is corrected with ``y(k)`` before ``u(k)`` is computed::
+
+    Ad = [[1, ts], [0, 1]],  Bd = [b0 ts, 0]^T,  C = [1, 0]
+    beta = exp(-wo ts),  l = [1 - beta^2, (1 - beta)^2 / ts]^T
+    xhat(k) = xpred(k) + l (y_fb(k) - xpred1(k))                  (correction)
+    u(k)    = (wc (r(k) - xhat1(k)) - xhat2(k)) / b0              (control law)
+    xpred(k+1) = Ad xhat(k) + Bd u_eso(k)                          (prediction)
+
+which is ``xhat(k) = (Ad - l C Ad) xhat(k-1) + (Bd - l C Bd) u(k-1) + l y(k)``
+written in two halves. ``Ad`` and ``Bd`` are the exact ZOH of the continuous
+extended plant (``e^{A ts} B = B`` because ``A B = 0``), and ``l`` places both
+observer poles at ``beta``, the image of the continuous ``-wo``.
+
+The four ADRC controllers differ only in two signals, so :class:`_ADRCCore`
+holds the ESO and the control law and a subclass supplies
+
+* ``_feedback(y, update)``: the ESO's measurement ``y_fb`` built from the
+  plant output (``y`` itself for LADRC, a Smith-predictor signal for PADRC,
+  the weighted/filtered signal for M-PADRC), and
+* ``_advance_models(u)``: propagate internal models with the *applied*
+  command and return the input the ESO's prediction uses (``u`` itself, or
+  ``u(k - n)`` for the delayed-input ADRC).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .._validation import check_no_kwargs, check_positive
+from .base import Controller, LinearForm
+
+__all__ = ["LADRC"]
+
+_COMMON_KWARGS = ("u_min", "u_max", "rate_limit", "u0")
+
+
+def _whole_steps(name: str, value: np.ndarray, base_name: str, base: float, what: str = "") -> np.ndarray:
+    """Number of samples ``value / base`` (``>= 0``), requiring a whole number for every element."""
+    ratio = np.asarray(value, dtype=float) / base
+    n = np.round(ratio)
+    bad = np.abs(ratio - n) > 1e-9 * np.maximum(1.0, ratio)
+    if np.any(bad):
+        i = int(np.argmax(bad))
+        extra = f" ({what})" if what else ""
+        raise ValueError(f"{name}={float(np.ravel(value)[i])!r} must be a whole multiple (0, 1, 2, ...) of "
+                         f"{base_name}={base!r}{extra}: the ratio {float(ratio[i]):.6g} is not an integer")
+    return n.astype(np.int64)
+
+
+class _ADRCCore(Controller):
+    """Discrete first-order LESO plus state-error-feedback law (shared by all ADRC variants).
+
+    Subclasses call :meth:`_init_core` from ``__init__`` and override
+    :meth:`_feedback`, :meth:`_advance_models`, :meth:`_reset_models` and
+    :meth:`_linear_blocks` as needed.
+    """
+
+    param_names = ("b0", "wc", "wo")
+    # _xp1, _xp2: the ESO's predicted state for the next sample; _started: the
+    # observer has been initialised from the first measurement.
+    state_names = ("_xp1", "_xp2", "_started")
+
+    def _init_core(self, b0: Any, wc: Any, wo: Any, ts: float, u_min: Any, u_max: Any, rate_limit: Any,
+                   u0: Any) -> None:
+        Controller.__init__(self, ts, u_min=u_min, u_max=u_max, rate_limit=rate_limit, u0=u0)
+        self.b0, self.wc, self.wo = b0, wc, wo
+
+    # ------------------------------------------------------------ parameters
+    def _validate_params(self) -> None:
+        self.b0 = check_positive("b0", self.b0)
+        self.wc = check_positive("wc", self.wc)
+        self.wo = check_positive("wo", self.wo)
+
+    def _params_changed(self) -> None:
+        ts = self.ts
+        beta = np.exp(-self.wo * ts)
+        self._l1 = 1.0 - beta * beta
+        self._l2 = (1.0 - beta) ** 2 / ts
+        # u = kr (r - z1) - k2 z2 with kr = wc / b0, k2 = 1 / b0: fewer array ops per step
+        self._kr = self.wc / self.b0
+        self._k2 = 1.0 / self.b0
+        self._b0ts = self.b0 * ts
+
+    def _structure_arrays(self) -> list[np.ndarray]:
+        """Batched arrays that are not tunable parameters (model, delay): they fix the batch size too."""
+        return []
+
+    def _finish_init(self) -> None:
+        # Like the base's, but the batch size also counts the model's / delay's arrays.
+        from .._validation import batch_size_of
+
+        arrays = [getattr(self, n) for n in self.param_names]
+        arrays += [self.u_min, self.u_max, self.rate_limit, self.u0] + self._structure_arrays()
+        self.batch_size = batch_size_of(*[a for a in arrays if isinstance(a, np.ndarray)])
+        self._params_changed()
+        self.reset()
+
+    # ------------------------------------------------------------ state
+    def _reset_states(self, batch_size: int) -> None:
+        self._xp1 = np.zeros(batch_size)
+        self._xp2 = np.zeros(batch_size)
+        self._z1 = np.zeros(batch_size)
+        self._z2 = np.zeros(batch_size)
+        self._started = False
+        self._reset_models(batch_size)
+
+    def _reset_models(self, batch_size: int) -> None:
+        """Reset internal models and filters (subclass hook)."""
+
+    def _start(self, yfb: np.ndarray) -> None:
+        # First sample: take over from u0 as from a manual operator, xhat = [y_fb, -b0 u0]
+        # (the spec's bumpless initialisation), so switching on never kicks the process.
+        b = self.batch_size
+        self._xp1 = np.array(np.broadcast_to(yfb, (b,)), dtype=float)
+        self._xp2 = np.broadcast_to(-self.b0 * self._u_last, (b,)).astype(float)
+        self._started = True
+
+    # ------------------------------------------------------------ save / restore
+    #: attributes holding internal-model simulators (``DiscreteFOPDT``), saved through their own state()
+    _sim_names: tuple[str, ...] = ()
+
+    def state(self) -> dict[str, Any]:
+        """Deep copy of everything needed to continue exactly, internal model simulators included."""
+        st = super().state()
+        for name in self._sim_names:
+            sim = getattr(self, name, None)
+            st[name] = None if sim is None else sim.state()
+        return st
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        """Restore a state from :meth:`state` of a controller of the same kind, batch size and model."""
+        st = dict(state)
+        sims = {name: st.pop(name, None) for name in self._sim_names}
+        super().load_state(st)
+        for name, sub in sims.items():
+            sim = getattr(self, name, None)
+            if (sim is None) != (sub is None):
+                raise ValueError(f"state does not match this controller's internal model {name}")
+            if sim is not None:
+                sim.load_state(sub)
+        self._params_changed()  # coefficients that depend on saved state (the speed) follow it
+
+    # ------------------------------------------------------------ hooks
+    def _feedback(self, y: np.ndarray, update: bool) -> np.ndarray:
+        """The ESO's measurement ``y_fb(k)``; ``update=False`` must not change any state."""
+        return y
+
+    def _advance_models(self, u: np.ndarray) -> np.ndarray:
+        """Propagate internal models with the applied ``u(k)``; return the ESO prediction's input."""
+        return u
+
+    # ------------------------------------------------------------ the step
+    def _control(self, r: np.ndarray, y: np.ndarray) -> np.ndarray:
+        yfb = self._feedback(y, True)
+        if not self._started:
+            self._start(yfb)
+        xp1 = self._xp1
+        e = yfb - xp1
+        z1 = xp1 + self._l1 * e
+        z2 = self._xp2 + self._l2 * e
+        self._z1 = z1
+        self._z2 = z2
+        return self._kr * (r - z1) - self._k2 * z2
+
+    def _commit(self, u: np.ndarray) -> None:
+        ue = self._advance_models(u)
+        # Prediction with the applied (limited) command: observer anti-windup.
+        z2 = self._z2
+        self._xp1 = self._z1 + self.ts * z2 + self._b0ts * ue
+        self._xp2 = z2
+
+    def _bumpless(self, r: np.ndarray, y: np.ndarray, u: np.ndarray) -> None:
+        """Set the ESO so that the next command equals ``u`` (exact, for an unchanged measurement).
+
+        The predicted state becomes ``z1 = y_fb`` (the measurement signal the
+        next sample will compute from ``y``, so the correction is zero) and
+        ``z2 = wc (r - z1) - b0 u``, which makes the control law return ``u``.
+        With ``r = y`` this is the spec's ``xhat = [y, -b0 u]``.
+        """
+        if not self._started:
+            return  # the first sample initialises from the measurement anyway
+        b = self.batch_size
+        yfb = np.array(np.broadcast_to(self._feedback(y, False), (b,)), dtype=float)
+        self._xp1 = yfb
+        self._xp2 = np.broadcast_to(self.wc * (r - yfb) - self.b0 * u, (b,)).astype(float)
+
+    # ------------------------------------------------------------ linear form
+    def _eso_blocks(self, index: int):
+        """Continuous and discrete ESO + control law blocks: inputs ``r, yfb, ueso``, output ``u``."""
+        import control
+
+        b0, wc, wo, ts = self._p("b0", index), self._p("wc", index), self._p("wo", index), self.ts
+        # continuous: z' = (A - L C) z + L yfb + B ueso, u = (wc (r - z1) - z2) / b0
+        ac = np.array([[-2 * wo, 1.0], [-wo * wo, 0.0]])
+        bc = np.array([[0.0, 2 * wo, b0], [0.0, wo * wo, 0.0]])
+        cc = np.array([[-wc / b0, -1.0 / b0]])
+        dc = np.array([[wc / b0, 0.0, 0.0]])
+        cont = control.ss(ac, bc, cc, dc, inputs=["r", "yfb", "ueso"], outputs=["u"], name="eso")
+        # discrete, state = predicted xhat: z = M xp + l yfb, u = K z + kr r, xp+ = Ad z + Bd ueso
+        beta = np.exp(-wo * ts)
+        l = np.array([1 - beta**2, (1 - beta) ** 2 / ts])
+        m = np.eye(2) - np.outer(l, [1.0, 0.0])
+        k = np.array([[-wc / b0, -1.0 / b0]])
+        ad = np.array([[1.0, ts], [0.0, 1.0]])
+        bd = np.array([b0 * ts, 0.0])
+        a = ad @ m
+        b = np.column_stack([np.zeros(2), ad @ l, bd])
+        c = k @ m
+        d = np.array([[wc / b0, float((k @ l)[0]), 0.0]])
+        disc = control.ss(a, b, c, d, ts, inputs=["r", "yfb", "ueso"], outputs=["u"], name="eso")
+        return cont, disc
+
+    def _linear_blocks(self, index: int, discrete: bool) -> tuple[list, list[str], list[float]]:
+        """Subsystems besides the ESO, the names of the delay ports' ``z`` outputs, and their delays."""
+        import control
+
+        dt = self.ts if discrete else 0
+        return [control.summing_junction(["y"], "yfb", dt=dt, name="fb"),
+                control.summing_junction(["u"], "ueso", dt=dt, name="ue")], [], []
+
+    def linear_form(self, index: int = 0) -> LinearForm:
+        """Linear structure of loop ``index``: inputs ``[r, y, w...]``, outputs ``[u, z...]``.
+
+        The discrete form is exactly the update :meth:`step` runs (without
+        limits), the continuous form its continuous-time equivalent; internal
+        dead times are delay ports ``w_i(t) = z_i(t - delays[i])``.
+        """
+        import warnings
+
+        import control
+
+        eso_c, eso_d = self._eso_blocks(index)
+        forms = []
+        delays: list[float] = []
+        for discrete, eso in ((False, eso_c), (True, eso_d)):
+            blocks, znames, delays = self._linear_blocks(index, discrete)
+            wnames = [f"w{i + 1}" for i in range(len(znames))]
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # python-control warns about signals used only as outputs
+                p = control.interconnect([eso, *blocks], inputs=["r", "y", *wnames], outputs=["u", *znames])
+            forms.append(control.ss(p.A, p.B, p.C, p.D, self.ts if discrete else 0,
+                                    inputs=["r", "y", *wnames], outputs=["u", *[f"z{i + 1}" for i in
+                                                                                  range(len(znames))]]))
+        return LinearForm(forms[0], forms[1], tuple(float(t) for t in delays))
+
+
+class LADRC(_ADRCCore):
+    """First-order linear ADRC, discrete with a current observer (paper eqs. 1-7).
+
+    Parameters
+    ----------
+    b0 : float or array_like
+        Input gain estimate ``b0`` (``> 0``), e.g. ``K / T`` of the process.
+    wc : float or array_like
+        Controller bandwidth ``wc = k1`` in rad/s, ``> 0``.
+    wo : float or array_like
+        Observer bandwidth in rad/s, ``> 0`` (``beta1 = 2 wo``, ``beta2 = wo^2``).
+    ts : float
+        Sample time in seconds, ``> 0``.
+    u_min, u_max : float or array_like, optional
+        Output limits; the applied, limited command drives the observer.
+    rate_limit : float or array_like, optional
+        Largest ``|du/dt|`` of the command.
+    u0 : float or array_like
+        Command before the first sample. The observer is initialised at the
+        first sample to ``[y(0), -b0 u0]``, so the controller takes over a
+        running process without a kick.
+
+    Notes
+    -----
+    The discrete form is given in the module docstring. For small ``ts`` the
+    feedback part approaches ``C_fb(s) = [(2 wc wo + wo^2) s + wc wo^2] /
+    [b0 s (s + wc + 2 wo)]`` (see :meth:`linear_form`).
+
+    Examples
+    --------
+    >>> import papercd as pc
+    >>> c = pc.LADRC(b0=0.94, wc=0.3, wo=1.0, ts=0.01)
+    >>> u = c.step(1.0, 0.0)
+    >>> round(u, 4)   # wc (r - y) / b0 on the first sample
+    0.3191
+    """
+
+    def __init__(self, b0: Any, wc: Any, wo: Any, ts: float, u_min: Any = None, u_max: Any = None, *,
+                 rate_limit: Any = None, u0: Any = 0.0, **kwargs: Any) -> None:
+        check_no_kwargs("LADRC()", kwargs, ("b0", "wc", "wo", "ts", *_COMMON_KWARGS))
+        self._init_core(b0, wc, wo, ts, u_min, u_max, rate_limit, u0)
+        self._validate_params()
+        self._finish_init()

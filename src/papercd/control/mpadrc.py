@@ -1,0 +1,296 @@
+"""M-PADRC: the paper's modified predictive ADRC (fig. 4, eqs. 12-18; spec section 4).
+
+Signals, all driven by the controller's applied command ``u``::
+
+    y_p'  = G_m(s) u                          delay-free model output
+    y_m1  = e^{-l_m s} y_p'                    delayed model output
+    W(s)  = (2 p_m - 2) / (l_m s + 2 p_m)      = P_m / (1 + P_m)
+    y_m2  = y_m1 + W(s) (y_p' - y_m1)          weighted model output
+    y_d   = (y_p - y_m1) / (T_f s + 1)         filtered model mismatch
+    y_fb  = y_m2 + y_d                         the LESO's measurement   (feedback="filtered")
+
+or the literal eq. (14), ``y_fb = y_p + W(s) (y_p' - y_p)`` (``feedback="weighted"``,
+no ``y_m1`` and no ``T_f``). With a matched model ``y_fb = G_m [e^{-l s} + W (1 -
+e^{-l s})] u``, which is ``G_m (2 p_m - l s) / (2 p_m + l s) u`` when ``e^{-l s}``
+is replaced by its first-order Pade approximant: the dead time the ESO sees is
+cut to ``l_m / p_m`` (eq. 15, :attr:`MPADRC.effective_delay`).
+
+Discretisation of ``W`` and of the ``T_f`` filter: a first-order lag
+``g / (tau s + 1)`` runs in the "current" step-invariant form
+``x_k = phi x_{k-1} + (1 - phi) g in_k`` with ``phi = exp(-ts / tau)``. Its
+output answers the input of the same sample, and the limit cases are exact,
+not approximate: ``p_m = 1`` gives ``g = 0`` so ``W = 0`` to the bit (plain
+LADRC on ``y_p``), and ``T_f = 0`` gives ``phi = 0`` so ``y_d = y_p - y_m1``
+exactly (PADRC as ``p_m -> inf``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .._validation import as_param, check_no_kwargs, check_scalar_positive
+from ..plant.fopdt import FOPDT
+from .base import LinearForm
+from .ladrc import _COMMON_KWARGS, _ADRCCore
+from .padrc import _check_model, _lag_block, _model_steps
+
+__all__ = ["MPADRC", "FEEDBACK_READINGS"]
+
+#: The two readings of the paper's feedback signal (spec section 4).
+FEEDBACK_READINGS = ("filtered", "weighted")
+
+
+def _current_form(tau: np.ndarray, gain: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(phi, (1 - phi) g)`` of ``g / (tau s + 1)`` in the current form; ``tau = 0`` is the static gain."""
+    pos = tau > 0
+    phi = np.where(pos, np.exp(-ts / np.where(pos, tau, 1.0)), 0.0)
+    return phi, (1.0 - phi) * gain
+
+
+def _filter_block(tau: float, gain: float, ts: float, discrete: bool, inp: str, out: str, name: str):
+    """python-control block of ``g / (tau s + 1)``, discretised exactly as the step code runs it."""
+    import control
+
+    if discrete:
+        phi, c = (float(v[0]) for v in _current_form(np.array([tau]), np.array([gain]), ts))
+        # state = x_{k-1}; output x_k = phi x_{k-1} + c in_k; next state x_k
+        return control.ss([[phi]], [[c]], [[phi]], [[c]], ts, inputs=[inp], outputs=[out], name=name)
+    if tau > 0:
+        return control.ss([[-1 / tau]], [[gain / tau]], [[1.0]], [[0.0]], inputs=[inp], outputs=[out], name=name)
+    return control.ss(np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), [[gain]], inputs=[inp],
+                      outputs=[out], name=name)
+
+
+class MPADRC(_ADRCCore):
+    """Modified predictive ADRC, the paper's controller (spec section 4).
+
+    Parameters
+    ----------
+    b0, wc, wo : float or array_like
+        Input gain estimate, controller and observer bandwidths (rad/s), all ``> 0``.
+    model : FOPDT
+        Internal model ``K_m / (T_m s + 1) e^{-l_m s}``, may be batched.
+        With ``feedback="filtered"`` at constant speed its delay must be a
+        whole multiple of ``ts``.
+    pm : float or array_like
+        Pade parameter ``p_m >= 1`` (``1``: plain ADRC; large: PADRC).
+    tf : float or array_like
+        Mismatch filter time constant ``T_f >= 0`` in seconds (the paper's
+        "filter coefficient ``T_m``"). Unused by ``feedback="weighted"``.
+    ts : float
+        Sample time in seconds, ``> 0``.
+    feedback : {"filtered", "weighted"}
+        Which reading of the feedback signal (module docstring).
+    speed_scheduled : bool
+        If true, :attr:`uses_speed` is set: the engine passes the measured
+        relative machine speed ``v`` to :meth:`set_speed` every sample, the
+        delayed model follows transport (a position-indexed delay line, as
+        the process: its delay is ``l_m / v(t)`` following the material) and
+        ``W``'s time constant ``l_m / (2 p_m)`` uses the current delay ``l_m / v``.
+    u_min, u_max, rate_limit, u0
+        See :class:`~papercd.control.base.Controller`.
+    min_speed : float
+        Slowest relative speed the transport delay line is sized for
+        (``speed_scheduled`` only; default 0.5). A slower speed raises.
+
+    Examples
+    --------
+    >>> import papercd as pc
+    >>> c = pc.MPADRC(b0=0.94, wc=0.3, wo=1.0, model=pc.FOPDT(1.14, 2.43, 8.0), pm=4, tf=8, ts=0.1)
+    >>> float(c.effective_delay[0])
+    2.0
+    """
+
+    param_names = ("b0", "wc", "wo", "pm", "tf")
+    state_names = _ADRCCore.state_names + ("_xw", "_xd", "_speed")
+    _sim_names = ("_sim_p", "_sim_m")
+
+    def __init__(self, b0: Any, wc: Any, wo: Any, model: FOPDT, pm: Any, tf: Any, ts: float,
+                 feedback: str = "filtered", speed_scheduled: bool = False, u_min: Any = None, u_max: Any = None,
+                 *, rate_limit: Any = None, u0: Any = 0.0, min_speed: float = 0.5, **kwargs: Any) -> None:
+        check_no_kwargs("MPADRC()", kwargs, ("b0", "wc", "wo", "model", "pm", "tf", "ts", "feedback",
+                                             "speed_scheduled", *_COMMON_KWARGS, "min_speed"))
+        self._init_core(b0, wc, wo, ts, u_min, u_max, rate_limit, u0)
+        if feedback not in FEEDBACK_READINGS:
+            raise ValueError(f"feedback must be one of {', '.join(repr(f) for f in FEEDBACK_READINGS)}, "
+                             f"got {feedback!r}")
+        self.feedback = feedback
+        self._filtered = feedback == "filtered"
+        if not isinstance(speed_scheduled, (bool, np.bool_)):
+            raise TypeError(f"speed_scheduled must be True or False, got {speed_scheduled!r}")
+        self.speed_scheduled = bool(speed_scheduled)
+        # Instance attribute shadows the class default: the engine then calls set_speed() each sample.
+        self.uses_speed = self.speed_scheduled
+        self.min_speed = check_scalar_positive("min_speed", min_speed)
+        self.model = _check_model(model)
+        if self._filtered and not self.speed_scheduled:
+            _model_steps(self.model, self.ts)
+        self.pm, self.tf = pm, tf
+        self._speed: Any = 1.0
+        self._validate_params()
+        self._finish_init()
+
+    # ------------------------------------------------------------ parameters
+    def _validate_params(self) -> None:
+        super()._validate_params()
+        self.pm = as_param("pm", self.pm, lo=1.0)
+        self.tf = as_param("tf", self.tf, lo=0.0)
+
+    def _params_changed(self) -> None:
+        super()._params_changed()
+        self._gw = (self.pm - 1.0) / self.pm
+        self._phd, self._cd = _current_form(self.tf, np.ones(1), self.ts)
+        self._update_w()
+
+    def _update_w(self) -> None:
+        # W = g / (tau s + 1), g = (pm - 1) / pm, tau = (l_m / v) / (2 pm)
+        tau = self.model.delay / (2.0 * self.pm * self._speed)
+        self._phw, self._cw = _current_form(tau, self._gw, self.ts)
+
+    def _structure_arrays(self) -> list[np.ndarray]:
+        m = self.model
+        return [m.gain, m.time_constant, m.delay]
+
+    @property
+    def effective_delay(self) -> np.ndarray:
+        """Dead time the ESO sees with a matched model, ``l_m / (p_m v)`` (paper eq. 15), shape ``(B,)``."""
+        return np.broadcast_to(self.model.delay / (self.pm * self._speed), (self.batch_size,)).copy()
+
+    def set_speed(self, speed: Any) -> None:
+        """Receive the measured relative machine speed (used only when ``speed_scheduled``)."""
+        if not self.speed_scheduled:
+            return
+        v = np.asarray(speed, dtype=float)
+        if not np.all(np.isfinite(v)) or np.any(v <= 0):
+            raise ValueError(f"speed must be finite and in (0, inf) (relative to nominal), got {speed!r}")
+        self._speed = v
+        self._update_w()
+
+    # ------------------------------------------------------------ internal models
+    def _reset_models(self, batch_size: int) -> None:
+        m = self.model
+        u0 = self._u_last
+        self._speed = 1.0
+        self._update_w()
+        self._sim_p = FOPDT(m.gain, m.time_constant, 0.0).discretize(self.ts, batch_size=batch_size, u0=u0)
+        if not self._filtered:
+            self._sim_m = None  # the literal eq. (14) has no delayed model
+        elif self.speed_scheduled:
+            # Position-indexed delay line (TransportDelay inside DiscreteFOPDT), sized for min_speed.
+            self._sim_m = m.discretize(self.ts, batch_size=batch_size, u0=u0,
+                                       speed=np.array([1.0, min(1.0, self.min_speed)]))
+        else:
+            self._sim_m = m.discretize(self.ts, batch_size=batch_size, u0=u0)
+        self._xw = np.zeros(batch_size)
+        self._xd = np.zeros(batch_size)
+
+    def _feedback(self, y: np.ndarray, update: bool) -> np.ndarray:
+        ypm = self._sim_p.output()
+        if self._filtered:
+            ym1 = self._sim_m.output()
+            dw = ypm - ym1
+            dd = y - ym1
+            if update and not self._started:
+                # first sample: filters at the steady state of their first input (no start-up transient)
+                self._xw = self._gw * dw
+                self._xd = dd
+            xw = self._phw * self._xw + self._cw * dw
+            xd = self._phd * self._xd + self._cd * dd
+            if update:
+                self._xw = xw
+                self._xd = xd
+            return ym1 + xw + xd
+        dw = ypm - y
+        if update and not self._started:
+            self._xw = self._gw * dw
+        xw = self._phw * self._xw + self._cw * dw
+        if update:
+            self._xw = xw
+        return y + xw
+
+    def _advance_models(self, u: np.ndarray) -> np.ndarray:
+        self._sim_p.advance(u)
+        if self._sim_m is not None:
+            if self.speed_scheduled:
+                self._sim_m.advance(u, speed=self._speed)
+            else:
+                self._sim_m.advance(u)
+        return u
+
+    # ------------------------------------------------------------ analysis
+    def _linear_blocks(self, index: int, discrete: bool) -> tuple[list, list[str], list[float]]:
+        import control
+
+        dt = self.ts if discrete else 0
+        m = self.model[index] if self.model.batch_size > 1 else self.model
+        v = float(np.broadcast_to(self._speed, (self.batch_size,))[index])
+        lm = float(m.delay[0]) / v
+        pm, tf = self._p("pm", index), self._p("tf", index)
+        w = _filter_block(lm / (2 * pm), (pm - 1) / pm, self.ts, discrete, "dw", "xw", "W")
+        blocks = [_lag_block(self.model, index, self.ts, discrete, "ypm"), w,
+                  control.summing_junction(["u"], "ueso", dt=dt, name="ue")]
+        if self._filtered:
+            blocks += [control.summing_junction(["ypm", "-w1"], "dw", dt=dt, name="sw"),
+                       control.summing_junction(["y", "-w1"], "dd", dt=dt, name="sd"),
+                       _filter_block(tf, 1.0, self.ts, discrete, "dd", "xd", "F"),
+                       control.summing_junction(["w1", "xw", "xd"], "yfb", dt=dt, name="fb")]
+            return blocks, ["ypm"], [lm]
+        blocks += [control.summing_junction(["ypm", "-y"], "dw", dt=dt, name="sw"),
+                   control.summing_junction(["y", "xw"], "yfb", dt=dt, name="fb")]
+        return blocks, [], []
+
+    def linear_form(self, index: int = 0) -> LinearForm:
+        """Linear structure of loop ``index`` (at the current speed when ``speed_scheduled``).
+
+        Inputs ``[r, y, w1]``, outputs ``[u, z1]`` with ``z1 = y_p'`` and
+        ``w1 = y_m1 = z1(t - l_m)`` for ``feedback="filtered"``; inputs
+        ``[r, y]``, output ``[u]`` for ``"weighted"``.
+        """
+        return super().linear_form(index)
+
+    def feedback_signal_response(self, t_end: float, *, dt: float | None = None, plant: FOPDT | None = None,
+                                 index: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """Open-loop response of the ESO's measurement ``y_fb`` to a unit step of ``u`` at ``t = 0``.
+
+        The feedback path of loop ``index`` (internal models and filters,
+        discretised at ``dt``) is driven by ``u = 1`` and by the output of
+        ``plant`` (default: the model itself, so ``y_p = y_m1`` and
+        ``y_d = 0``), from rest. This is the signal whose dead time eq. (15)
+        says is cut to ``l_m / p_m``.
+
+        Parameters
+        ----------
+        t_end : float
+            Length of the response in seconds.
+        dt : float, optional
+            Step (default ``ts``); with ``feedback="filtered"`` the model delay
+            must be a whole multiple of it.
+        plant : FOPDT, optional
+            Process producing ``y_p`` (single plant).
+        index : int
+            Which loop's parameters to use.
+
+        Returns
+        -------
+        tuple of numpy.ndarray
+            Times ``t`` and ``y_fb(t)``, sampled at ``dt``.
+        """
+        dt = self.ts if dt is None else check_scalar_positive("dt", dt)
+        m = self.model[index] if self.model.batch_size > 1 else self.model
+        clone = MPADRC(self._p("b0", index), self._p("wc", index), self._p("wo", index), m, self._p("pm", index),
+                       self._p("tf", index), dt, feedback=self.feedback)
+        proc = (m if plant is None else _check_model(plant)).discretize(dt)
+        n = int(round(float(t_end) / dt))
+        if n < 1 or abs(n * dt - float(t_end)) > 1e-9 * max(1.0, float(t_end)):
+            raise ValueError(f"t_end={t_end!r} must be a positive whole multiple of dt={dt!r}")
+        t = dt * np.arange(n + 1)
+        out = np.empty(t.size)
+        u = np.ones(1)
+        clone._started = True  # at rest: all internal states are zero
+        for k in range(t.size):
+            out[k] = clone._feedback(proc.output(), True)[0]
+            clone._advance_models(u)
+            proc.advance(u)
+        return t, out

@@ -1,0 +1,118 @@
+"""PADRC: a Smith predictor in front of the LADRC's observer (paper fig. 3, its ref. [12]).
+
+The ESO's measurement is ``y_fb = y_p + G_m(s) (1 - e^{-l_m s}) u = y_p + y_p' - y_m1``
+(spec section 3), with ``y_p' = G_m u`` the delay-free model output and
+``y_m1 = e^{-l_m s} G_m u`` the delayed one, both driven by the *applied*
+command. The internal model runs on the same exact simulator as the process
+(:class:`papercd.plant.fopdt.DiscreteFOPDT`): ZOH lag and a whole-sample delay
+line, so with a perfect model ``y_m1`` equals the process output to the bit.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .._validation import check_no_kwargs
+from ..plant.fopdt import FOPDT
+from .ladrc import _COMMON_KWARGS, _ADRCCore, _whole_steps
+
+__all__ = ["PADRC"]
+
+
+def _check_model(model: Any) -> FOPDT:
+    if not isinstance(model, FOPDT):
+        raise TypeError(f"model must be a papercd FOPDT (K_m, T_m, l_m), got {type(model).__name__}")
+    return model
+
+
+def _model_steps(model: FOPDT, ts: float) -> np.ndarray:
+    return _whole_steps("model.delay", model.delay, "ts", ts, "model delay not representable as whole samples")
+
+
+def _lag_block(model: FOPDT, index: int, ts: float, discrete: bool, out: str):
+    """The delay-free model ``G_m``: input ``u``, output ``out`` (the simulator's ``x``, no feedthrough)."""
+    import control
+
+    m = model[index] if model.batch_size > 1 else model
+    k, t = float(m.gain[0]), float(m.time_constant[0])
+    if discrete:
+        phi = np.exp(-ts / t)  # the same ZOH coefficients as DiscreteFOPDT
+        return control.ss([[phi]], [[k * (1 - phi)]], [[1.0]], [[0.0]], ts, inputs=["u"], outputs=[out],
+                          name="model")
+    return control.ss([[-1 / t]], [[k / t]], [[1.0]], [[0.0]], inputs=["u"], outputs=[out], name="model")
+
+
+class PADRC(_ADRCCore):
+    """Predictive ADRC: LADRC whose observer sees the Smith-predictor signal.
+
+    Parameters
+    ----------
+    b0, wc, wo : float or array_like
+        Input gain estimate, controller and observer bandwidths (rad/s), all ``> 0``.
+    model : FOPDT
+        Internal model ``K_m / (T_m s + 1) e^{-l_m s}``, may be batched. Its
+        delay must be a whole multiple of ``ts`` (the delay line is exact).
+    ts : float
+        Sample time in seconds, ``> 0``.
+    u_min, u_max, rate_limit, u0
+        See :class:`~papercd.control.base.Controller`. The internal model
+        starts at the steady state of ``u0`` and is driven by the applied
+        (limited) command.
+
+    Notes
+    -----
+    ``y_fb(k) = y_p'(k) + (y_p(k) - y_m1(k))``, added in this order so that a
+    model that matches the process to the bit gives ``y_fb = y_p'`` exactly
+    (the Smith property holds to rounding, not just approximately).
+
+    Examples
+    --------
+    >>> import papercd as pc
+    >>> c = pc.PADRC(b0=0.94, wc=0.5, wo=1.6, model=pc.FOPDT(1.14, 2.43, 8.0), ts=0.1)
+    >>> res = pc.simulate(pc.FOPDT(1.14, 2.43, 8.0), c, t_end=60, dt=0.1)
+    >>> abs(res.y[-1] - 1.0) < 1e-3
+    True
+    """
+
+    _sim_names = ("_sim_p", "_sim_m")
+
+    def __init__(self, b0: Any, wc: Any, wo: Any, model: FOPDT, ts: float, u_min: Any = None, u_max: Any = None,
+                 *, rate_limit: Any = None, u0: Any = 0.0, **kwargs: Any) -> None:
+        check_no_kwargs("PADRC()", kwargs, ("b0", "wc", "wo", "model", "ts", *_COMMON_KWARGS))
+        self._init_core(b0, wc, wo, ts, u_min, u_max, rate_limit, u0)
+        self.model = _check_model(model)
+        _model_steps(self.model, self.ts)
+        self._validate_params()
+        self._finish_init()
+
+    def _structure_arrays(self) -> list[np.ndarray]:
+        m = self.model
+        return [m.gain, m.time_constant, m.delay]
+
+    def _reset_models(self, batch_size: int) -> None:
+        m = self.model
+        self._sim_p = FOPDT(m.gain, m.time_constant, 0.0).discretize(self.ts, batch_size=batch_size,
+                                                                     u0=self._u_last)
+        self._sim_m = m.discretize(self.ts, batch_size=batch_size, u0=self._u_last)
+
+    def _feedback(self, y: np.ndarray, update: bool) -> np.ndarray:
+        # Outputs are read before the step (they do not depend on u(k)); no state changes here.
+        return self._sim_p.output() + (y - self._sim_m.output())
+
+    def _advance_models(self, u: np.ndarray) -> np.ndarray:
+        self._sim_p.advance(u)
+        self._sim_m.advance(u)
+        return u
+
+    def _linear_blocks(self, index: int, discrete: bool) -> tuple[list, list[str], list[float]]:
+        import control
+
+        dt = self.ts if discrete else 0
+        # z1 = y_p' (model output), w1 = y_m1 = y_p'(t - l_m)
+        blocks = [_lag_block(self.model, index, self.ts, discrete, "ypm"),
+                  control.summing_junction(["ypm", "y", "-w1"], "yfb", dt=dt, name="fb"),
+                  control.summing_junction(["u"], "ueso", dt=dt, name="ue")]
+        m = self.model[index] if self.model.batch_size > 1 else self.model
+        return blocks, ["ypm"], [float(m.delay[0])]
