@@ -10,11 +10,12 @@ tuning and the paper's reproduction.
 """
 
 from . import control, plant, sim
-from .control import PI, Controller, LinearForm
+from .control import LADRC, MPADRC, PADRC, PI, Controller, DelayedInputADRC, LinearForm
 from .plant import FOPDT, Constant, FilteredNoise, Ramp, Sine, Step, WhiteNoise
 from .sim import SimResult, simulate
 
 __version__ = "0.1.0"
 
 __all__ = ["FOPDT", "Step", "Ramp", "Sine", "Constant", "WhiteNoise", "FilteredNoise", "Controller",
-           "LinearForm", "PI", "simulate", "SimResult", "control", "plant", "sim", "__version__"]
+           "LinearForm", "PI", "LADRC", "DelayedInputADRC", "PADRC", "MPADRC",
+           "simulate", "SimResult", "control", "plant", "sim", "__version__"]
