@@ -1,0 +1,430 @@
+"""The ``papercd`` command line.
+
+Commands::
+
+    papercd simulate CONFIG.toml --out DIR [--overwrite]
+    papercd reproduce [--out DIR] [--quick]
+    papercd analyze  CONFIG.toml --out DIR
+    papercd tune     CONFIG.toml --out DIR
+    papercd cd       CONFIG.toml --out DIR
+    papercd sweep    CONFIG.toml --out DIR [--scheduler tcp://HOST:PORT] [--dask local] [--workers N]
+    papercd --version
+
+Every command writes into a temporary directory beside ``DIR`` and renames it
+into place only when everything succeeded, so ``DIR`` is either complete or
+absent. A non-empty ``DIR`` is kept unless ``--overwrite`` is given. Errors are
+one line on stderr (no traceback): exit code 2 for bad input (configuration,
+options, an unavailable command), 1 for a failure while running or writing.
+
+``simulate`` is implemented here. The other commands call functions of other
+modules, imported inside the command so that a missing module only disables
+that command; each receives the configuration path and a fresh, empty output
+directory (see :func:`_run_external`).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import secrets
+from contextlib import contextmanager
+from enum import Enum
+from pathlib import Path
+from typing import Any, Callable, Iterator, Optional
+
+import typer
+
+__all__ = ["app", "main", "simulate", "write_simulation_outputs", "output_directory"]
+
+app = typer.Typer(
+    name="papercd",
+    help="Cross-direction basis weight control for paper machines: simulate, analyse, tune, reproduce.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+EXIT_FAILURE = 1  # a run or a write failed
+EXIT_BAD_INPUT = 2  # bad configuration or options, or a command this build does not have
+
+
+class CommandError(Exception):
+    """An error to report as one line with an exit code (no traceback)."""
+
+    def __init__(self, message: str, code: int = EXIT_FAILURE) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def _fail(message: str, code: int) -> None:
+    typer.echo(_one_line(message), err=True)
+    raise typer.Exit(code)
+
+
+def _describe(exc: BaseException) -> str:
+    """``error: <message>`` for an unexpected exception, one line, the type named when useful."""
+    msg = _one_line(str(exc))
+    if isinstance(exc, (ValueError, TypeError)) and msg:
+        return f"error: {msg}"
+    return f"error: {type(exc).__name__}: {msg}" if msg else f"error: {type(exc).__name__}"
+
+
+# --------------------------------------------------------------- output directory
+def _check_target(out: Path, overwrite: bool) -> None:
+    if out.exists() and not out.is_dir():
+        raise CommandError(f"error: --out {out}: exists and is not a directory", EXIT_BAD_INPUT)
+    if out.is_dir() and any(out.iterdir()) and not overwrite:
+        raise CommandError(f"error: --out {out}: directory is not empty (use --overwrite to replace it)",
+                           EXIT_BAD_INPUT)
+
+
+@contextmanager
+def output_directory(out: Path, overwrite: bool = False) -> Iterator[Path]:
+    """Yield a fresh temporary directory that becomes ``out`` when the block succeeds.
+
+    The temporary directory is created beside ``out`` (same file system, so the
+    final rename is atomic). On any exception it is removed, together with any
+    parent directories this call created, and ``out`` is left as it was.
+
+    Parameters
+    ----------
+    out : pathlib.Path
+        Final output directory.
+    overwrite : bool
+        Replace a non-empty ``out``; without it a non-empty ``out`` is an error.
+
+    Raises
+    ------
+    CommandError
+        ``out`` is a file, or is a non-empty directory and ``overwrite`` is false.
+    """
+    out = Path(out)
+    _check_target(out, overwrite)
+    parent = out.absolute().parent
+    created: list[Path] = []
+    p = parent
+    while not p.exists():
+        created.append(p)
+        p = p.parent
+    tmp: Path | None = None
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        tmp = _fresh_dir(parent, f".{out.name}.tmp-")
+        yield tmp
+        _replace_dir(tmp, out, overwrite)
+        tmp = None
+    finally:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+            for d in created:  # innermost first
+                try:
+                    d.rmdir()
+                except OSError:
+                    break
+
+
+def _fresh_dir(parent: Path, prefix: str) -> Path:
+    """A new empty directory (``mkdir`` honours the umask, unlike ``tempfile.mkdtemp``'s 0700)."""
+    for _ in range(100):
+        d = parent / f"{prefix}{secrets.token_hex(4)}"
+        try:
+            d.mkdir()
+            return d
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"cannot create a temporary directory in {parent}")
+
+
+def _replace_dir(tmp: Path, out: Path, overwrite: bool) -> None:
+    """Move ``tmp`` to ``out``; an existing ``out`` is set aside first and removed after."""
+    _check_target(out, overwrite)  # again: something may have written there meanwhile
+    if not out.exists():
+        os.rename(tmp, out)
+        return
+    old = _fresh_dir(out.absolute().parent, f".{out.name}.old-")
+    old.rmdir()  # only the unused name is wanted: rename() needs an absent (or empty) target
+    os.rename(out, old)
+    try:
+        os.rename(tmp, out)
+    except BaseException:
+        os.rename(old, out)
+        raise
+    shutil.rmtree(old, ignore_errors=True)
+
+
+# ---------------------------------------------------------------------- simulate
+def write_simulation_outputs(result: Any, config: Any, directory: Path, metrics_kwargs: dict[str, Any]) -> Any:
+    """Write the files of ``papercd simulate`` into ``directory`` and return the metrics table.
+
+    Files: ``timeseries.parquet``, ``metrics.csv``, ``metrics.parquet``,
+    ``response.png`` and ``config.toml`` (the normalised configuration).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only; never open a window from the command line
+    import matplotlib.pyplot as plt
+
+    from .config import dump_toml, normalised_config
+
+    directory = Path(directory)
+    result.to_parquet(directory / "timeseries.parquet")
+    metrics = result.metrics(**metrics_kwargs)
+    metrics.to_csv(directory / "metrics.csv", index=False)
+    metrics.to_parquet(directory / "metrics.parquet", index=False)
+    fig = result.plot()
+    try:
+        fig.savefig(directory / "response.png", dpi=120)
+    finally:
+        plt.close(fig)
+    (directory / "config.toml").write_text(dump_toml(normalised_config(config)), encoding="utf-8")
+    return metrics
+
+
+_SUMMARY_COLUMNS = (("iae", "IAE"), ("overshoot_pct", "OS %"), ("settling_time", "t_set s"),
+                    ("peak_dev", "peak |e|"), ("recovery_time", "t_rec s"), ("tv_u", "TV u"))
+
+
+def _summary_table(metrics: Any, max_rows: int = 12):
+    from rich import box
+    from rich.table import Table
+
+    table = Table(title="metrics (all columns in metrics.csv)", box=box.SIMPLE_HEAD, pad_edge=False)
+    table.add_column("loop", justify="right", no_wrap=True)
+    table.add_column("window", no_wrap=True)
+    for _, title in _SUMMARY_COLUMNS:
+        table.add_column(title, justify="right", no_wrap=True)
+    table.add_column("status", no_wrap=True)
+    for _, row in metrics.head(max_rows).iterrows():
+        bad = bool(row["unstable"])
+        cells = ["-" if bad else _fmt(row[c]) for c, _ in _SUMMARY_COLUMNS]
+        table.add_row(str(row["loop"]), str(row["window"]), *cells,
+                      "[red]UNSTABLE[/red]" if bad else "ok")
+    if len(metrics) > max_rows:
+        table.caption = f"{len(metrics) - max_rows} more rows in metrics.csv"
+    return table
+
+
+def _fmt(v: Any) -> str:
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        return str(v)
+    return "-" if x != x else f"{x:.4g}"
+
+
+@app.command("simulate")
+def simulate(
+    config: Path = typer.Argument(..., help="Simulation configuration (TOML)."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output directory (created; must be empty or absent)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace a non-empty output directory."),
+) -> None:
+    """Run one closed-loop simulation from a TOML configuration.
+
+    Writes timeseries.parquet, metrics.csv, metrics.parquet, response.png and
+    config.toml (the normalised configuration, to regenerate the run) into OUT.
+    """
+    from rich.console import Console
+
+    try:
+        import papercd as pc
+
+        from .config import ConfigError, build_simulation, load_config, metrics_kwargs, validate_config
+
+        try:
+            cfg = validate_config(load_config(config))
+            setup = build_simulation(cfg)
+            mkw = metrics_kwargs(cfg)
+        except ConfigError as exc:
+            raise CommandError(str(exc), EXIT_BAD_INPUT) from None
+        _check_target(out, overwrite)  # before the run: do not simulate for nothing
+        try:
+            result = pc.simulate(**setup)
+        except (ValueError, TypeError) as exc:
+            raise CommandError(f"error: simulation failed: {_one_line(str(exc))}") from None
+        with output_directory(out, overwrite) as tmp:
+            metrics = write_simulation_outputs(result, cfg, tmp, mkw)
+    except CommandError as exc:
+        _fail(str(exc), exc.code)
+    except typer.Exit:
+        raise
+    except Exception as exc:  # noqa: BLE001 - the CLI reports any failure as one line
+        _fail(_describe(exc), EXIT_FAILURE)
+    console = Console()
+    if console.width < 100:
+        console = Console(width=100)  # the table needs about 90 columns; pipes default to 80
+    typer.echo(f"papercd simulate: {result.batch_size} loop(s), {result.t.size} steps of {result.dt:g} s, "
+               f"controller {result.meta.get('controller', '?')}")
+    console.print(_summary_table(metrics))
+    unstable = int(metrics.groupby("loop")["unstable"].any().sum())
+    if unstable:
+        console.print(f"[red]{unstable} unstable loop(s)[/red]: their metrics are NaN")
+    console.print(f"wrote {out}")
+
+
+# ---------------------------------------------------------- commands of other modules
+def _load_runner(command: str, importer: Callable[[], Callable[..., Any]]) -> Callable[..., Any]:
+    """Import a command's implementation; a missing one disables just that command."""
+    try:
+        return importer()
+    except ImportError as exc:
+        raise CommandError(f"`papercd {command}` is not available in this build: {_one_line(str(exc))}",
+                           EXIT_BAD_INPUT) from None
+
+
+def _run_external(command: str, importer: Callable[[], Callable[..., Any]], out: Path, overwrite: bool,
+                  *args: Any, **kwargs: Any) -> None:
+    """Run ``runner(*args, out=<fresh dir>, **kwargs)`` with the all-or-nothing output directory.
+
+    The runner gets an empty temporary directory as ``out``; it becomes the
+    user's ``--out`` only if the runner returns normally. A returned string or
+    rich renderable is printed; a pandas DataFrame is printed as a table.
+    """
+    from rich.console import Console
+
+    try:
+        runner = _load_runner(command, importer)
+        with output_directory(out, overwrite) as tmp:
+            summary = runner(*args, out=tmp, **kwargs)
+    except CommandError as exc:
+        _fail(str(exc), exc.code)
+    except typer.Exit:
+        raise
+    except Exception as exc:  # noqa: BLE001 - the CLI reports any failure as one line
+        code = EXIT_BAD_INPUT if type(exc).__name__ == "ConfigError" else EXIT_FAILURE
+        _fail(str(exc) if code == EXIT_BAD_INPUT else _describe(exc), code)
+    console = Console()
+    if summary is not None:
+        console.print(summary.to_string(index=False) if hasattr(summary, "to_string") else summary)
+    console.print(f"wrote {out}")
+
+
+def _config_exists(config: Path) -> None:
+    if not config.is_file():
+        reason = "file not found" if not config.exists() else "not a file"
+        _fail(f"config error: {config}: {reason}", EXIT_BAD_INPUT)
+
+
+_CONFIG_ARG = typer.Argument(..., help="Configuration (TOML).")
+_OUT_OPT = typer.Option(..., "--out", "-o", help="Output directory (created; must be empty or absent).")
+_OVERWRITE_OPT = typer.Option(False, "--overwrite", help="Replace a non-empty output directory.")
+
+
+@app.command("reproduce")
+def reproduce(
+    out: Path = typer.Option(Path("reproduction"), "--out", "-o", help="Output directory of the report."),
+    quick: bool = typer.Option(False, "--quick", help="Coarser step and fewer cases (a smoke run)."),
+    overwrite: bool = _OVERWRITE_OPT,
+) -> None:
+    """Reproduce the paper's experiments and write the reproduction report."""
+
+    def importer():
+        from papercd.report.reproduce import run_reproduce
+
+        return run_reproduce
+
+    _run_external("reproduce", importer, out, overwrite, quick=quick)
+
+
+@app.command("analyze")
+def analyze(config: Path = _CONFIG_ARG, out: Path = _OUT_OPT, overwrite: bool = _OVERWRITE_OPT) -> None:
+    """Frequency-domain analysis of a configured loop: margins with the exact delay, Ms, robustness."""
+
+    def importer():
+        from papercd.analysis import run_analysis
+
+        return run_analysis
+
+    _config_exists(config)
+    _run_external("analyze", importer, out, overwrite, config)
+
+
+@app.command("tune")
+def tune(config: Path = _CONFIG_ARG, out: Path = _OUT_OPT, overwrite: bool = _OVERWRITE_OPT) -> None:
+    """Tune the configured controller (the paper's rules, classic rules, robust optimisation)."""
+
+    def importer():
+        from papercd.tuning import run_tuning
+
+        return run_tuning
+
+    _config_exists(config)
+    _run_external("tune", importer, out, overwrite, config)
+
+
+@app.command("cd")
+def cd(config: Path = _CONFIG_ARG, out: Path = _OUT_OPT, overwrite: bool = _OVERWRITE_OPT) -> None:
+    """Simulate the multi-zone cross-direction process (actuator array, scanner) from a configuration."""
+
+    def importer():
+        from papercd.sim.cd_sim import run_cd_config
+
+        return run_cd_config
+
+    _config_exists(config)
+    _run_external("cd", importer, out, overwrite, config)
+
+
+class DaskMode(str, Enum):
+    """How ``papercd sweep`` runs in parallel without a scheduler address."""
+
+    local = "local"
+
+
+_SCHEDULER = re.compile(r"^tcp://[^\s:/]+:\d{1,5}$")
+
+
+@app.command("sweep")
+def sweep(
+    config: Path = _CONFIG_ARG,
+    out: Path = _OUT_OPT,
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Dask scheduler address tcp://HOST:PORT."),
+    dask: Optional[DaskMode] = typer.Option(None, "--dask", help="'local': start a local Dask cluster."),
+    workers: Optional[int] = typer.Option(None, "--workers", min=1, help="Number of workers (>= 1)."),
+    overwrite: bool = _OVERWRITE_OPT,
+) -> None:
+    """Run a parameter sweep or Monte Carlo batch, optionally on Dask."""
+
+    def importer():
+        from papercd.sim.sweep import run_sweep
+
+        return run_sweep
+
+    if scheduler is not None and not _SCHEDULER.match(scheduler):
+        _fail(f"error: --scheduler: must be tcp://HOST:PORT (got {scheduler!r})", EXIT_BAD_INPUT)
+    if scheduler is not None and dask is not None:
+        _fail("error: --scheduler and --dask are exclusive (connect to a cluster, or start a local one)",
+              EXIT_BAD_INPUT)
+    _config_exists(config)
+    _run_external("sweep", importer, out, overwrite, config, scheduler=scheduler,
+                  dask=None if dask is None else dask.value, workers=workers)
+
+
+# ------------------------------------------------------------------------ version
+def _version(value: bool) -> None:
+    if value:
+        from . import __version__
+
+        typer.echo(f"papercd {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                 help="Show the version and exit."),
+) -> None:
+    """Cross-direction basis weight control for paper machines (M-PADRC and rivals)."""
+
+
+def main() -> None:  # pragma: no cover - console entry point alternative
+    """Run the command line (``python -m papercd.cli``)."""
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()
