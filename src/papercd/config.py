@@ -623,6 +623,7 @@ class SimulationConfig(_Table):
                 fields.append((f"controller.model.{k}", getattr(self.controller.model, k)))
         for k in ("u_min", "u_max", "rate_limit"):
             fields.append((f"controller.{k}", getattr(self.controller, k)))
+        fields += [(f"controller.{k}", v) for k, v in self.controller.params.items()]
         for name in ("disturbance", "output_disturbance"):
             for i, s in enumerate(getattr(self, name)):
                 fields += [(f"{name}[{i}].{k}", v) for k, v in s.batch_fields().items()]
