@@ -66,6 +66,7 @@ def simulate(
     t_start: float = 0.0,
     state: dict[str, Any] | None = None,
     u0: Any = 0.0,
+    backend: str = "auto",
     **kwargs: Any,
 ) -> SimResult:
     """Simulate a closed loop of a FOPDT process and a discrete controller.
@@ -101,6 +102,11 @@ def simulate(
         :attr:`SimResult.final_state` of an earlier run: continue it exactly.
     u0 : float or array_like
         Steady input before the start: the process starts at ``K u0``.
+    backend : {"auto", "numpy", "numba"}
+        ``"auto"`` (default) runs the loop compiled (:mod:`papercd.sim.fast`)
+        when numba is installed and the loop is supported, else on numpy;
+        ``"numba"`` requires the compiled path (ImportError without numba,
+        ValueError for an unsupported loop). Both give the same result.
 
     Returns
     -------
@@ -118,7 +124,9 @@ def simulate(
     True
     """
     check_no_kwargs("simulate()", kwargs, ("setpoint", "disturbance", "output_disturbance", "speed", "noise",
-                                           "t_start", "state", "u0"))
+                                           "t_start", "state", "u0", "backend"))
+    if backend not in ("auto", "numpy", "numba"):
+        raise ValueError(f"backend must be 'auto', 'numpy' or 'numba', got {backend!r}")
     if not isinstance(plant, FOPDT):
         raise TypeError(f"plant must be a papercd FOPDT, got {type(plant).__name__}")
     if not isinstance(controller, Controller):
@@ -169,8 +177,24 @@ def simulate(
         phase0 = int(state["phase"])
     speed_ctrl = controller.uses_speed
     final_state: dict[str, Any] = {}
+    k_first = 0
+    # --- compiled path (papercd.sim.fast, issue #7): steps 0..n-2 in a numba kernel, which
+    # leaves sim and controller as the loop below would; the loop then does the last sample.
+    if backend != "numpy":
+        from . import fast
+
+        if backend == "numba":
+            fast.require_numba()
+        why = fast.unsupported_reason(sim, controller)
+        if why is not None and backend == "numba":
+            raise ValueError(f"backend='numba' cannot run this loop: {why}")
+        if why is None:
+            u = fast.run_prefix(sim, controller, r=r, d_in=d_in, d_out=d_out, noise=nz, u=u, phase0=phase0,
+                                m=m, n_run=n - 1, y_rec=y_rec, u_rec=u_rec)
+            k_first = n - 1
+    # --- end of compiled path
     with np.errstate(over="ignore", invalid="ignore"):
-        for k in range(n):
+        for k in range(k_first, n):
             if k == n - 1:
                 # Snapshot before the last sample: a run continued from t_end re-does
                 # exactly this sample, so the two halves join without a seam.
