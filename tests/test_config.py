@@ -281,3 +281,14 @@ def test_example_mpadrc_has_table_1_values():
     assert (p["wc"], p["pm"], p["tf"]) == (1.96, 6.58, 8.0)
     assert p["wo"] == pytest.approx(3.2 * 1.96, rel=1e-15)
     assert c.model.to_dict() == {"gain": 1.14, "time_constant": 2.43, "delay": 8.0}
+
+
+def test_module_docstring_example_is_a_valid_config():
+    import papercd.config as module
+
+    block = module.__doc__.split("::\n", 1)[1].split("\nSignal tables")[0]
+    data = tomllib.loads(block)
+    b = build_simulation(data)
+    assert type(b["controller"]).__name__ == "PADRC" and b["controller"].ts == 0.01
+    assert b["noise"].std == 0.01 and len(validate_config(data).output_disturbance) == 1
+    np.testing.assert_allclose(b["speed"](np.array([0.0, 65.0, 100.0])), [1.0, 0.9445, 0.889], rtol=1e-12)

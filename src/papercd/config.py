@@ -1,9 +1,14 @@
 """TOML configuration of a closed-loop simulation: schema, validation and object building.
 
 A configuration is a TOML file with these tables (``[plant]``, ``[controller]``
-and ``[simulation]`` are required, the rest optional)::
+and ``[simulation]`` are required, the rest optional). Top-level keys
+(``description``, a bare-number ``setpoint`` or ``speed``) must come before
+the first ``[table]`` header, as TOML requires::
 
     description = "free text"          # optional
+    setpoint = 1.0                     # a number (constant), or a [setpoint] signal table;
+                                       # default: unit step at t = 0
+                                       # (speed = 0.9: a constant relative speed, or [speed] below)
 
     [simulation]                       # t_end > t_start, dt > 0, (t_end - t_start) a multiple of dt
     t_end = 160.0
@@ -15,21 +20,20 @@ and ``[simulation]`` are required, the rest optional)::
     time_constant = 2.43               # > 0
     delay = 8.0                        # >= 0
 
-    [controller]
-    kind = "pi"                        # a kind of papercd.control.registry
+    [controller]                       # (illustrative values)
+    kind = "padrc"                     # a kind of papercd.control.registry.CONTROLLERS
     ts = 0.01                          # > 0, a multiple of simulation.dt (default: dt)
-    kp = 0.133                         # the kind's own parameters (its constructor's arguments)
-    ki = 0.0548
+    b0 = 0.94                          # the kind's own parameters (its constructor's arguments)
+    wc = 0.3
+    wo = 1.0
     u_min = -10.0                      # optional limits
     u_max = 10.0
     rate_limit = 5.0
 
-    [controller.model]                 # predictor kinds only; default: [plant]
+    [controller.model]                 # only kinds that take a `model`; default: [plant]
     gain = 1.14
     time_constant = 2.43
     delay = 8.0
-
-    setpoint = 1.0                     # top-level number, or a signal table (default: unit step at 0)
 
     [[disturbance]]                    # summed input load disturbances (before the dead time)
     type = "step"
@@ -45,12 +49,13 @@ and ``[simulation]`` are required, the rest optional)::
     std = 0.01
     seed = 0
 
-    speed = 1.0                        # relative machine speed (> 0), or a table
-                                       # [speed] times = [...], values = [...] (piecewise linear)
+    [speed]                            # instead of a bare number: piecewise-linear relative
+    times = [0.0, 60.0, 70.0]          # speed through (times[i], values[i]), held outside
+    values = [1.0, 1.0, 0.889]
 
-    [metrics]                          # optional; default: tracking/disturbance windows split at
-    windows = [[0.0, 80.0], [80.0, 160.0]]   # the first step disturbance
-    names = ["tracking", "disturbance"]
+    [metrics]                          # optional; default: windows "tracking" / "disturbance"
+    windows = [[0.0, 80.0], [80.0, 160.0]]   # split at the first step disturbance (else one
+    names = ["tracking", "disturbance"]      # window "all"); band, bound, ss_span as compute_metrics
 
 Signal tables have a ``type`` (``constant``, ``step``, ``ramp``, ``sine``,
 ``filtered_noise``, ``white_noise``) and the arguments of the classes in
@@ -69,7 +74,7 @@ import math
 import re
 import tomllib
 from pathlib import Path
-from typing import Annotated, Any, Callable, ClassVar, Literal, Union
+from typing import Annotated, Any, Callable, Literal, Union
 
 import numpy as np
 from pydantic import (BaseModel, BeforeValidator, ConfigDict, Discriminator, Field, Tag, ValidationError,
@@ -205,7 +210,6 @@ class _Table(BaseModel):
     """Base of every table: unknown keys are errors that list the allowed keys."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
-    _table: ClassVar[str] = ""
 
     @model_validator(mode="before")
     @classmethod
@@ -576,9 +580,6 @@ class ControllerTable(_Table):
 
 
 # ------------------------------------------------------------------- the whole file
-_BATCH_EXEMPT = ()
-
-
 class SimulationConfig(_Table):
     """A whole simulation configuration (see the module docstring)."""
 
