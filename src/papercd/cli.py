@@ -88,8 +88,11 @@ def output_directory(out: Path, overwrite: bool = False) -> Iterator[Path]:
     """Yield a fresh temporary directory that becomes ``out`` when the block succeeds.
 
     The temporary directory is created beside ``out`` (same file system, so the
-    final rename is atomic). On any exception it is removed, together with any
-    parent directories this call created, and ``out`` is left as it was.
+    final ``rename`` moves the whole directory at once: ``out`` is never
+    half-written). With ``overwrite`` the old ``out`` is first renamed aside and
+    deleted only after the new one is in place. On any exception the temporary
+    directory is removed, together with any parent directories this call
+    created, and ``out`` is left as it was.
 
     Parameters
     ----------
@@ -112,15 +115,17 @@ def output_directory(out: Path, overwrite: bool = False) -> Iterator[Path]:
         created.append(p)
         p = p.parent
     tmp: Path | None = None
+    done = False
     try:
         parent.mkdir(parents=True, exist_ok=True)
         tmp = _fresh_dir(parent, f".{out.name}.tmp-")
         yield tmp
         _replace_dir(tmp, out, overwrite)
-        tmp = None
+        done = True
     finally:
-        if tmp is not None:
-            shutil.rmtree(tmp, ignore_errors=True)
+        if not done:
+            if tmp is not None:
+                shutil.rmtree(tmp, ignore_errors=True)
             for d in created:  # innermost first
                 try:
                     d.rmdir()
