@@ -87,5 +87,5 @@ class DelayedInputADRC(_ADRCCore):
         # z1 = u, w1 = u(t - delay) drives the ESO prediction
         blocks = [control.summing_junction(["y"], "yfb", dt=dt, name="fb"),
                   control.summing_junction(["w1"], "ueso", dt=dt, name="ue"),
-                  control.summing_junction(["u"], "zu", dt=dt, name="zu")]
+                  control.summing_junction(["u"], "zu", dt=dt, name="ucopy")]
         return blocks, ["zu"], [self._p("delay", index)]

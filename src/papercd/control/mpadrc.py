@@ -26,6 +26,7 @@ exactly (PADRC as ``p_m -> inf``).
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -45,8 +46,16 @@ FEEDBACK_READINGS = ("filtered", "weighted")
 def _current_form(tau: np.ndarray, gain: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray]:
     """``(phi, (1 - phi) g)`` of ``g / (tau s + 1)`` in the current form; ``tau = 0`` is the static gain."""
     pos = tau > 0
-    phi = np.where(pos, np.exp(-ts / np.where(pos, tau, 1.0)), 0.0)
+    with np.errstate(over="ignore"):  # a tiny tau gives -ts/tau = -inf and phi = 0, the right limit
+        phi = np.where(pos, np.exp(-ts / np.where(pos, tau, 1.0)), 0.0)
     return phi, (1.0 - phi) * gain
+
+
+def _w_rate(delay: np.ndarray, pm: np.ndarray, ts: float) -> np.ndarray:
+    """``-ts / tau_W`` at nominal speed, ``tau_W = l_m / (2 p_m)``; ``-inf`` (static W) for ``l_m = 0``."""
+    pos = delay > 0
+    with np.errstate(over="ignore"):  # a tiny delay gives -inf: W is then static, the right limit
+        return np.where(pos, -2.0 * pm * ts / np.where(pos, delay, 1.0), -np.inf)
 
 
 def _filter_block(tau: float, gain: float, ts: float, discrete: bool, inp: str, out: str, name: str):
@@ -141,13 +150,15 @@ class MPADRC(_ADRCCore):
     def _params_changed(self) -> None:
         super()._params_changed()
         self._gw = (self.pm - 1.0) / self.pm
+        self._w_rate = _w_rate(self.model.delay, self.pm, self.ts)
         self._phd, self._cd = _current_form(self.tf, np.ones(1), self.ts)
         self._update_w()
 
     def _update_w(self) -> None:
-        # W = g / (tau s + 1), g = (pm - 1) / pm, tau = (l_m / v) / (2 pm)
-        tau = self.model.delay / (2.0 * self.pm * self._speed)
-        self._phw, self._cw = _current_form(tau, self._gw, self.ts)
+        # W = g / (tau s + 1), g = (pm - 1) / pm, tau = (l_m / v) / (2 pm): phi = exp(rate v) with
+        # rate = -2 pm ts / l_m precomputed, so a speed change costs two array operations
+        self._phw = np.exp(self._w_rate * self._speed)
+        self._cw = (1.0 - self._phw) * self._gw
 
     def _structure_arrays(self) -> list[np.ndarray]:
         m = self.model
@@ -162,8 +173,15 @@ class MPADRC(_ADRCCore):
         """Receive the measured relative machine speed (used only when ``speed_scheduled``)."""
         if not self.speed_scheduled:
             return
-        v = np.asarray(speed, dtype=float)
-        if not np.all(np.isfinite(v)) or np.any(v <= 0):
+        if np.ndim(speed) == 0:
+            v: Any = float(speed)
+            if isinstance(self._speed, float) and v == self._speed:
+                return  # unchanged: nothing to recompute (the common case)
+            ok = math.isfinite(v) and v > 0
+        else:
+            v = np.asarray(speed, dtype=float)
+            ok = bool(np.all(np.isfinite(v)) and np.all(v > 0))
+        if not ok:
             raise ValueError(f"speed must be finite and in (0, inf) (relative to nominal), got {speed!r}")
         self._speed = v
         self._update_w()
@@ -228,7 +246,12 @@ class MPADRC(_ADRCCore):
         v = float(np.broadcast_to(self._speed, (self.batch_size,))[index])
         lm = float(m.delay[0]) / v
         pm, tf = self._p("pm", index), self._p("tf", index)
-        w = _filter_block(lm / (2 * pm), (pm - 1) / pm, self.ts, discrete, "dw", "xw", "W")
+        if discrete:  # exactly the coefficients the step uses
+            phw = float(np.broadcast_to(self._phw, (self.batch_size,))[index])
+            cw = float(np.broadcast_to(self._cw, (self.batch_size,))[index])
+            w = control.ss([[phw]], [[cw]], [[phw]], [[cw]], self.ts, inputs=["dw"], outputs=["xw"], name="W")
+        else:
+            w = _filter_block(lm / (2 * pm), (pm - 1) / pm, self.ts, False, "dw", "xw", "W")
         blocks = [_lag_block(self.model, index, self.ts, discrete, "ypm"), w,
                   control.summing_junction(["u"], "ueso", dt=dt, name="ue")]
         if self._filtered:
