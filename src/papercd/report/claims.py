@@ -1,0 +1,327 @@
+"""The paper's claims, each with a verdict computed from this run's numbers.
+
+Verdicts: ``holds``, ``holds only with re-tuning``, ``does not hold``,
+``cannot be tested``. Every verdict is a rule written below in code over the
+metrics and margins of the run, never typed in by hand; the ``evidence``
+column says which figure or table shows it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from ..plant.fopdt import FOPDT
+from ..sim.scenarios import PAPER_PLANT
+from .specs import ControllerSpec
+
+__all__ = ["evaluate_claims", "HOLDS", "RETUNE", "FAILS", "UNTESTABLE", "effective_delay_low_frequency",
+           "step_delay"]
+
+HOLDS, RETUNE, FAILS, UNTESTABLE = "holds", "holds only with re-tuning", "does not hold", "cannot be tested"
+TS = 0.01
+
+
+class _Data:
+    def __init__(self, metrics: pd.DataFrame, margins: pd.DataFrame) -> None:
+        self.m = metrics
+        self.g = margins
+
+    def metric(self, set_name: str, ctrl: str, case: str, window: str, col: str) -> float:
+        sel = self.m[(self.m["set"] == set_name) & (self.m.controller == ctrl) & (self.m.case == case)
+                     & (self.m.window == window)]
+        return float(sel[col].iloc[0]) if len(sel) else float("nan")
+
+    def stable(self, set_name: str, ctrl: str, case: str) -> bool:
+        sel = self.g[(self.g["set"] == set_name) & (self.g.controller == ctrl) & (self.g.case == case)]
+        return bool(sel["stable"].iloc[0]) if len(sel) else False
+
+    def margin(self, set_name: str, ctrl: str, case: str, col: str) -> float:
+        sel = self.g[(self.g["set"] == set_name) & (self.g.controller == ctrl) & (self.g.case == case)]
+        return float(sel[col].iloc[0]) if len(sel) else float("nan")
+
+    def best(self, set_name: str, among: list[str], case: str, window: str, col: str) -> str | None:
+        """The controller with the smallest value (unstable runs count as worst)."""
+        vals = {c: (self.metric(set_name, c, case, window, col) if self.stable(set_name, c, case) else np.inf)
+                for c in among}
+        vals = {c: (np.inf if np.isnan(v) else v) for c, v in vals.items()}
+        best = min(vals, key=vals.get)
+        return best if np.isfinite(vals[best]) else None
+
+
+def effective_delay_low_frequency(spec: ControllerSpec) -> float:
+    """Apparent dead time of the M-PADRC feedback signal relative to the delay-free model.
+
+    ``-d/d omega arg(H(j omega) / G_m(j omega))`` at ``omega -> 0``, where ``H``
+    is the matched-model response of ``y_fb`` to ``u``:
+    ``H / G_m = e^{-l s} + W(s) (1 - e^{-l s})``. Computed numerically from the
+    exact expression (no Pade) at a small frequency.
+    """
+    p = spec.params
+    pm, l = float(p["pm"]), float(p["model"]["delay"])
+    w = 1e-5
+    s = 1j * w
+    wf = (2 * pm - 2) / (l * s + 2 * pm)
+    h = np.exp(-l * s) + wf * (1 - np.exp(-l * s))
+    return float(-np.angle(h) / w)
+
+
+def step_delay(spec: ControllerSpec, fraction: float = 0.5) -> tuple[float, float]:
+    """Time for the feedback signal's step response to reach ``fraction`` of its final value,
+    for M-PADRC and for the delay-free model alone; their difference is an apparent delay."""
+    from ..control.registry import make_controller
+
+    p = dict(spec.params)
+    model = FOPDT(**p.pop("model"))
+    ctrl = make_controller("mpadrc", model=model, ts=TS, **p)
+    t, y = ctrl.feedback_signal_response(60.0)
+    final = float(model.gain[0])
+    t_m = float(t[np.argmax(y >= fraction * final)])
+    t_free = float(-model.time_constant[0] * np.log(1 - fraction))
+    return t_m, t_free
+
+
+def _tf_sweep(tuned: ControllerSpec) -> pd.DataFrame:
+    """The tuned M-PADRC with its filter coefficient varied, on the mismatch plant (section 3.3)."""
+    from ..analysis.margins import margins
+    from ..plant.disturbances import Step
+    from ..sim.engine import simulate
+
+    plant = PAPER_PLANT.scaled(1.2, 1.3, 0.9)
+    rows = []
+    for tf in (0.0, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0):
+        spec = ControllerSpec(f"tf={tf:g}", tuned.kind, dict(tuned.params, tf=tf), tuned.source)
+        res = simulate(plant, spec.build(TS), 160.0, 0.01, setpoint=1.0, disturbance=Step(80.0, -0.5))
+        m = res.metrics()
+        trk = m[m.window == "tracking"].iloc[0]
+        mg = margins(plant, spec.build(TS))
+        rows.append(dict(tf=tf, overshoot_pct=float(trk.overshoot_pct), settling_time=float(trk.settling_time),
+                         iae_tracking=float(trk.iae), ms=float(mg.ms), stable=bool(mg.stable)))
+    return pd.DataFrame(rows)
+
+
+def _fig_tf_sweep(df: pd.DataFrame, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 3, figsize=(11, 3.3))
+    x = df.tf.to_numpy()
+    for a, col, name in zip(ax, ("overshoot_pct", "settling_time", "ms"), ("overshoot [%]", "settling time [s]",
+                                                                          "Ms")):
+        a.plot(x, df[col], "o-")
+        a.set_xscale("symlog", linthresh=1)
+        a.set_xlabel("filter coefficient tf [s]")
+        a.set_title(name, fontsize=9)
+        a.grid(True, alpha=0.3)
+    fig.suptitle("Tuned M-PADRC on the mismatch plant, tf varied (section 3.3's claim)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def evaluate_claims(*, specs: dict[str, dict[str, ControllerSpec]], metrics: pd.DataFrame, margins: pd.DataFrame,
+                    results: dict[str, Any], figures_dir: Path, quick: bool) -> tuple[list[dict[str, Any]], dict]:
+    """Evaluate every claim; return the table rows and extra tables (tf sweep, pole check).
+
+    Parameters
+    ----------
+    specs, metrics, margins, results
+        What :func:`papercd.report.reproduce.run_reproduce` computed.
+    figures_dir : Path
+        Where extra figures go.
+    quick : bool
+        Smoke-test size (same rules, fewer plants).
+    """
+    from ..control.registry import make_controller
+
+    d = _Data(metrics, margins)
+    P, F = "as printed", "fairly tuned"
+    four = ["M-PADRC", "PADRC", "FuzzyPID-FSmith", "ADRC"]
+    claims: list[dict[str, Any]] = []
+    extras: dict[str, Any] = {}
+
+    def add(cid: str, section: str, claim: str, verdict: str, evidence: str, numbers: str) -> None:
+        claims.append(dict(id=cid, section=section, claim=claim, verdict=verdict, numbers=numbers, evidence=evidence))
+
+    printed_m = specs[P]["M-PADRC"]
+    tuned_m = specs[F]["M-PADRC"]
+
+    # --- 3.1 / eq. (15): effective dead time l/pm
+    pm, l = float(printed_m.params["pm"]), float(printed_m.params["model"]["delay"])
+    lf = effective_delay_low_frequency(printed_m)
+    t_half, t_free = step_delay(printed_m)
+    ok = abs(lf - l / pm) < 0.01 * l / pm
+    add("C1", "3.1, eq. (15)", "The weighted feedback signal sees the dead time cut from l to l/p_m.",
+        HOLDS if ok else FAILS, "claims table (numbers); test_reproduce.py checks the closed form",
+        f"l/p_m = {l / pm:.3f} s; low-frequency phase delay of y_fb/G_m = {lf:.3f} s; the step response "
+        f"reaches 50 % at {t_half:.2f} s against {t_free:.2f} s for the delay-free model "
+        f"(apparent delay {t_half - t_free:.2f} s), but it is not a dead time: "
+        f"a fraction (p_m-1)/p_m = {(pm - 1) / pm:.2f} responds at once and the rest arrives after l = {l:g} s")
+    add("C2", "3.1, after eq. (15)",
+        "For large P_m and a_m, b_m close to a, b, y(t) ~ b/(a + b).",
+        UNTESTABLE, "-",
+        "as printed the expression has no s and is not a signal; read as b/(s + a) (the delay-free model) "
+        "it is the p_m -> inf limit of C1")
+
+    # --- 3.1: the filter on y_d improves robustness / 3.3: tf too small overshoots, too large is slow
+    sweep = _tf_sweep(tuned_m)
+    extras["tf_sweep"] = sweep
+    _fig_tf_sweep(sweep, figures_dir / "tf_sweep.png")
+    st = sweep[sweep.stable]
+    small = sweep[sweep.tf <= 1.0]
+    large = sweep[sweep.tf >= 16.0]
+    ms_small = float(small.ms.min()) if len(small) else np.nan
+    ms_large = float(large.ms.min()) if len(large) else np.nan
+    robust = bool(np.isfinite(ms_large) and (not np.isfinite(ms_small) or ms_large <= ms_small))
+    add("C3", "3.1", "Filtering the model-mismatch signal y_d (first-order filter) mitigates model mismatch and "
+        "enhances robustness.", HOLDS if robust else FAILS, "figures/tf_sweep.png; tf-sweep table",
+        f"Ms on the mismatch plant: {ms_small:.3g} with tf <= 1 s against {ms_large:.3g} with tf >= 16 s "
+        f"(tuned M-PADRC, other parameters fixed)")
+    if len(st) >= 3:
+        os_small = float(st.overshoot_pct.iloc[0])
+        os_big = float(st.overshoot_pct.iloc[-1])
+        ts_small = float(st.settling_time.iloc[0])
+        ts_big = float(st.settling_time.iloc[-1])
+        holds = os_small > os_big and ts_big > ts_small
+        verdict = HOLDS if holds else FAILS
+        nums = (f"stable tf values {st.tf.min():g}-{st.tf.max():g} s: overshoot {os_small:.1f} % -> "
+                f"{os_big:.1f} %, settling {ts_small:.1f} s -> {ts_big:.1f} s as tf grows")
+    else:
+        verdict, nums = UNTESTABLE, "fewer than three stable tf values"
+    add("C4", "3.3", "Under mismatch, too small a filter coefficient T_m gives large overshoot and oscillation, "
+        "too large a one a slow response.", verdict, "figures/tf_sweep.png", nums)
+
+    # --- 3.2 eq. (22): p_m = 1 gives the LADRC open loop
+    b0, wc, wo = (float(tuned_m.params[k]) for k in ("b0", "wc", "wo"))
+    m1 = make_controller("mpadrc", b0=b0, wc=wc, wo=wo, model=FOPDT(**tuned_m.params["model"]), pm=1.0, tf=0.0,
+                         ts=TS)
+    w = np.logspace(-3, 1, 50)
+    cfb = -m1.linear_form().frequency_response(w)[1]
+    s = 1j * w
+    closed = ((2 * wc * wo + wo**2) * s + wc * wo**2) / (b0 * s * (s + wc + 2 * wo))
+    err = float(np.max(np.abs(cfb / closed - 1)))
+    add("C5", "3.2, eq. (22)", "With the approximation parameter at 1 the open loop is that of conventional LADRC, "
+        "poles at 0 and -(2 w_o + w_c).", HOLDS if err < 1e-6 else FAILS, "claims table",
+        f"M-PADRC with p_m = 1, tf = 0 against the closed form: max relative error {err:.1e}. The paper writes "
+        f"'l_m = 1'; the algebra needs p_m = 1")
+
+    # --- 3.2 eq. (23): poles move left, "enhances stability"
+    bm, am = float(PAPER_PLANT.b[0]), float(PAPER_PLANT.a[0])
+    pb0, pwc, pwo = (float(printed_m.params[k]) for k in ("b0", "wc", "wo"))
+    p22 = np.roots([1.0, 2 * pwo + pwc, 0.0])
+    p23 = np.roots([pb0, pb0 * (2 * pwo + pwc) + bm / am * (2 * pwo * pwc + pwo**2), bm / am * pwc * pwo**2])
+    moved_left = bool(np.max(p23.real) < np.max(p22.real) + 1e-12)
+    lad_same = make_controller("ladrc", b0=pb0, wc=pwc, wo=pwo, ts=TS)
+    from ..analysis.margins import margins as _margins
+
+    mg_l = _margins(PAPER_PLANT, lad_same)
+    m_st = d.stable(P, "M-PADRC", "nominal")
+    t_st = d.stable(F, "M-PADRC", "nominal")
+    ml_t = _margins(PAPER_PLANT, make_controller("ladrc", b0=b0, wc=wc, wo=wo, ts=TS))
+    dm_m, dm_l = d.margin(F, "M-PADRC", "nominal", "dm"), float(ml_t.dm) if ml_t.stable else 0.0
+    enh = dm_m > dm_l
+    add("C6", "3.2, eq. (23)", "The modified structure moves the open-loop poles left compared with eq. (22) and so "
+        "enhances stability.", (HOLDS if (moved_left and enh and m_st) else RETUNE if (moved_left and enh and t_st)
+                                else FAILS),
+        "margins table", f"eq. (22) poles {np.round(p22, 3).tolist()}, eq. (23) poles {np.round(p23, 3).tolist()} "
+        f"(Table 1 values): moved left = {moved_left}. But the poles of an open loop do not decide closed-loop "
+        f"stability: Table 1 M-PADRC on the nominal plant is {'stable' if m_st else 'unstable'}, LADRC with the "
+        f"same b0, w_c, w_o is {'stable' if mg_l.stable else 'unstable'}. Tuned parameters: delay margin "
+        f"{dm_m:.2f} s for M-PADRC against {dm_l:.2f} s for LADRC with the same b0, w_c, w_o")
+
+    # --- 3.3 tuning rules reproduce Table 1
+    rules = dict(pm=2 * l / float(PAPER_PLANT.time_constant[0]), tf=l)
+    consistent = (abs(rules["pm"] - pm) < 0.01 and abs(rules["tf"] - float(printed_m.params["tf"])) < 1e-9
+                  and 2 <= pb0 / bm <= 5 and 2 <= pwo / pwc <= 5)
+    add("C7", "3.3, eq. (24)", "Table 1's M-PADRC follows the tuning rules p_m = 2 l_m/T, T_m = l_m, "
+        "b0 = (2-5) b, w_o = (2-5) w_c.", HOLDS if consistent else FAILS, "parameters.toml",
+        f"2 l_m/T = {rules['pm']:.3f} (Table 1: {pm}), l_m = {l:g} (Table 1 T_m: {printed_m.params['tf']:g}), "
+        f"b0/b = {pb0 / bm:.2f}, w_o/w_c = {pwo / pwc:.2f}")
+    add("C8", "3.3", "The rules give 'a large delay margin and minimal overshoot' for the paper's plant "
+        "(Table 1).", HOLDS if m_st and d.margin(P, "M-PADRC", "nominal", "dm") > 1.0 else FAILS,
+        "margins table; figures/nyquist_table1_mpadrc.png",
+        f"Table 1 M-PADRC, nominal plant: {'stable' if m_st else 'unstable'}, delay margin "
+        f"{d.margin(P, 'M-PADRC', 'nominal', 'dm'):.3g} s, Ms {d.margin(P, 'M-PADRC', 'nominal', 'ms'):.3g}")
+
+    # --- Table 1 as a whole
+    unstable = [f"{c} ({case})" for c in four for case in ("nominal", "mismatch", "delay+20%")
+                if not d.stable(P, c, case)]
+    add("C9", "4, Table 1", "The Table 1 parameters give the stable responses of figs. 6-8.",
+        HOLDS if not unstable else FAILS, "margins table; figures/response_as-printed_*.png",
+        "unstable loops: " + (", ".join(unstable) if unstable else "none"))
+
+    # --- 4.1 nominal
+    def comparison(case: str, window: str, col: str) -> tuple[str | None, str | None]:
+        return d.best(P, four, case, window, col), d.best(F, four, case, window, col)
+
+    def verdict_best(printed_best: str | None, tuned_best: str | None) -> str:
+        if printed_best == "M-PADRC":
+            return HOLDS
+        return RETUNE if tuned_best == "M-PADRC" else FAILS
+
+    def cmp_text(case: str, window: str, col: str) -> str:
+        parts = []
+        for set_name in (P, F):
+            vals = []
+            for c in four:
+                v = d.metric(set_name, c, case, window, col)
+                vals.append(f"{c} {'unstable' if not d.stable(set_name, c, case) else f'{v:.3g}'}")
+            parts.append(f"{set_name}: " + ", ".join(vals))
+        return "; ".join(parts)
+
+    for cid, case, sec, fig in (("C10", "nominal", "4.1", "fig. 6"), ("C12", "mismatch", "4.2", "fig. 7"),
+                                ("C14", "delay+20%", "4.3", "fig. 8")):
+        pb, tb = comparison(case, "tracking", "iae")
+        add(cid, f"{sec}, {fig}", f"{case} plant: M-PADRC tracks the setpoint better (smallest tracking IAE) than "
+            f"PADRC, FuzzyPID-FSmith and ADRC.", verdict_best(pb, tb),
+            f"metrics table; figures/response_*_{case}.png", cmp_text(case, "tracking", "iae"))
+        pb2, tb2 = comparison(case, "disturbance", "iae")
+        nxt = f"C{int(cid[1:]) + 1}"
+        add(nxt, f"{sec}, {fig}", f"{case} plant: M-PADRC recovers from the load disturbance faster (smallest "
+            f"disturbance IAE) than the other three.", verdict_best(pb2, tb2),
+            f"metrics table; figures/response_*_{case}.png", cmp_text(case, "disturbance", "iae"))
+
+    # smoother control: TV of u in the tracking window
+    for cid, case in (("C16", "nominal"), ("C17", "mismatch"), ("C18", "delay+20%")):
+        pb, tb = comparison(case, "tracking", "tv_u")
+        add(cid, {"nominal": "4.1", "mismatch": "4.2", "delay+20%": "4.3"}[case],
+            f"{case} plant: the M-PADRC control signal is the smoothest of the four (smallest total variation of u "
+            f"while tracking).", verdict_best(pb, tb), "metrics table (tv_u)", cmp_text(case, "tracking", "tv_u"))
+
+    # 4.3: no steady-state error under +20 % delay
+    sse_p = d.metric(P, "M-PADRC", "delay+20%", "tracking", "ss_error")
+    sse_t = d.metric(F, "M-PADRC", "delay+20%", "tracking", "ss_error")
+    ok_p = d.stable(P, "M-PADRC", "delay+20%") and abs(sse_p) < 0.01
+    ok_t = d.stable(F, "M-PADRC", "delay+20%") and abs(sse_t) < 0.01
+    add("C19", "4.3", "Delay +20 %: M-PADRC reaches the setpoint without steady-state error.",
+        HOLDS if ok_p else RETUNE if ok_t else FAILS, "metrics table (ss_error)",
+        f"steady-state error (mean of e over 70-80 s): as printed {sse_p:.3g}"
+        f"{'' if d.stable(P, 'M-PADRC', 'delay+20%') else ' (unstable)'}, tuned {sse_t:.3g}")
+
+    # 2.2 / 3.1: PADRC is not ideal under high uncertainty
+    padrc_bad = not d.stable(P, "PADRC", "mismatch") or not d.stable(P, "PADRC", "delay+20%")
+    add("C20", "1, 3.1", "PADRC performs poorly (up to instability) when the machine speed changes the model.",
+        HOLDS if padrc_bad else FAILS, "margins table",
+        f"Table 1 PADRC stable: nominal {d.stable(P, 'PADRC', 'nominal')}, mismatch "
+        f"{d.stable(P, 'PADRC', 'mismatch')}, delay+20% {d.stable(P, 'PADRC', 'delay+20%')}")
+
+    # conclusions
+    def summary_of(ids: list[str]) -> str:
+        vs = [c["verdict"] for c in claims if c["id"] in ids]
+        if all(v == HOLDS for v in vs):
+            return HOLDS
+        if all(v in (HOLDS, RETUNE) for v in vs):
+            return RETUNE
+        return FAILS
+
+    add("K1", "5, conclusion (1)", "Nominal model: M-PADRC gives good steady-state error, overshoot and "
+        "disturbance rejection (better than the rivals).", summary_of(["C10", "C11", "C16"]), "C10, C11, C16",
+        "summary of C10, C11, C16")
+    add("K2", "5, conclusion (2)", "Parameter perturbation: M-PADRC tracks and recovers better than FuzzyPID-FSmith "
+        "and PADRC, with a smoother controller output.", summary_of(["C12", "C13", "C17"]), "C12, C13, C17",
+        "summary of C12, C13, C17")
+    add("K3", "5, conclusion (3)", "Delay +20 %: M-PADRC's tracking is significantly better than the other three.",
+        summary_of(["C14", "C19"]), "C14, C19", "summary of C14, C19")
+    return claims, extras

@@ -1,0 +1,516 @@
+"""``papercd reproduce``: the paper's experiments, run faithfully, with a claim-by-claim verdict.
+
+What it runs (see ``shared/spec/scenarios.md``):
+
+1. the three plant cases of section 4 (nominal, mismatch, delay +20 %) for
+   the paper's four controllers in three parameter sets: *as printed*
+   (Table 1), *fairly tuned* (every kind by the same :func:`papercd.tune`
+   call, plus SIMC PI and the filtered Smith PI), and the two readings of the
+   M-PADRC signal flow side by side;
+2. margins with the exact delay (GM, PM, delay margin, Ms) for every
+   controller and plant case; robustness maps; Bode/Nyquist of the printed
+   M-PADRC;
+3. beyond the paper: a seeded Monte Carlo over the uncertainty set, and
+   machine-speed scenarios with an M-PADRC whose model delay is scheduled
+   from the measured speed;
+4. the claims table.
+
+Everything is written to one directory: ``report.md``, ``report.html``, PNG
+figures, metrics as CSV and Parquet, and ``parameters.toml`` with the exact
+parameters of every controller, so any number can be regenerated.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import sys
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import pandas as pd
+
+from .. import __version__
+from ..plant.fopdt import FOPDT
+from ..sim.engine import simulate
+from ..sim.scenarios import (NOMINAL_SPEED_M_MIN, PAPER_FIGURE, PAPER_PLANT, PLANT_CASES, SPEED_SCENARIOS,
+                             paper_scenarios, speed_profile)
+from .document import Document
+from .specs import PAPER_LABELS, ControllerSpec, table1_specs
+
+__all__ = ["run_reproduce", "Reproduction", "DEFAULT_UNCERTAINTY"]
+
+TS = 0.01
+DT = 0.01
+#: the uncertainty set of the fair tuning and the Monte Carlo (gain, time constant, delay), +/- fractions
+DEFAULT_UNCERTAINTY = {"gain": 0.2, "time_constant": 0.3, "delay": 0.2}
+MS_MAX = 1.7
+
+
+@dataclass
+class Reproduction:
+    """What a reproduction run produced (the tables are also on disk)."""
+
+    out_dir: Path
+    metrics: pd.DataFrame
+    margins: pd.DataFrame
+    claims: list[dict[str, Any]]
+    specs: dict[str, dict[str, ControllerSpec]]
+    timings: dict[str, float] = field(default_factory=dict)
+    monte_carlo: pd.DataFrame | None = None
+
+    def summary(self) -> pd.DataFrame:
+        """Per set, controller and case: stable?, IAE of both windows, Ms and delay margin."""
+        m = self.metrics.pivot_table(index=["set", "controller", "case"], columns="window", values="iae",
+                                     aggfunc="first")
+        m.columns = [f"IAE {c}" for c in m.columns]
+        g = self.margins.set_index(["set", "controller", "case"])[["stable", "ms", "dm"]]
+        return m.join(g).reset_index()
+
+
+class _Progress:
+    """A rich progress bar over the named steps, or nothing when disabled."""
+
+    def __init__(self, enabled: bool, total: int) -> None:
+        self.enabled = enabled
+        self.total = total
+        self._bar = None
+        if enabled:
+            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+            self._bar = Progress(TextColumn("[bold]reproduce[/]"), BarColumn(), TextColumn("{task.description}"),
+                                 TimeElapsedColumn(), transient=False)
+            self._task = self._bar.add_task("starting", total=total)
+            self._bar.start()
+
+    def step(self, text: str) -> None:
+        if self._bar is not None:
+            self._bar.update(self._task, advance=1, description=text)
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.stop()
+
+
+# ------------------------------------------------------------------ runs
+def _run_cases(spec: ControllerSpec, cases: dict[str, Any], dt: float) -> dict[str, Any]:
+    """Simulate one controller on every plant case (one run each)."""
+    out = {}
+    for case, sc in cases.items():
+        ctrl = spec.build(TS)
+        out[case] = simulate(sc.plant, ctrl, **dict(sc.simulate_kwargs(), dt=dt))
+    return out
+
+
+def _metrics_rows(set_name: str, label: str, results: dict[str, Any]) -> pd.DataFrame:
+    frames = []
+    for case, res in results.items():
+        m = res.metrics()
+        m.insert(0, "case", case)
+        m.insert(0, "controller", label)
+        m.insert(0, "set", set_name)
+        frames.append(m.drop(columns=["loop"]))
+    return pd.concat(frames, ignore_index=True)
+
+
+def _margin_rows(set_name: str, spec: ControllerSpec, cases: dict[str, Any]) -> list[dict[str, Any]]:
+    from ..analysis.margins import margins
+
+    rows = []
+    for case, sc in cases.items():
+        m = margins(sc.plant, spec.build(TS))
+        rows.append(dict(set=set_name, controller=spec.label, case=case, stable=bool(m.stable),
+                         gm=float(m.gm), pm=float(m.pm), dm=float(m.dm), ms=float(m.ms), mt=float(m.mt),
+                         w_gc=float(np.ravel(m.w_gc)[0]) if np.size(m.w_gc) else float("nan"),
+                         n_unstable=int(m.n_unstable)))
+    return rows
+
+
+# ------------------------------------------------------------------ fair tuning
+def _fair_specs(quick: bool, log: Callable[[str], None]) -> tuple[dict[str, ControllerSpec], pd.DataFrame]:
+    """Every kind tuned by the same :func:`papercd.tune` call (same set, Ms bound, budget, seed)."""
+    from ..tuning import simc_params, tune
+
+    kinds = {"M-PADRC": "mpadrc", "PADRC": "padrc", "FuzzyPID-FSmith": "fuzzy_pid_smith", "ADRC": "ladrc",
+             "PI (tuned)": "pi", "Filtered Smith PI": "filtered_smith_pi"}
+    budget = "quick" if quick else "default"
+    specs: dict[str, ControllerSpec] = {}
+    report_rows = []
+    for label, kind in kinds.items():
+        t0 = time.perf_counter()
+        res = tune(kind, PAPER_PLANT, uncertainty=DEFAULT_UNCERTAINTY, ms_max=MS_MAX, seed=0, ts=TS,
+                   budget=budget)
+        params = {k: (v.to_dict() if isinstance(v, FOPDT) else v) for k, v in res.params.items()}
+        if isinstance(params.get("model"), dict):
+            params["model"] = {k: float(v) for k, v in params["model"].items()}
+        specs[label] = ControllerSpec(label, kind, params, f"pc.tune (Ms <= {MS_MAX}, budget {budget}, seed 0)",
+                                      "" if res.feasible else "INFEASIBLE: " + str(res.message))
+        report_rows.append(dict(controller=label, kind=kind, feasible=bool(res.feasible),
+                                worst_iae=float(res.report.get("worst_iae", np.nan)),
+                                max_ms=float(res.report.get("max_ms", np.nan)),
+                                evaluations=int(res.report.get("evaluations", 0)),
+                                seconds=time.perf_counter() - t0))
+        log(f"tuned {label}")
+    simc = simc_params(PAPER_PLANT)
+    specs["SIMC PI"] = ControllerSpec("SIMC PI", "pi", {"kp": float(simc["kp"]), "ki": float(simc["ki"])},
+                                      "SIMC rule, tau_c = l (Skogestad 2003)")
+    return specs, pd.DataFrame(report_rows)
+
+
+# ------------------------------------------------------------------ Monte Carlo
+def _draw_plants(n: int, seed: int = 2024) -> FOPDT:
+    rng = np.random.default_rng(seed)
+    u = rng.uniform(-1.0, 1.0, size=(3, n))
+    k, t, l = (float(p[0]) for p in (PAPER_PLANT.gain, PAPER_PLANT.time_constant, PAPER_PLANT.delay))
+    return FOPDT(k * (1 + DEFAULT_UNCERTAINTY["gain"] * u[0]), t * (1 + DEFAULT_UNCERTAINTY["time_constant"] * u[1]),
+                 l * (1 + DEFAULT_UNCERTAINTY["delay"] * u[2]))
+
+
+def _monte_carlo(specs: dict[str, ControllerSpec], n: int, dt: float) -> pd.DataFrame:
+    from ..plant.disturbances import Step
+    from ..sim.metrics import compute_metrics
+
+    plants = _draw_plants(n)
+    frames = []
+    for label, spec in specs.items():
+        res = simulate(plants, spec.build(TS), 160.0, dt, setpoint=1.0, disturbance=Step(80.0, -0.5))
+        y, u, r = (a if a.ndim == 2 else a[:, None] for a in (res.y, res.u, res.r))
+        m = compute_metrics(res.t, r, y, u, windows=((0.0, 160.0),), names=("all",))
+        # "Stable" here also requires the error to have died out: a slowly growing
+        # oscillation can stay inside the divergence bound for 160 s.
+        tail = np.max(np.abs(y[-1000:] - r[-1000:]), axis=0)
+        m["settled"] = tail < 0.05
+        m["controller"] = label
+        m["gain"], m["time_constant"], m["delay"] = plants.gain, plants.time_constant, plants.delay
+        frames.append(m)
+    return pd.concat(frames, ignore_index=True)
+
+
+# ------------------------------------------------------------------ speed scenarios
+def _speed_runs(tuned: ControllerSpec, dt: float) -> tuple[dict[str, dict[str, Any]], pd.DataFrame]:
+    from ..plant.disturbances import Step
+
+    runs: dict[str, dict[str, Any]] = {}
+    rows = []
+    sched = ControllerSpec(tuned.label + " + speed schedule", tuned.kind,
+                           dict(tuned.params, speed_scheduled=True), tuned.source + "; model delay l_m / v(t)")
+    for name, (times, speeds, _) in SPEED_SCENARIOS.items():
+        f = speed_profile(times, speeds)
+        runs[name] = {}
+        for spec in (tuned, sched):
+            res = simulate(PAPER_PLANT, spec.build(TS), 160.0, dt, setpoint=1.0, disturbance=Step(80.0, -0.5),
+                           speed=f)
+            runs[name][spec.label] = res
+            m = res.metrics()
+            for _, row in m.iterrows():
+                rows.append(dict(scenario=name, controller=spec.label, window=row["window"], iae=row["iae"],
+                                 peak_dev=row["peak_dev"], overshoot_pct=row["overshoot_pct"],
+                                 recovery_time=row["recovery_time"], tv_u=row["tv_u"], unstable=row["unstable"]))
+    return runs, pd.DataFrame(rows)
+
+
+# ------------------------------------------------------------------ figures
+def _fig_cases(results: dict[str, dict[str, Any]], case: str, title: str, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    from .plots import plot_comparison
+
+    fig = plot_comparison({label: res[case] for label, res in results.items()}, title=title)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _fig_monte_carlo(mc: pd.DataFrame, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    labels = list(dict.fromkeys(mc["controller"]))
+    fig, ax = plt.subplots(1, 3, figsize=(13, 4.2))
+    for a, col, name in zip(ax, ("iae", "tv_u", "max_abs_u"), ("IAE over 0-160 s", "total variation of u",
+                                                               "max |u|")):
+        data = [mc.loc[(mc.controller == c) & mc.settled & ~mc.unstable, col].dropna().to_numpy() for c in labels]
+        a.boxplot([d if d.size else [np.nan] for d in data], showfliers=False)
+        a.set_xticks(range(1, len(labels) + 1), labels, rotation=35, ha="right", fontsize=8)
+        a.set_title(name + " (settled runs)", fontsize=9)
+        a.grid(True, alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _fig_speed(runs: dict[str, dict[str, Any]], path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(3, len(runs), figsize=(12, 7.5), sharex=True)
+    for j, (name, res) in enumerate(runs.items()):
+        first = next(iter(res.values()))
+        ax[0, j].plot(first.t, first.speed * NOMINAL_SPEED_M_MIN, "k")
+        ax[0, j].set_title(name, fontsize=10)
+        ax[0, j].set_ylabel("speed [m/min]")
+        for label, r in res.items():
+            ax[1, j].plot(r.t, r.y, label=label, lw=1.1)
+            ax[2, j].plot(r.t, r.u, label=label, lw=1.0)
+        ax[1, j].plot(first.t, first.r, "k--", lw=0.8)
+        ax[1, j].set_ylabel("y")
+        ax[2, j].set_ylabel("u")
+        ax[2, j].set_xlabel("time [s]")
+        ax[1, j].legend(fontsize=7)
+        for a in ax[:, j]:
+            a.grid(True, alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _fig_bode_nyquist(spec: ControllerSpec, path: Path) -> None:
+    """Nyquist of the printed M-PADRC loop on the nominal plant, exact delay."""
+    import matplotlib.pyplot as plt
+
+    from ..analysis.loop import loop_response
+
+    w = np.logspace(-3, 2, 4000)
+    resp = np.asarray(loop_response(PAPER_PLANT, spec.build(TS), omega=w).L).reshape(-1)
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4.5))
+    ax[0].loglog(w, np.abs(resp))
+    ax[0].axhline(1.0, color="k", lw=0.7)
+    ax[0].set_xlabel("omega [rad/s]")
+    ax[0].set_ylabel("|L(j omega)|")
+    ax[0].grid(True, which="both", alpha=0.3)
+    ax[1].plot(resp.real, resp.imag, lw=1.0)
+    ax[1].plot(resp.real, -resp.imag, lw=0.6, ls="--", color="C0")
+    ax[1].plot([-1], [0], "r+", ms=12)
+    ax[1].set_xlim(-4, 2)
+    ax[1].set_ylim(-3, 3)
+    ax[1].set_xlabel("Re L")
+    ax[1].set_ylabel("Im L")
+    ax[1].set_title("Nyquist, exact dead time")
+    ax[1].grid(True, alpha=0.3)
+    fig.suptitle(f"{spec.label} ({spec.source}) on the nominal plant")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------ the run
+def run_reproduce(out: str | Path = "reproduction", quick: bool = False, progress: bool = True,
+                  dt: float = DT) -> Reproduction:
+    """Run the reproduction and write the report into the directory ``out``.
+
+    Parameters
+    ----------
+    out : path
+        Output directory (created if missing). ``papercd reproduce`` passes a
+        fresh temporary directory and renames it into place only on success,
+        so the command line never leaves a half-written report.
+    quick : bool
+        Smoke-test size: a small tuning budget, 100 Monte Carlo plants, coarse maps.
+    progress : bool
+        Show a progress bar.
+    dt : float
+        Simulation step (the spec's 0.01 s).
+
+    Returns
+    -------
+    Reproduction
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    bar = _Progress(progress, total=14)
+    timings: dict[str, float] = {}
+    t_start = time.perf_counter()
+    try:
+        rep = _run(out, quick, dt, bar, timings)
+        timings["total"] = time.perf_counter() - t_start
+        _write_report(out, rep, quick, dt, timings)
+    finally:
+        bar.close()
+    return rep
+
+
+def _timed(timings: dict[str, float], name: str):
+    class _T:
+        def __enter__(self):
+            self.t0 = time.perf_counter()
+
+        def __exit__(self, *exc):
+            timings[name] = timings.get(name, 0.0) + time.perf_counter() - self.t0
+            return False
+
+    return _T()
+
+
+def _run(tmp: Path, quick: bool, dt: float, bar: _Progress, timings: dict[str, float]) -> Reproduction:
+    figs = tmp / "figures"
+    figs.mkdir(exist_ok=True)
+    cases = paper_scenarios(dt)
+    printed = table1_specs()
+    specs: dict[str, dict[str, ControllerSpec]] = {}
+    results: dict[str, dict[str, dict[str, Any]]] = {}
+    metric_frames: list[pd.DataFrame] = []
+    margin_rows: list[dict[str, Any]] = []
+
+    # 1. as printed
+    with _timed(timings, "as printed: simulate"):
+        specs["as printed"] = {k: printed[k] for k in PAPER_LABELS}
+        results["as printed"] = {k: _run_cases(s, cases, dt) for k, s in specs["as printed"].items()}
+    bar.step("Table 1 simulated")
+    # 2. fairly tuned
+    with _timed(timings, "fair tuning"):
+        fair, tune_table = _fair_specs(quick, bar.step)
+    specs["fairly tuned"] = fair
+    with _timed(timings, "fairly tuned: simulate"):
+        results["fairly tuned"] = {k: _run_cases(s, cases, dt) for k, s in fair.items()}
+    bar.step("tuned set simulated")
+    # 3. the two readings
+    readings = {"filtered (Table 1)": replace(printed["M-PADRC"], params=dict(printed["M-PADRC"].params)),
+                "weighted (Table 1)": replace(printed["M-PADRC (weighted)"],
+                                              params=dict(printed["M-PADRC (weighted)"].params))}
+    tuned_m = fair["M-PADRC"]
+    readings["filtered (tuned)"] = ControllerSpec("filtered (tuned)", "mpadrc", dict(tuned_m.params),
+                                                  tuned_m.source)
+    readings["weighted (tuned)"] = ControllerSpec("weighted (tuned)", "mpadrc",
+                                                  dict(tuned_m.params, feedback="weighted"),
+                                                  tuned_m.source + "; feedback switched to weighted")
+    for k, s in readings.items():
+        s.label = k
+    specs["M-PADRC readings"] = readings
+    with _timed(timings, "readings: simulate"):
+        results["M-PADRC readings"] = {k: _run_cases(s, cases, dt) for k, s in readings.items()}
+    bar.step("readings simulated")
+
+    for set_name, per in results.items():
+        for label, res in per.items():
+            metric_frames.append(_metrics_rows(set_name, label, res))
+    metrics = pd.concat(metric_frames, ignore_index=True)
+    with _timed(timings, "margins"):
+        for set_name, per in specs.items():
+            for spec in per.values():
+                margin_rows += _margin_rows(set_name, spec, cases)
+    margins_df = pd.DataFrame(margin_rows)
+    bar.step("margins computed")
+
+    # figures per set and case
+    with _timed(timings, "figures"):
+        for set_name, per in results.items():
+            for case in cases:
+                slug = f"{set_name}_{case}".replace(" ", "-").replace("%", "pct").replace("+", "p")
+                _fig_cases(per, case, f"{set_name}: {case} plant ({PAPER_FIGURE[case]} of the paper)",
+                           figs / f"response_{slug}.png")
+        _fig_bode_nyquist(printed["M-PADRC"], figs / "nyquist_table1_mpadrc.png")
+    bar.step("response figures drawn")
+
+    # robustness maps
+    with _timed(timings, "robustness maps"):
+        maps = _robustness_maps({"M-PADRC (Table 1)": printed["M-PADRC"], **{
+            f"{k} (tuned)": fair[k] for k in ("M-PADRC", "PADRC", "ADRC", "Filtered Smith PI")}},
+            figs / "robustness_maps.png", n=9 if quick else 21)
+    bar.step("robustness maps")
+
+    # Monte Carlo
+    n_mc = 100 if quick else 1000
+    with _timed(timings, "monte carlo"):
+        mc_specs = dict(fair)
+        mc = _monte_carlo(mc_specs, n_mc, dt)
+        _fig_monte_carlo(mc, figs / "monte_carlo.png")
+    bar.step(f"Monte Carlo ({n_mc} plants)")
+
+    # speed
+    with _timed(timings, "speed scenarios"):
+        speed_runs, speed_table = _speed_runs(fair["M-PADRC"], dt)
+        _fig_speed(speed_runs, figs / "speed_scenarios.png")
+    bar.step("speed scenarios")
+
+    # claims
+    from .claims import evaluate_claims
+
+    with _timed(timings, "claims"):
+        claims, claim_extras = evaluate_claims(specs=specs, metrics=metrics, margins=margins_df, results=results,
+                                               figures_dir=figs, quick=quick)
+    bar.step("claims evaluated")
+
+    rep = Reproduction(out_dir=tmp, metrics=metrics, margins=margins_df, claims=claims, specs=specs,
+                       timings=timings, monte_carlo=mc)
+    rep.tune_table = tune_table  # type: ignore[attr-defined]
+    rep.speed_table = speed_table  # type: ignore[attr-defined]
+    rep.maps = maps  # type: ignore[attr-defined]
+    rep.claim_extras = claim_extras  # type: ignore[attr-defined]
+    rep.n_mc = n_mc  # type: ignore[attr-defined]
+    rep.ms_max = MS_MAX  # type: ignore[attr-defined]
+    bar.step("writing report")
+    return rep
+
+
+def _robustness_maps(specs: dict[str, ControllerSpec], path: Path, n: int) -> pd.DataFrame:
+    """Stable region over (gain error, delay error) at the nominal time constant, per controller."""
+    import matplotlib.pyplot as plt
+
+    from ..analysis.robustness import robustness_map
+
+    gains = np.linspace(0.5, 1.5, n)
+    delays = np.linspace(0.5, 1.5, n)
+    rows = []
+    fig, ax = plt.subplots(1, len(specs), figsize=(3.2 * len(specs), 3.4), squeeze=False)
+    for j, (label, spec) in enumerate(specs.items()):
+        rm = robustness_map(PAPER_PLANT, spec.build(TS), gain=gains, time_constant=np.array([1.0]),
+                            delay=delays)
+        stable = np.asarray(rm.stable).reshape(gains.size, 1, delays.size)[:, 0, :]
+        dm = np.asarray(rm.dm).reshape(gains.size, 1, delays.size)[:, 0, :]
+        img = np.where(stable, dm, np.nan)
+        a = ax[0, j]
+        im = a.imshow(img.T, origin="lower", extent=(gains[0], gains[-1], delays[0], delays[-1]), aspect="auto",
+                      cmap="viridis", vmin=0)
+        a.contour(gains, delays, stable.T.astype(float), levels=[0.5], colors="r", linewidths=1.0)
+        a.plot([1.0], [1.0], "w+", ms=10)
+        a.set_title(label, fontsize=8)
+        a.set_xlabel("gain factor")
+        if j == 0:
+            a.set_ylabel("delay factor")
+        fig.colorbar(im, ax=a, fraction=0.046, label="delay margin [s]" if j == len(specs) - 1 else None)
+        rows.append(dict(controller=label, stable_fraction=float(np.mean(stable)),
+                         nominal_stable=bool(stable[n // 2, n // 2])))
+    fig.suptitle("Stable region (coloured: delay margin; blank: unstable) at the nominal time constant", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return pd.DataFrame(rows)
+
+
+# ------------------------------------------------------------------ report
+def _params_toml(rep: Reproduction, dt: float, quick: bool) -> dict[str, Any]:
+    doc: dict[str, Any] = {
+        "papercd_version": __version__, "quick": quick,
+        "simulation": {"dt": dt, "ts": TS, "t_end": 160.0, "setpoint": "unit step at t = 0",
+                       "disturbance": "step -0.5 at t = 80 s at the process input"},
+        "plant_cases": {c: dict(zip(("gain", "time_constant", "delay"),
+                                    (float(PAPER_PLANT.gain[0]) * f[0], float(PAPER_PLANT.time_constant[0]) * f[1],
+                                     float(PAPER_PLANT.delay[0]) * f[2]))) for c, f in PLANT_CASES.items()},
+        "uncertainty": dict(DEFAULT_UNCERTAINTY, ms_max=MS_MAX),
+    }
+    for set_name, per in rep.specs.items():
+        doc[set_name] = {label: spec.to_toml_dict() for label, spec in per.items()}
+    return doc
+
+
+def _write_report(tmp: Path, rep: Reproduction, quick: bool, dt: float, timings: dict[str, float]) -> None:
+    import tomli_w
+
+    from .write import write_report
+
+    rep.metrics.to_csv(tmp / "metrics.csv", index=False)
+    rep.metrics.to_parquet(tmp / "metrics.parquet", index=False)
+    rep.margins.to_csv(tmp / "margins.csv", index=False)
+    rep.margins.to_parquet(tmp / "margins.parquet", index=False)
+    if rep.monte_carlo is not None:
+        rep.monte_carlo.to_parquet(tmp / "monte_carlo.parquet", index=False)
+        rep.monte_carlo.to_csv(tmp / "monte_carlo.csv", index=False)
+    pd.DataFrame(rep.claims).to_csv(tmp / "claims.csv", index=False)
+    with open(tmp / "parameters.toml", "wb") as fh:
+        tomli_w.dump(_params_toml(rep, dt, quick), fh)
+    env = {"python": sys.version.split()[0], "platform": platform.platform(), "papercd": __version__,
+           "numpy": np.__version__, "cpus": os.cpu_count()}
+    write_report(tmp, rep, quick=quick, dt=dt, timings=timings, env=env)
