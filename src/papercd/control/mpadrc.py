@@ -183,6 +183,10 @@ class MPADRC(_ADRCCore):
             ok = bool(np.all(np.isfinite(v)) and np.all(v > 0))
         if not ok:
             raise ValueError(f"speed must be finite and in (0, inf) (relative to nominal), got {speed!r}")
+        if self._filtered and np.any(np.asarray(v) < min(1.0, self.min_speed) * (1 - 1e-12)):
+            # refuse before any state changes: the delay line cannot hold material this slow
+            raise ValueError(f"speed {float(np.min(v)):g} is below min_speed={self.min_speed:g}, the slowest "
+                             "speed the model's delay line was sized for")
         self._speed = v
         self._update_w()
 
