@@ -2,9 +2,12 @@
 
 from .base import Controller, LinearForm
 from .delayed_adrc import DelayedInputADRC
+from .fuzzy_pid_smith import FuzzyPIDSmith
 from .ladrc import LADRC
 from .mpadrc import MPADRC
 from .padrc import PADRC
 from .pi import PI
+from .smith_pi import FilteredSmithPI
 
-__all__ = ["Controller", "LinearForm", "PI", "LADRC", "DelayedInputADRC", "PADRC", "MPADRC"]
+__all__ = ["Controller", "LinearForm", "PI", "LADRC", "DelayedInputADRC", "PADRC", "MPADRC", "FuzzyPIDSmith",
+           "FilteredSmithPI"]

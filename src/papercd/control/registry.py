@@ -12,10 +12,12 @@ from typing import Any
 
 from .base import Controller
 from .delayed_adrc import DelayedInputADRC
+from .fuzzy_pid_smith import FuzzyPIDSmith
 from .ladrc import LADRC
 from .mpadrc import MPADRC
 from .padrc import PADRC
 from .pi import PI
+from .smith_pi import FilteredSmithPI
 
 __all__ = ["CONTROLLERS", "make_controller", "register_controller"]
 
@@ -26,6 +28,8 @@ CONTROLLERS: dict[str, type] = {
     "delayed_input_adrc": DelayedInputADRC,
     "padrc": PADRC,
     "mpadrc": MPADRC,
+    "fuzzy_pid_smith": FuzzyPIDSmith,
+    "filtered_smith_pi": FilteredSmithPI,
 }
 
 

@@ -1,0 +1,293 @@
+"""Mamdani fuzzy inference for the FuzzyPID gain adjustment (spec ``controllers.md`` section 5).
+
+Seven triangular sets ``NB NM NS ZO PS PM PB`` with peaks at ``-3 .. 3``
+(unit spacing, half-width 1) on the universe ``[-3, 3]``; inputs outside it
+are clipped, which is the saturating shoulder of ``NB`` and ``PB``. Rules are
+evaluated with ``min`` for AND, aggregated with ``max``, and defuzzified by
+the centroid of the aggregated output set on ``[-3, 3]``.
+
+Three ways to evaluate the same inference:
+
+* :func:`infer` — the exact centroid. The aggregated set is piecewise linear,
+  so the centroid integral is evaluated in closed form on its breakpoints
+  (no discretisation error). Vectorised over a batch.
+* :func:`infer_grid` — the textbook brute force on a fine output grid
+  (trapezoidal rule), with the rules looped over one by one. Slow; kept as
+  the independent reference the tests check :func:`infer` against.
+* :class:`FuzzyTable` — the classic "fuzzy control table": :func:`infer`
+  tabulated on a fine ``(e, ec)`` grid and read by bilinear interpolation.
+  It is what :class:`~papercd.control.fuzzy_pid_smith.FuzzyPIDSmith` uses
+  by default, because it costs a few array operations per sample. With the
+  default step 1/40 its largest error against :func:`infer` over the whole
+  input square is 0.016 for dKp and dKi and 0.092 for dKd (in the quantised
+  units of the ``[-3, 3]`` output universe); the dKd worst case sits in the
+  corner ``e = PB, ec = NB``, where a weakly fired ``NS`` rule far from the
+  dominant ``PB`` set gives the centroid a slope of about 15. The bounds
+  :data:`TABLE_MAX_ERROR` are checked by the tests on every cell centre.
+
+Why not scikit-fuzzy: its ``ControlSystemSimulation`` builds and walks the
+rule graph in Python for every single evaluation (milliseconds per sample),
+which is far too slow for a per-sample loop over a batch of 1000 loops and
+160 s at 10 ms; and it does not vectorise over a batch.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "LABELS",
+    "RULES_KP",
+    "RULES_KI",
+    "RULES_KD",
+    "TABLE_MAX_ERROR",
+    "memberships",
+    "infer",
+    "infer_grid",
+    "FuzzyTable",
+    "fuzzy_table",
+]
+
+#: linguistic labels, index ``i`` has its peak at ``i - 3``
+LABELS: tuple[str, ...] = ("NB", "NM", "NS", "ZO", "PS", "PM", "PB")
+_INDEX = {name: i for i, name in enumerate(LABELS)}
+_N = len(LABELS)
+_LO, _HI = -3.0, 3.0
+
+
+def _parse(text: str) -> np.ndarray:
+    """Rule table from the spec's text: rows e = NB..PB, columns ec = NB..PB, entries label indices."""
+    rows = [line.split(":", 1)[1].split() for line in text.strip().splitlines()]
+    table = np.array([[_INDEX[c] for c in row] for row in rows], dtype=np.int64)
+    if table.shape != (_N, _N):  # pragma: no cover - guards a typo in the tables below
+        raise RuntimeError(f"rule table must be 7 x 7, got {table.shape}")
+    table.setflags(write=False)
+    return table
+
+
+# The rule tables exactly as in shared/spec/controllers.md section 5.
+RULES_KP: np.ndarray = _parse("""
+NB: PB PB PM PM PS ZO ZO
+NM: PB PB PM PS PS ZO NS
+NS: PM PM PM PS ZO NS NS
+ZO: PM PM PS ZO NS NM NM
+PS: PS PS ZO NS NS NM NM
+PM: PS ZO NS NM NM NM NB
+PB: ZO ZO NM NM NM NB NB
+""")
+RULES_KI: np.ndarray = _parse("""
+NB: NB NB NM NM NS ZO ZO
+NM: NB NB NM NS NS ZO ZO
+NS: NB NM NS NS ZO PS PS
+ZO: NM NM NS ZO PS PM PM
+PS: NM NS ZO PS PS PM PB
+PM: ZO ZO PS PS PM PB PB
+PB: ZO ZO PS PM PM PB PB
+""")
+RULES_KD: np.ndarray = _parse("""
+NB: PS NS NB NB NB NM PS
+NM: PS NS NB NM NM NS ZO
+NS: ZO NS NM NM NS NS ZO
+ZO: ZO NS NS NS NS NS ZO
+PS: ZO ZO ZO ZO ZO ZO ZO
+PM: PB NS PS PS PS PS PB
+PB: PB PM PM PM PS PS PB
+""")
+_TABLES = (RULES_KP, RULES_KI, RULES_KD)
+
+#: bounds on ``|FuzzyTable() - infer|`` over ``[-3, 3]^2`` for the default step, per output
+#: ``(dkp, dki, dkd)`` (measured maxima 0.0159, 0.0159, 0.0913 at the cell centres; tested)
+TABLE_MAX_ERROR: tuple[float, float, float] = (0.02, 0.02, 0.1)
+
+_PEAKS = np.arange(_N, dtype=float) + _LO
+
+
+def memberships(x: Any) -> np.ndarray:
+    """Membership degrees of ``x`` in the seven sets, shape ``x.shape + (7,)``.
+
+    ``x`` is clipped to ``[-3, 3]`` first (the saturating shoulders of ``NB``
+    and ``PB``). The degrees of every input sum to 1.
+    """
+    xc = np.clip(np.asarray(x, dtype=float), _LO, _HI)
+    return np.maximum(0.0, 1.0 - np.abs(xc[..., None] - _PEAKS))
+
+
+def _strengths(e_q: np.ndarray, ec_q: np.ndarray) -> np.ndarray:
+    """Rule firing strengths ``min(mu_e[i], mu_ec[j])``, shape ``(B, 49)`` (row-major in (i, j))."""
+    me, mc = memberships(e_q), memberships(ec_q)
+    return np.minimum(me[:, :, None], mc[:, None, :]).reshape(me.shape[0], _N * _N)
+
+
+def _activations(w: np.ndarray, table: np.ndarray) -> np.ndarray:
+    """Clip level of each output set: max of the strengths of the rules that conclude it, ``(B, 7)``."""
+    flat = table.ravel()
+    out = np.zeros((w.shape[0], _N))
+    for label in range(_N):
+        cols = np.flatnonzero(flat == label)
+        if cols.size:
+            out[:, label] = w[:, cols].max(axis=1)
+    return out
+
+
+def _centroid_exact(alpha: np.ndarray) -> np.ndarray:
+    """Exact centroid of ``max_l min(alpha_l, tri_l(y))`` on ``[-3, 3]``, shape ``(B,)``.
+
+    On the unit interval between peaks ``m`` and ``m + 1`` only ``tri_m`` and
+    ``tri_{m+1}`` are non-zero; with ``s = y - (m - 3)``, the aggregated set is
+    ``max(min(a, 1 - s), min(b, s))``. Its kinks are among
+    ``s in {a, 1 - a, b, 1 - b, 1/2}`` (the clip corners and every possible
+    crossing of the two pieces), so between these points it is linear and
+    the area and first moment are exact closed forms.
+    """
+    bsz = alpha.shape[0]
+    a = alpha[:, :-1]  # (B, 6): clip of the decreasing set on each interval
+    b = alpha[:, 1:]  # clip of the increasing set
+    half = np.full_like(a, 0.5)
+    pts = np.stack([np.zeros_like(a), np.ones_like(a), a, 1.0 - a, b, 1.0 - b, half], axis=-1)
+    pts = np.sort(np.clip(pts, 0.0, 1.0), axis=-1)  # (B, 6, 7)
+    mu = np.maximum(np.minimum(a[..., None], 1.0 - pts), np.minimum(b[..., None], pts))
+    p, q = pts[..., :-1], pts[..., 1:]
+    mp, mq = mu[..., :-1], mu[..., 1:]
+    h = q - p
+    area = 0.5 * h * (mp + mq)
+    # first moment of a linear function on [p, q]
+    moment = h / 6.0 * (p * (2.0 * mp + mq) + q * (mp + 2.0 * mq))
+    offset = np.arange(_N - 1, dtype=float) + _LO  # left end of each interval in y
+    area_i = area.sum(axis=-1)
+    total_area = area_i.sum(axis=-1)
+    total_moment = moment.sum(axis=-1).sum(axis=-1) + (area_i * offset).sum(axis=-1)
+    out = np.zeros(bsz)
+    np.divide(total_moment, total_area, out=out, where=total_area > 0)
+    return out
+
+
+def _as_batch(e_q: Any, ec_q: Any) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
+    e = np.asarray(e_q, dtype=float)
+    ec = np.asarray(ec_q, dtype=float)
+    shape = np.broadcast_shapes(e.shape, ec.shape)
+    e, ec = np.broadcast_to(e, shape).ravel(), np.broadcast_to(ec, shape).ravel()
+    return e, ec, shape
+
+
+def infer(e_q: Any, ec_q: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exact Mamdani inference of the three gain corrections.
+
+    Parameters
+    ----------
+    e_q, ec_q : float or array_like
+        Quantised error and error rate (any broadcastable shapes; values
+        outside ``[-3, 3]`` saturate).
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        ``(dkp, dki, dkd)``, each of the broadcast shape, in ``[-3, 3]``: the
+        exact centroids of the clipped-and-aggregated output sets.
+
+    Examples
+    --------
+    >>> from papercd.control.fuzzy import infer
+    >>> dkp, dki, dkd = infer(-3.0, -3.0)   # one rule fires: (NB, NB) -> dKp = PB
+    >>> round(float(dkp), 6)                 # centroid of the PB half-triangle on [2, 3]
+    2.666667
+    """
+    e, ec, shape = _as_batch(e_q, ec_q)
+    w = _strengths(e, ec)
+    return tuple(_centroid_exact(_activations(w, t)).reshape(shape) for t in _TABLES)  # type: ignore[return-value]
+
+
+def infer_grid(e_q: Any, ec_q: Any, n: int = 6001) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Reference inference by brute force on an ``n``-point output grid (slow; for tests).
+
+    The 49 rules are looped over one at a time, each output set is clipped on
+    the grid and aggregated with ``max``, and the centroid is the ratio of
+    two trapezoidal integrals, so its error is ``O((6 / n)^2)`` and it shares
+    no code with :func:`infer` beyond :func:`memberships`.
+    """
+    e, ec, shape = _as_batch(e_q, ec_q)
+    y = np.linspace(_LO, _HI, int(n))
+    sets = np.maximum(0.0, 1.0 - np.abs(y[None, :] - _PEAKS[:, None]))  # (7, n)
+    me, mc = memberships(e), memberships(ec)
+    outs = []
+    for table in _TABLES:
+        agg = np.zeros((e.size, y.size))
+        for i in range(_N):
+            for j in range(_N):
+                fire = np.minimum(me[:, i], mc[:, j])
+                np.maximum(agg, np.minimum(fire[:, None], sets[table[i, j]][None, :]), out=agg)
+        area = np.trapezoid(agg, y, axis=1)
+        outs.append((np.trapezoid(agg * y, y, axis=1) / area).reshape(shape))
+    return tuple(outs)  # type: ignore[return-value]
+
+
+class FuzzyTable:
+    """The "fuzzy control table": :func:`infer` tabulated on a square grid, read bilinearly.
+
+    Parameters
+    ----------
+    step : float
+        Grid step on ``[-3, 3]`` in both inputs; ``1 / step`` must be an
+        integer so that every set peak (where the inference has kinks) is a
+        grid node.
+
+    Attributes
+    ----------
+    values : numpy.ndarray
+        Shape ``(n, n, 3)``: ``(dkp, dki, dkd)`` at ``e = -3 + i step``,
+        ``ec = -3 + j step``.
+    coefficients : numpy.ndarray
+        Shape ``(n - 1)^2 x 12``: per cell ``(i, j)`` (row ``i (n - 1) + j``)
+        and output ``o``, the bilinear form ``c0 + c1 tx + (c2 + c3 tx) tz`` in
+        columns ``4 o .. 4 o + 3``. One row gather per sample reads all
+        three outputs (a third of the array operations of four corner
+        gathers).
+    """
+
+    def __init__(self, step: float = 1.0 / 40.0) -> None:
+        per_unit = 1.0 / float(step)
+        if not np.isfinite(per_unit) or per_unit < 1 or abs(per_unit - round(per_unit)) > 1e-9:
+            raise ValueError(f"step must be 1/N for an integer N >= 1, got {step!r}")
+        self.per_unit = int(round(per_unit))
+        self.step = 1.0 / self.per_unit
+        self.n = 6 * self.per_unit + 1
+        grid = np.linspace(_LO, _HI, self.n)
+        ee, cc = np.meshgrid(grid, grid, indexing="ij")
+        v = np.stack(infer(ee.ravel(), cc.ravel()), axis=-1).reshape(self.n, self.n, 3)
+        self.values = v
+        c0 = v[:-1, :-1]
+        c1 = v[1:, :-1] - c0
+        c2 = v[:-1, 1:] - c0
+        c3 = v[1:, 1:] - v[1:, :-1] - v[:-1, 1:] + c0
+        coef = np.stack([c0, c1, c2, c3], axis=-1)  # (n-1, n-1, 3, 4)
+        self.coefficients = np.ascontiguousarray(coef.reshape((self.n - 1) ** 2, 12))
+        for a in (self.values, self.coefficients):
+            a.setflags(write=False)
+
+    def lookup(self, e_q: np.ndarray, ec_q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Bilinear interpolation of ``(dkp, dki, dkd)`` for 1-D inputs of shape ``(B,)``."""
+        n1 = self.n - 1
+        # position in grid units; clipping to [0, n-1] is the input saturation
+        x = np.minimum(np.maximum((e_q - _LO) * self.per_unit, 0.0), n1)
+        z = np.minimum(np.maximum((ec_q - _LO) * self.per_unit, 0.0), n1)
+        i = np.minimum(x.astype(np.intp), n1 - 1)  # x >= 0, so truncation is floor
+        j = np.minimum(z.astype(np.intp), n1 - 1)
+        tx = x - i
+        tz = z - j
+        g = self.coefficients.take(i * n1 + j, axis=0).T  # (12, B)
+        return (g[0] + g[1] * tx + (g[2] + g[3] * tx) * tz,
+                g[4] + g[5] * tx + (g[6] + g[7] * tx) * tz,
+                g[8] + g[9] * tx + (g[10] + g[11] * tx) * tz)
+
+    def __call__(self, e_q: Any, ec_q: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Same interface as :func:`infer`: ``(dkp, dki, dkd)`` of the broadcast shape."""
+        e, ec, shape = _as_batch(e_q, ec_q)
+        return tuple(o.reshape(shape) for o in self.lookup(e, ec))  # type: ignore[return-value]
+
+
+@lru_cache(maxsize=4)
+def fuzzy_table(step: float = 1.0 / 40.0) -> FuzzyTable:
+    """Shared, cached :class:`FuzzyTable` (built once per process and step)."""
+    return FuzzyTable(step)

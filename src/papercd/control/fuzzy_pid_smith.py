@@ -1,0 +1,290 @@
+"""FuzzyPID-FSmith: a fuzzy self-tuning PID inside a Smith predictor (paper section 4, its ref. [8]).
+
+Spec ``controllers.md`` section 5. The PID acts on the Smith-predictor signal
+
+    y_fb = G_m u + (y - e^{-l_m s} G_m u)
+
+(exactly as in :class:`~papercd.control.padrc.PADRC`), and its gains are
+adjusted every sample by Mamdani inference (:mod:`papercd.control.fuzzy`) on
+the quantised error ``e = r - y_fb`` and error rate ``ec = de/dt``:
+
+    Kp = max(0, kp + sp dKp),  Ki = max(0, ki + si dKi),  Kd = max(0, kd + sd dKd).
+
+The paper gives only the initial gains (Table 1: ``Kp0 = 2.08, Ki0 = 0.55,
+Kd0 = 0``, "via the Dahlin method"; the spec notes this pair is not exactly
+Dahlin: ``Kp0 = 2.08`` implies ``lambda ~ 1.03`` and ``Ki0 ~ 0.86``). It gives
+neither the quantisation factors ``ke, kec`` nor the output scaling factors
+``sp, si, sd``, nor a derivative filter; the defaults here are this project's
+choices, documented on :class:`FuzzyPIDSmith` and kept as parameters.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .._validation import as_param, check_no_kwargs
+from ..plant.fopdt import FOPDT
+from .base import Controller, LinearForm
+from .fuzzy import fuzzy_table, infer
+from .smith_pi import SmithModel, finish_init_with_model
+
+__all__ = ["FuzzyPIDSmith", "TABLE1_GAINS"]
+
+#: the paper's Table 1 initial gains of FuzzyPID-FSmith
+TABLE1_GAINS: dict[str, float] = {"kp": 2.08, "ki": 0.55, "kd": 0.0}
+
+
+class FuzzyPIDSmith(Controller):
+    """Fuzzy self-tuning PID inside a Smith predictor.
+
+    Discrete law at sample ``k`` (parallel PID)::
+
+        y_fb = ym + (y - ym1)                 ym = G_m u, ym1 = e^{-l_m s} G_m u
+        e    = r - y_fb
+        d    = a d_prev + (1 - a) (e - e_prev) / ts      a = exp(-ts / tdf)
+        dKp, dKi, dKd = fuzzy(clip(ke e), clip(kec d))
+        Kp, Ki, Kd = max(0, kp + sp dKp), max(0, ki + si dKi), max(0, kd + sd dKd)
+        u    = Kp e + I + Kd d
+        I   <- u_applied - Kp e - Kd d + Ki ts e        (tracking anti-windup, as pc.PI)
+
+    The derivative and the fuzzy rate input ``ec`` both use ``d``, the
+    backward-difference error rate through a first-order filter of time
+    constant ``tdf`` (a raw difference turns every setpoint step into a
+    ``1/ts`` spike). Unsaturated, the integral is the forward-Euler sum of
+    ``Ki e ts``, so a gain change only affects new increments. The first
+    sample takes the rate as zero, and the integrator starts at ``u0``, so
+    switching on does not kick the process.
+
+    Parameters
+    ----------
+    kp, ki, kd : float or array_like
+        Initial gains ``Kp0 >= 0``, ``Ki0 >= 0`` (1/s), ``Kd0 >= 0`` (s). Table 1:
+        ``2.08, 0.55, 0`` (:data:`TABLE1_GAINS`).
+    model : FOPDT
+        Internal model ``K_m / (T_m s + 1) e^{-l_m s}`` (may be batched);
+        ``model.delay`` must be a whole multiple of ``ts``.
+    ts : float
+        Sample time in seconds.
+    ke : float or array_like, optional
+        Error quantisation factor, ``> 0``. Default ``3.0 = 3 / (setpoint step
+        size)`` for the paper's unit setpoint step: a full-step error is
+        full scale ``|e_q| = 3``. Use ``3 / step`` for other step sizes.
+    kec : float or array_like, optional
+        Error-rate quantisation factor, ``> 0`` (s). Default
+        ``ke T_m / (|K_m| kp)``: after a full-scale error ``e_max = 3 / ke``,
+        the fastest error rate the loop itself produces is the initial slope of
+        the model output under the proportional kick, ``|K_m| kp e_max / T_m``;
+        that rate is mapped to full scale. (``ke T_m`` if ``kp = 0``.)
+    sp, si, sd : float or array_like, optional
+        Output scaling factors, ``>= 0``. Defaults: a full-scale fuzzy output
+        ``|dK| = 3`` moves a gain by 30 % of its reference size, i.e.
+        ``sp = 0.1 kp``, ``si = 0.1 ki``, ``sd = 0.1 kd_ref`` with
+        ``kd_ref = kd`` if ``kd > 0``, else ``kp Ti / 4`` (the classic
+        ``Td = Ti / 4`` ratio, ``Ti = kp / ki``, or ``T_m`` if ``ki = 0``), so
+        that ``Kd0 = 0`` (Table 1) still lets the rules add derivative action.
+        ``sp = si = sd = 0`` freezes the gains (a plain PID-Smith).
+    tdf : float or array_like, optional
+        Time constant of the error-rate filter, ``> 0`` seconds. Default
+        ``T_m / 10``: ten times faster than the process lag, so it hardly
+        changes the loop, yet it cuts a setpoint step's rate spike by
+        ``ts / tdf``.
+    fuzzy : {"table", "exact"}
+        Inference used per sample. ``"table"`` (default) reads the cached
+        fuzzy control table (:class:`~papercd.control.fuzzy.FuzzyTable`,
+        bilinear, step 1/40; max error 0.016 in dKp/dKi, 0.092 in dKd against
+        the exact centroid); ``"exact"`` calls
+        :func:`~papercd.control.fuzzy.infer` every sample (exact, slower).
+    u_min, u_max, rate_limit, u0
+        See :class:`~papercd.control.base.Controller`. The internal model
+        starts at the steady state of ``u0`` and is driven by the applied
+        (limited) command.
+
+    Notes
+    -----
+    None of ``ke, kec, sp, si, sd, tdf`` is given by the paper; they are this
+    project's documented choices, in :attr:`param_names` so that sweeps and
+    :meth:`set_params` can change them. :meth:`linear_form` is the
+    frozen-gain PID-Smith at the initial gains ``kp, ki, kd``.
+
+    Examples
+    --------
+    >>> import papercd as pc
+    >>> plant = pc.FOPDT(1.14, 2.43, 8.0)
+    >>> c = pc.FuzzyPIDSmith(kp=1.0, ki=0.41, kd=0.0, model=plant, ts=0.1)
+    >>> res = pc.simulate(plant, c, t_end=80, dt=0.1)
+    >>> abs(res.y[-1] - 1.0) < 1e-3
+    True
+    """
+
+    param_names = ("kp", "ki", "kd", "ke", "kec", "sp", "si", "sd", "tdf")
+    state_names = ("integral", "_e_prev", "_d", "_e", "_first", "_yfb", "_gains")
+
+    def __init__(self, kp: Any, ki: Any, kd: Any, model: FOPDT, ts: float, *, ke: Any = 3.0, kec: Any = None,
+                 sp: Any = None, si: Any = None, sd: Any = None, tdf: Any = None, fuzzy: str = "table",
+                 u_min: Any = None, u_max: Any = None, rate_limit: Any = None, u0: Any = 0.0,
+                 **kwargs: Any) -> None:
+        check_no_kwargs("FuzzyPIDSmith()", kwargs,
+                        ("kp", "ki", "kd", "model", "ts", "ke", "kec", "sp", "si", "sd", "tdf", "fuzzy",
+                         "u_min", "u_max", "rate_limit", "u0"))
+        super().__init__(ts, u_min=u_min, u_max=u_max, rate_limit=rate_limit, u0=u0)
+        if fuzzy not in ("table", "exact"):
+            raise ValueError(f"fuzzy must be 'table' or 'exact', got {fuzzy!r}")
+        self.fuzzy = fuzzy
+        self._smith = SmithModel(model, self.ts)
+        self.model = model
+        self.kp = as_param("kp", kp, lo=0.0)
+        self.ki = as_param("ki", ki, lo=0.0)
+        self.kd = as_param("kd", kd, lo=0.0)
+        self.ke = as_param("ke", ke, lo=0.0, lo_open=True)
+        km, tm = np.abs(model.gain), model.time_constant
+        if kec is None:
+            kec = np.where(self.kp > 0, self.ke * tm / (km * np.where(self.kp > 0, self.kp, 1.0)), self.ke * tm)
+        if sp is None:
+            sp = 0.1 * self.kp
+        if si is None:
+            si = 0.1 * self.ki
+        if sd is None:
+            ti = np.where(self.ki > 0, self.kp / np.where(self.ki > 0, self.ki, 1.0), tm)
+            sd = 0.1 * np.where(self.kd > 0, self.kd, self.kp * ti / 4.0)
+        if tdf is None:
+            tdf = tm / 10.0
+        self.kec, self.sp, self.si, self.sd, self.tdf = kec, sp, si, sd, tdf
+        self._table = fuzzy_table() if fuzzy == "table" else None
+        self._validate_params()
+        self._finish_init()
+
+    # ----------------------------------------------------------- parameters
+    def _validate_params(self) -> None:
+        for name in ("kp", "ki", "kd", "sp", "si", "sd"):
+            setattr(self, name, as_param(name, getattr(self, name), lo=0.0))
+        for name in ("ke", "kec", "tdf"):
+            setattr(self, name, as_param(name, getattr(self, name), lo=0.0, lo_open=True))
+
+    def _params_changed(self) -> None:
+        a = np.exp(-self.ts / self.tdf)
+        self._a = a
+        self._b = (1.0 - a) / self.ts  # gain of the filtered backward difference
+
+    def _finish_init(self) -> None:
+        self._params_changed()
+        finish_init_with_model(self, self.model)
+
+    # ----------------------------------------------------------------- loop
+    def _reset_states(self, batch_size: int) -> None:
+        if self.model.batch_size not in (1, batch_size):
+            raise ValueError(f"model batch size {self.model.batch_size} does not match the controller's "
+                             f"{batch_size} loops")
+        self._smith.reset(batch_size, self._u_last)
+        self.integral = np.broadcast_to(self._u_last, (batch_size,)).astype(float).copy()
+        self._e_prev = np.zeros(batch_size)
+        self._d = np.zeros(batch_size)
+        self._e = np.zeros(batch_size)
+        self._yfb = np.zeros(batch_size)
+        self._first = True
+        self._gains = (self.kp, self.ki, self.kd)
+
+    def _fuzzy(self, e: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Scheduled gains ``(Kp, Ki, Kd)`` for error ``e`` and filtered rate ``d``."""
+        if self._table is not None:
+            dkp, dki, dkd = self._table.lookup(self.ke * e, self.kec * d)
+        else:
+            dkp, dki, dkd = infer(self.ke * e, self.kec * d)
+        return (np.maximum(self.kp + self.sp * dkp, 0.0), np.maximum(self.ki + self.si * dki, 0.0),
+                np.maximum(self.kd + self.sd * dkd, 0.0))
+
+    def _control(self, r: np.ndarray, y: np.ndarray) -> np.ndarray:
+        ym, ym1 = self._smith.outputs()
+        yfb = ym + (y - ym1)  # this order: a bit-exact model gives y_fb = ym exactly
+        e = r - yfb
+        if self._first:
+            self._e_prev = e
+            self._first = False
+        d = self._a * self._d + self._b * (e - self._e_prev)
+        kp, ki, kd = self._gains = self._fuzzy(e, d)
+        self._yfb, self._e, self._d, self._e_prev = yfb, e, d, e
+        return kp * e + self.integral + kd * d
+
+    def _commit(self, u: np.ndarray) -> None:
+        kp, ki, kd = self._gains
+        # Tracking anti-windup: the integrator follows the applied command
+        # (equal to integral + Ki ts e when unsaturated), same form as pc.PI.
+        self.integral = u + (ki * self.ts - kp) * self._e - kd * self._d
+        self._smith.advance(u)
+
+    def _bumpless(self, r: np.ndarray, y: np.ndarray, u: np.ndarray) -> None:
+        # Redo the last commit with the current parameters and the command u,
+        # so the next sample continues from u as an ordinary PID step would.
+        e = np.broadcast_to(r - self._yfb, (self.batch_size,)).astype(float)
+        kp, ki, kd = self._gains = self._fuzzy(e, self._d)
+        self.integral = u + (ki * self.ts - kp) * e - kd * self._d
+
+    @property
+    def gains(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The gains ``(Kp, Ki, Kd)`` used at the last sample, each ``(B,)``."""
+        return tuple(np.broadcast_to(g, (self.batch_size,)).copy() for g in self._gains)  # type: ignore
+
+    # --------------------------------------------------------------- state
+    def state(self) -> dict[str, Any]:
+        """Controller state including both internal model simulators and the last gains."""
+        st = super().state()
+        st.update(self._smith.state())
+        return st
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state` (including the internal model simulators)."""
+        st = dict(state)
+        sims = {k: st.pop(k, None) for k in SmithModel.state_keys}
+        super().load_state(st)
+        self._smith.load_state(sims)
+
+    # -------------------------------------------------------------- linear
+    def linear_form(self, index: int = 0) -> LinearForm:
+        """The frozen-gain PID-Smith at the initial gains ``kp, ki, kd`` (fuzzy adaptation off).
+
+        Inputs ``[r, y, w]``, outputs ``[u, z]`` with ``z = G_m u`` (the model
+        lag's state) and ``w(t) = z(t - l_m)``. Continuous: ``kp + ki/s +
+        kd s/(tdf s + 1)`` on ``e = r - (z + y - w)``, lag ``K_m/(T_m s + 1)``.
+        Discrete: exactly the recursion :meth:`step` runs with ``sp = si = sd
+        = 0`` and no limits (states ``[I, d_prev, e_prev, z]``).
+        """
+        import control
+
+        kp, ki, kd, tdf = (self._p(name, index) for name in ("kp", "ki", "kd", "tdf"))
+        ts = self.ts
+        km, tm, n = self._smith.parameters(index)
+        # ---- continuous: states [I, xd, xm]; e = r - y + w - xm; D = (kd/tdf)(e - xd), xd' = (e - xd)/tdf
+        ce = np.array([0.0, 0.0, -1.0])
+        de = np.array([1.0, -1.0, 1.0])
+        g = kd / tdf
+        cu = (kp + g) * ce + np.array([1.0, -g, 0.0])
+        du = (kp + g) * de
+        a = np.zeros((3, 3))
+        b = np.zeros((3, 3))
+        a[0], b[0] = ki * ce, ki * de
+        a[1], b[1] = (ce - np.array([0.0, 1.0, 0.0])) / tdf, de / tdf
+        a[2], b[2] = km / tm * cu, km / tm * du
+        a[2, 2] -= 1.0 / tm
+        cont = control.ss(a, b, np.vstack([cu, [0.0, 0.0, 1.0]]), np.vstack([du, np.zeros(3)]))
+        # ---- discrete: states [I, d_prev, e_prev, xm]
+        al = float(np.exp(-ts / tdf))
+        be = (1.0 - al) / ts
+        phim = float(np.exp(-ts / tm))
+        cm = km * (1.0 - phim)
+        ce = np.array([0.0, 0.0, 0.0, -1.0])
+        de = np.array([1.0, -1.0, 1.0])
+        # d = al d_prev + be (e - e_prev)
+        cdv = al * np.array([0.0, 1.0, 0.0, 0.0]) + be * (ce - np.array([0.0, 0.0, 1.0, 0.0]))
+        ddv = be * de
+        cu = kp * ce + np.array([1.0, 0.0, 0.0, 0.0]) + kd * cdv
+        du = kp * de + kd * ddv
+        ad = np.zeros((4, 4))
+        bd = np.zeros((4, 3))
+        ad[0], bd[0] = np.array([1.0, 0.0, 0.0, 0.0]) + ki * ts * ce, ki * ts * de
+        ad[1], bd[1] = cdv, ddv
+        ad[2], bd[2] = ce, de
+        ad[3], bd[3] = cm * cu, cm * du
+        ad[3, 3] += phim
+        disc = control.ss(ad, bd, np.vstack([cu, [0.0, 0.0, 0.0, 1.0]]), np.vstack([du, np.zeros(3)]), ts)
+        return LinearForm(cont, disc, (n * ts,))

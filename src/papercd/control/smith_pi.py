@@ -1,0 +1,291 @@
+"""Filtered Smith predictor with a PI primary controller (Normey-Rico & Camacho).
+
+The PI acts on the prediction
+
+    yhat = G_n u + F_r(s) (y - G_n e^{-l_n s} u),     F_r(s) = 1 / (tf s + 1),
+
+so with a perfect model and no disturbance the PI sees the delay-free model
+output and the loop behaves like the delay-free PI loop shifted by the dead
+time (the Smith property). ``tf = 0`` is the classic Smith predictor;
+``tf > 0`` low-passes the model mismatch, which buys robustness against
+model error (delay error above all) at the price of slower load rejection.
+The mismatch path has unit DC gain, so a model gain error leaves no offset.
+
+The internal model ``G_n e^{-l_n s}`` runs on papercd's exact plant code
+(:class:`~papercd.plant.fopdt.DiscreteFOPDT`): ``G_n u`` and the delayed
+path are two simulators driven by the applied, limited command.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .._validation import as_param, batch_size_of, check_no_kwargs, check_scalar_positive
+from ..plant.fopdt import FOPDT
+from .base import Controller, LinearForm
+from .pi import PI
+
+__all__ = ["FilteredSmithPI", "SmithModel"]
+
+
+class SmithModel:
+    """The internal model of a Smith predictor: ``G_m u`` and ``e^{-l_m s} G_m u``.
+
+    Two exact simulators from :meth:`FOPDT.discretize`, ``FOPDT(K_m, T_m, 0)``
+    and ``FOPDT(K_m, T_m, l_m)``, both sampled at the controller's ``ts`` and
+    advanced with the applied command.
+
+    Parameters
+    ----------
+    model : FOPDT
+        The process model (may be a batch).
+    ts : float
+        Controller sample time; ``model.delay`` must be a whole multiple of it
+        (a fractional delay would need a sub-sample model the controller does
+        not have).
+    """
+
+    def __init__(self, model: FOPDT, ts: float) -> None:
+        if not isinstance(model, FOPDT):
+            raise TypeError(f"model must be a papercd FOPDT, got {type(model).__name__}")
+        ts = check_scalar_positive("ts", ts)
+        ratio = model.delay / ts
+        steps = np.round(ratio)
+        bad = np.abs(ratio - steps) > 1e-9 * np.maximum(1.0, ratio)
+        if np.any(bad):
+            raise ValueError(
+                f"model.delay={model.delay[bad].tolist()[:5]} must be a whole multiple of ts={ts!r} "
+                f"(delay / ts = {ratio[bad].tolist()[:5]})")
+        self.model = model
+        self.ts = ts
+        self.delay_steps = steps.astype(np.int64)
+        self._free_plant = FOPDT(model.gain, model.time_constant, 0.0)
+        # Snap the delay to the exact multiple so the delay line has no fractional part.
+        self._delayed_plant = FOPDT(model.gain, model.time_constant, steps * ts)
+        self.batch_size = model.batch_size
+
+    def reset(self, batch_size: int, u0: np.ndarray) -> None:
+        """Start both simulators at the steady state of input ``u0``."""
+        self.free = self._free_plant.discretize(self.ts, batch_size=batch_size, u0=u0)
+        self.delayed = self._delayed_plant.discretize(self.ts, batch_size=batch_size, u0=u0)
+
+    def outputs(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(G_m u, e^{-l_m s} G_m u)`` at the current sample."""
+        return self.free.x, self.delayed.x
+
+    def advance(self, u: np.ndarray) -> None:
+        """Apply the command held over the coming sample."""
+        self.free.advance(u)
+        self.delayed.advance(u)
+
+    #: keys of the two simulators' states in a controller's state dict (as PADRC's)
+    state_keys = ("_sim_p", "_sim_m")
+
+    def state(self) -> dict[str, Any]:
+        """States of both simulators, under :attr:`state_keys`."""
+        return {"_sim_p": self.free.state(), "_sim_m": self.delayed.state()}
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state` from a dict that holds its keys; returns nothing."""
+        missing = [k for k in self.state_keys if state.get(k) is None]
+        if missing:
+            raise ValueError(f"state has no internal-model entries {missing}")
+        self.free.load_state(state["_sim_p"])
+        self.delayed.load_state(state["_sim_m"])
+
+    def parameters(self, index: int) -> tuple[float, float, int]:
+        """``(K_m, T_m, delay in samples)`` of batch element ``index``."""
+        pick = lambda p: float(p[index] if p.size > 1 else p[0])  # noqa: E731
+        n = self.delay_steps
+        return (pick(self.model.gain), pick(self.model.time_constant),
+                int(n[index] if n.size > 1 else n[0]))
+
+
+def finish_init_with_model(ctrl: Controller, model: FOPDT) -> None:
+    """``Controller._finish_init`` for a controller whose internal model may be batched.
+
+    The base class sizes the batch from the tuning parameters and limits
+    only; a batched model is a batch axis too, so it joins the check here.
+    """
+    arrays = [getattr(ctrl, n) for n in ctrl.param_names]
+    arrays += [ctrl.u_min, ctrl.u_max, ctrl.rate_limit, ctrl.u0, np.zeros(model.batch_size)]
+    ctrl.batch_size = batch_size_of(*[a for a in arrays if isinstance(a, np.ndarray)])
+    ctrl.reset()
+
+
+class FilteredSmithPI(PI):
+    """PI controller inside a filtered Smith predictor.
+
+    ``u = kp e + ki * integral(e)`` with ``e = r - yhat`` and
+    ``yhat = G_n u + F_r (y - G_n e^{-l_n s} u)``. The PI part is
+    :class:`~papercd.control.pi.PI` itself (forward-Euler integral, tracking
+    anti-windup on the applied command); this class only forms ``yhat``.
+
+    Discretisation: the model paths are exact (ZOH lag, whole-sample delay);
+    the filter is the step-invariant "current" form
+    ``x_k = phi x_{k-1} + (1 - phi) (y_k - y_m1,k)``, ``phi = exp(-ts / tf)``,
+    which for ``tf = 0`` passes the mismatch through exactly. The filter
+    state starts from the first mismatch sample, so a controller started on
+    a plant that is not at the model's steady state does not see a step.
+
+    Parameters
+    ----------
+    kp : float or array_like
+        Proportional gain, ``>= 0``.
+    ki : float or array_like
+        Integral gain in 1/s, ``>= 0``.
+    model : FOPDT
+        Process model ``G_n e^{-l_n s}`` (batched or not); ``model.delay``
+        must be a whole multiple of ``ts``.
+    ts : float
+        Sample time in seconds.
+    tf : float or array_like, optional
+        Robustness filter time constant ``T_f >= 0`` in seconds. Default
+        ``model.delay / 2``: a project choice halfway between the classic
+        Smith predictor (0) and the paper's rule ``T_f = l_m`` (section 3.3,
+        see :func:`papercd.tuning.paper_rules`); not a Normey-Rico rule.
+    u_min, u_max, rate_limit, u0
+        See :class:`~papercd.control.base.Controller`.
+
+    Examples
+    --------
+    >>> import papercd as pc
+    >>> plant = pc.FOPDT(1.14, 2.43, 8.0)
+    >>> c = pc.FilteredSmithPI(kp=1.0, ki=0.41, model=plant, ts=0.1, tf=0.0)
+    >>> res = pc.simulate(plant, c, t_end=60, dt=0.1)
+    >>> abs(res.y[-1] - 1.0) < 1e-3
+    True
+    """
+
+    param_names = ("kp", "ki", "tf")
+    state_names = ("integral", "_xf", "_yhat", "_first")
+
+    def __init__(self, kp: Any, ki: Any, model: FOPDT, ts: float, tf: Any = None, u_min: Any = None,
+                 u_max: Any = None, *, rate_limit: Any = None, u0: Any = 0.0, **kwargs: Any) -> None:
+        check_no_kwargs("FilteredSmithPI()", kwargs,
+                        ("kp", "ki", "model", "ts", "tf", "u_min", "u_max", "rate_limit", "u0"))
+        self._smith = SmithModel(model, ts)
+        self.model = model
+        self.tf = 0.5 * model.delay if tf is None else tf
+        super().__init__(kp, ki, ts, u_min, u_max, rate_limit=rate_limit, u0=u0)
+
+    # ----------------------------------------------------------- parameters
+    def _validate_params(self) -> None:
+        # Own checks first: PI's validation ends by calling _params_changed, which needs tf.
+        self.kp = as_param("kp", self.kp, lo=0.0)
+        self.tf = as_param("tf", self.tf, lo=0.0)
+        super()._validate_params()
+
+    def _params_changed(self) -> None:
+        super()._params_changed()
+        tf = self.tf
+        with np.errstate(divide="ignore"):
+            # tf = 0 gives phi = exp(-inf) = 0 exactly: the mismatch passes straight through.
+            self._phi = np.where(tf > 0, np.exp(-self.ts / np.where(tf > 0, tf, 1.0)), 0.0)
+        self._one_minus_phi = 1.0 - self._phi
+
+    def _finish_init(self) -> None:
+        finish_init_with_model(self, self.model)
+
+    # ---------------------------------------------------------------- loop
+    def _reset_states(self, batch_size: int) -> None:
+        if self.model.batch_size not in (1, batch_size):
+            raise ValueError(f"model batch size {self.model.batch_size} does not match the controller's "
+                             f"{batch_size} loops")
+        super()._reset_states(batch_size)
+        self._smith.reset(batch_size, self._u_last)
+        ym, _ = self._smith.outputs()
+        self._xf = np.zeros(batch_size)
+        self._yhat = ym.copy()
+        self._first = True
+
+    def _control(self, r: np.ndarray, y: np.ndarray) -> np.ndarray:
+        ym, ym1 = self._smith.outputs()
+        mismatch = y - ym1
+        if self._first:
+            self._xf = mismatch
+            self._first = False
+        else:
+            self._xf = self._phi * self._xf + self._one_minus_phi * mismatch
+        self._yhat = ym + self._xf
+        return super()._control(r, self._yhat)
+
+    def _commit(self, u: np.ndarray) -> None:
+        super()._commit(u)
+        self._smith.advance(u)
+
+    def _bumpless(self, r: np.ndarray, y: np.ndarray, u: np.ndarray) -> None:
+        # PI's rule, applied to the prediction the PI actually saw.
+        super()._bumpless(r, self._yhat, u)
+
+    # --------------------------------------------------------------- state
+    def state(self) -> dict[str, Any]:
+        """Controller state including both internal model simulators."""
+        st = super().state()
+        st.update(self._smith.state())
+        return st
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state` (including the internal model simulators)."""
+        st = dict(state)
+        sims = {k: st.pop(k, None) for k in SmithModel.state_keys}
+        super().load_state(st)
+        self._smith.load_state(sims)
+
+    # -------------------------------------------------------------- linear
+    def linear_form(self, index: int = 0) -> LinearForm:
+        """Delay-free interconnection with the model dead time as a delay port.
+
+        Inputs ``[r, y, w]``, outputs ``[u, z]``; ``z = G_n u`` (the model
+        lag's state) and ``w(t) = z(t - l_n)``, so ``w`` is the delayed model
+        output. Continuous: PI ``kp + ki/s``, lag ``K/(T s + 1)``, filter
+        ``1/(tf s + 1)`` (no state for ``tf = 0``). Discrete: forward-Euler
+        PI, ZOH lag and the "current" filter, exactly what :meth:`step` runs.
+        """
+        import control
+
+        kp, ki, tf, ts = self._p("kp", index), self._p("ki", index), self._p("tf", index), self.ts
+        km, tm, n = self._smith.parameters(index)
+        # ---- continuous: states [I, xm, (xf)]
+        if tf > 0:
+            # e = r - xm - xf
+            ce = np.array([0.0, -1.0, -1.0])
+            de = np.array([1.0, 0.0, 0.0])
+        else:
+            # e = r - xm - (y - w)
+            ce = np.array([0.0, -1.0])
+            de = np.array([1.0, -1.0, 1.0])
+        nx = ce.size
+        cu = kp * ce + np.eye(nx)[0]
+        du = kp * de
+        a = np.zeros((nx, nx))
+        b = np.zeros((nx, 3))
+        a[0], b[0] = ki * ce, ki * de  # I' = ki e
+        a[1], b[1] = km / tm * cu, km / tm * du  # xm' = (K u - xm)/T
+        a[1, 1] -= 1.0 / tm
+        if tf > 0:
+            a[2, 2] = -1.0 / tf  # xf' = (y - w - xf)/tf
+            b[2] = [0.0, 1.0 / tf, -1.0 / tf]
+        c = np.vstack([cu, np.eye(nx)[1]])
+        d = np.vstack([du, np.zeros(3)])
+        cont = control.ss(a, b, c, d)
+        # ---- discrete: states [I, xm, xf_prev]; xf = phi xf_prev + (1 - phi)(y - w)
+        phi = float(np.exp(-ts / tf)) if tf > 0 else 0.0
+        phim = float(np.exp(-ts / tm))
+        cm = km * (1.0 - phim)
+        ce = np.array([0.0, -1.0, -phi])
+        de = np.array([1.0, -(1.0 - phi), 1.0 - phi])
+        cu = kp * ce + np.array([1.0, 0.0, 0.0])
+        du = kp * de
+        ad = np.zeros((3, 3))
+        bd = np.zeros((3, 3))
+        ad[0], bd[0] = np.array([1.0, 0.0, 0.0]) + ki * ts * ce, ki * ts * de
+        ad[1], bd[1] = cm * cu, cm * du
+        ad[1, 1] += phim
+        ad[2, 2], bd[2] = phi, [0.0, 1.0 - phi, -(1.0 - phi)]
+        cd = np.vstack([cu, [0.0, 1.0, 0.0]])
+        dd = np.vstack([du, np.zeros(3)])
+        disc = control.ss(ad, bd, cd, dd, ts)
+        return LinearForm(cont, disc, (n * ts,))
