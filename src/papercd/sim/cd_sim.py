@@ -1,0 +1,363 @@
+"""The CD closed-loop engine, its result and metrics, and the TOML-config entry point.
+
+:func:`simulate_cd` runs a :class:`~papercd.plant.cd.CDProcess` with a
+scanning gauge and (optionally) a CD controller:
+
+* the zone outputs are the shared FOPDT simulated by the existing exact plant
+  code, ``process.dynamics.discretize(dt, batch_size=N, speed=...)`` (the batch
+  axis is the zone axis; the dead time follows machine speed exactly as in
+  the single loop);
+* during scan ``k`` the gauge measures bin ``j`` at ``k S + offset_j``; the
+  zone outputs at that instant are linearly interpolated between the two
+  neighbouring simulation steps (exact when the offsets fall on the grid,
+  e.g. ``dt = S / M``; otherwise an ``O(dt^2 / T^2)`` interpolation error,
+  ``2e-4`` relative at ``dt = 0.1 s`` for the paper's ``T``), and the
+  measured bin is ``G_true[j] . x(t) + d_CD(j, t) + d_MD(t) + noise``;
+* at the end of each scan the separated CD profile goes to the controller,
+  whose new actuator profile is held over the next scan.
+
+:func:`cd_metrics` compares an open-loop and a closed-loop run of the same
+disturbance realisation (scenarios spec, CD quality metrics), and
+:func:`run_cd_config` does everything from a parsed TOML dict (the CLI's
+``papercd cd CONFIG.toml --out DIR``).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from .._validation import check_multiple, check_no_kwargs, check_scalar_positive
+from ..plant.cd import CDDisturbance, CDProcess
+from ..plant.disturbances import as_signal
+from ..plant.scanner import MDCDSeparator, ScanningGauge
+
+__all__ = ["CDResult", "simulate_cd", "cd_metrics", "profile_spectrum", "two_sigma", "GRADE_BASIS_WEIGHT"]
+
+#: The paper's grade (g/m^2), the reference of CD 2-sigma in percent.
+GRADE_BASIS_WEIGHT = 66.0
+
+
+def two_sigma(profiles: Any) -> np.ndarray:
+    """CD 2-sigma of each row: ``2 * std over bins of (profile - its mean)``."""
+    p = np.atleast_2d(np.asarray(profiles, dtype=float))
+    return 2.0 * p.std(axis=1)
+
+
+@dataclass
+class CDResult:
+    """Scan-by-scan record of a CD simulation.
+
+    Attributes
+    ----------
+    t : numpy.ndarray (K,)
+        End time of each scan, seconds.
+    u : numpy.ndarray (K, N)
+        Actuator profile in force during each scan.
+    profile : numpy.ndarray (K, M)
+        True basis-weight profile across the sheet at the end of each scan
+        (``G x + d_CD``, g/m^2; MD is uniform across the sheet and left out).
+    scan : numpy.ndarray (K, M)
+        What the gauge measured (diagonal path, MD, noise).
+    cd_raw : numpy.ndarray (K, M)
+        Separated CD profile before the exponential filter.
+    cd : numpy.ndarray (K, M)
+        Separated, filtered CD profile (what the controller used).
+    md_estimate : numpy.ndarray (K,)
+        Scan means.
+    zone : numpy.ndarray (K, N) or None
+        Zone values the controller saw (decentralised controllers).
+    bin_width_mm, zone_spacing_mm, scan_time : float
+        Geometry and timing.
+    control_start : int or None
+        First scan at whose end the controller acted (None: open loop).
+    meta : dict
+        Descriptions.
+    """
+
+    t: np.ndarray
+    u: np.ndarray
+    profile: np.ndarray
+    scan: np.ndarray
+    cd_raw: np.ndarray
+    cd: np.ndarray
+    md_estimate: np.ndarray
+    zone: np.ndarray | None
+    bin_width_mm: float
+    zone_spacing_mm: float
+    scan_time: float
+    control_start: int | None
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def n_scans(self) -> int:
+        """Number of scans ``K``."""
+        return self.t.size
+
+    @property
+    def positions_mm(self) -> np.ndarray:
+        """Bin centres across the sheet, mm."""
+        return (np.arange(self.profile.shape[1]) + 0.5) * self.bin_width_mm
+
+    def two_sigma(self, kind: str = "true") -> np.ndarray:
+        """CD 2-sigma per scan of the true profile (``"true"``) or of the separated measurement (``"measured"``)."""
+        if kind not in ("true", "measured"):
+            raise ValueError(f"kind must be 'true' or 'measured', got {kind!r}")
+        return two_sigma(self.profile if kind == "true" else self.cd_raw)
+
+    def picketing(self) -> np.ndarray:
+        """Actuator picketing per scan: 2-sigma of the actuator profile's second difference."""
+        if self.u.shape[1] < 3:
+            return np.zeros(self.n_scans)
+        return 2.0 * np.diff(self.u, 2, axis=1).std(axis=1)
+
+    def to_pandas(self):
+        """Per-scan trend table: time, 2-sigma (true, measured), picketing, MD estimate, actuator 2-sigma."""
+        import pandas as pd
+
+        return pd.DataFrame({"scan": np.arange(self.n_scans), "t": self.t,
+                             "two_sigma_true": self.two_sigma("true"),
+                             "two_sigma_measured": self.two_sigma("measured"),
+                             "picketing": self.picketing(), "actuator_two_sigma": two_sigma(self.u),
+                             "md_estimate": self.md_estimate})
+
+    def profiles_frame(self):
+        """Long table of the profiles: one row per scan and bin."""
+        import pandas as pd
+
+        k, m = self.profile.shape
+        return pd.DataFrame({"scan": np.repeat(np.arange(k), m), "t": np.repeat(self.t, m),
+                             "position_mm": np.tile(self.positions_mm, k), "profile": self.profile.ravel(),
+                             "scan_measured": self.scan.ravel(), "cd": self.cd.ravel()})
+
+    def actuators_frame(self):
+        """Long table of the actuator profiles: one row per scan and zone."""
+        import pandas as pd
+
+        k, n = self.u.shape
+        return pd.DataFrame({"scan": np.repeat(np.arange(k), n), "t": np.repeat(self.t, n),
+                             "zone": np.tile(np.arange(n), k), "u": self.u.ravel()})
+
+
+def _speed_samples(speed: Any, t: np.ndarray) -> tuple[Any, np.ndarray | None]:
+    if speed is None:
+        return None, None
+    v = np.asarray(as_signal(speed).sample(t), dtype=float)
+    if v.ndim != 1:
+        raise ValueError("speed must be one signal (the whole machine moves at one speed)")
+    if not np.all(np.isfinite(v)) or np.any(v <= 0):
+        raise ValueError("speed must be finite and > 0 (relative to nominal) at every step")
+    if np.all(v == v[0]):
+        return float(v[0]), None
+    return v, v
+
+
+def simulate_cd(process: CDProcess, controller: Any, n_scans: int, *, gauge: ScanningGauge | None = None,
+                separator: MDCDSeparator | None = None, disturbance: CDDisturbance | None = None,
+                dt: float = 0.1, speed: Any = None, u0: Any = 0.0, control_start: int = 0,
+                **kwargs: Any) -> CDResult:
+    """Simulate a CD process scanned by a gauge, open loop (``controller=None``) or closed loop.
+
+    Parameters
+    ----------
+    process : CDProcess
+        The process (true map and ``G_true`` are used here).
+    controller : object or None
+        A CD controller (:class:`~papercd.control.cd.DecentralisedCD`,
+        :class:`~papercd.control.cd.SteadyStateCDMPC` or anything with
+        ``ts``, ``reset(u0)`` and ``step(cd_profile) -> u``); its ``ts`` must
+        be the scan time. None holds ``u0``.
+    n_scans : int
+        Number of scans ``K`` (``>= 1``).
+    gauge : ScanningGauge, optional
+        Default: 20 s scans over the process's bins, no noise. It is reset, so
+        two runs with the same gauge see the same noise.
+    separator : MDCDSeparator, optional
+        Default: ``"trend"``, no filter. It is reset.
+    disturbance : CDDisturbance, optional
+        Default: none.
+    dt : float
+        Simulation step (the scan time must be a whole multiple).
+    speed : None, number, array or Signal
+        Relative machine speed on the simulation grid (``K S / dt + 1`` samples).
+    u0 : float or array_like
+        Actuator profile before the start (the process starts at steady state).
+    control_start : int
+        First scan at whose end the controller acts (earlier scans are open loop).
+
+    Returns
+    -------
+    CDResult
+    """
+    check_no_kwargs("simulate_cd()", kwargs, ("gauge", "separator", "disturbance", "dt", "speed", "u0",
+                                              "control_start"))
+    if not isinstance(process, CDProcess):
+        raise TypeError(f"process must be a CDProcess, got {type(process).__name__}")
+    if isinstance(n_scans, bool) or int(n_scans) != n_scans or int(n_scans) < 1:
+        raise ValueError(f"n_scans must be an integer >= 1, got {n_scans!r}")
+    k_scans = int(n_scans)
+    m, n = process.n_bins, process.n_zones
+    gauge = ScanningGauge(m) if gauge is None else gauge
+    if gauge.n_bins != m:
+        raise ValueError(f"the gauge has {gauge.n_bins} bins, the process {m}")
+    s = gauge.scan_time
+    separator = MDCDSeparator(scan_time=s) if separator is None else separator
+    if abs(separator.scan_time - s) > 1e-9 * s:
+        raise ValueError(f"separator scan_time={separator.scan_time!r} differs from the gauge's {s!r}")
+    disturbance = CDDisturbance() if disturbance is None else disturbance
+    dt = check_scalar_positive("dt", dt)
+    ns = check_multiple("scan_time", s, "dt", dt)
+    if controller is not None and abs(controller.ts - s) > 1e-9 * s:
+        raise ValueError(f"the controller's ts={controller.ts!r} must equal the scan time {s!r} "
+                         "(one update per scan)")
+    if isinstance(control_start, bool) or int(control_start) != control_start or control_start < 0:
+        raise ValueError(f"control_start must be an integer >= 0, got {control_start!r}")
+    control_start = int(control_start)
+
+    n_steps = k_scans * ns
+    t_grid = dt * np.arange(n_steps + 1)
+    speed_arg, v = _speed_samples(speed, t_grid)
+    u = np.broadcast_to(np.asarray(u0, dtype=float), (n,)).astype(float)
+    sim = process.dynamics.discretize(dt, batch_size=n, speed=speed_arg, n_steps=n_steps + 1, u0=u)
+    if controller is not None:
+        controller.reset(u)
+    gauge.reset()
+    separator.reset()
+
+    g = process.G_true
+    tmap = process.true_map
+    d_static = disturbance.static_profile(tmap)
+    drift = disturbance.drift_profiles(tmap, s * np.arange(k_scans + 1))
+    md = disturbance.md_samples(t_grid)
+
+    rec_u = np.empty((k_scans, n))
+    rec_p = np.empty((k_scans, m))
+    rec_scan = np.empty((k_scans, m))
+    rec_cdr = np.empty((k_scans, m))
+    rec_cd = np.empty((k_scans, m))
+    rec_md = np.empty(k_scans)
+    rec_zone = np.full((k_scans, n), np.nan) if controller is not None else None
+    x_scan = np.empty((ns + 1, n))
+    for k in range(k_scans):
+        off = gauge.sample_offsets(k)
+        pos = off / dt
+        idx = np.minimum(np.floor(pos + 1e-9).astype(np.int64), ns - 1)
+        frac = np.clip(pos - idx, 0.0, 1.0)[:, None]
+        x_scan[0] = sim.output()
+        base = k * ns
+        for j in range(ns):
+            sim.advance(u, None if v is None else v[base + j])
+            x_scan[j + 1] = sim.output()
+        xb = x_scan[idx] * (1.0 - frac) + x_scan[idx + 1] * frac
+        y = np.einsum("ij,ij->i", g, xb) + d_static
+        if drift is not None:
+            w = off / s
+            y += (1.0 - w) * drift[k] + w * drift[k + 1]
+        if md is not None:
+            y += np.interp(k * s + off, t_grid, md)
+        y += gauge.noise()
+        true = g @ x_scan[ns] + d_static + (drift[k + 1] if drift is not None else 0.0)
+        cd, _ = separator.update(y, off)
+        cd_raw, mean = separator.last_raw, separator.last_mean
+        rec_u[k] = u
+        rec_p[k] = true
+        rec_scan[k] = y
+        rec_cdr[k] = cd_raw
+        rec_cd[k] = cd
+        rec_md[k] = mean
+        if controller is not None and k >= control_start:
+            u = np.asarray(controller.step(cd), dtype=float).copy()
+            zm = getattr(controller, "last_zone_measurement", None)
+            if zm is not None:
+                rec_zone[k] = zm
+    meta = {"process": process.to_dict(), "controller": None if controller is None else (
+        controller.describe() if hasattr(controller, "describe") else repr(controller)),
+        "dt": dt, "n_scans": k_scans}
+    return CDResult(t=s * np.arange(1, k_scans + 1), u=rec_u, profile=rec_p, scan=rec_scan, cd_raw=rec_cdr,
+                    cd=rec_cd, md_estimate=rec_md, zone=rec_zone, bin_width_mm=process.bin_width_mm,
+                    zone_spacing_mm=process.model_map.mean_spacing * process.bin_width_mm, scan_time=s,
+                    control_start=None if controller is None else control_start, meta=meta)
+
+
+# =========================================================================== metrics
+def profile_spectrum(profiles: Any, bin_width_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """Mean power spectrum over rows of ``profile - its mean``.
+
+    Returns
+    -------
+    freq : numpy.ndarray
+        Spatial frequency, cycles per metre.
+    power : numpy.ndarray
+        Mean ``|DFT|^2 / M`` per frequency (one-sided bins, not doubled).
+    """
+    p = np.atleast_2d(np.asarray(profiles, dtype=float))
+    p = p - p.mean(axis=1, keepdims=True)
+    m = p.shape[1]
+    spec = np.abs(np.fft.rfft(p, axis=1)) ** 2 / m
+    return np.fft.rfftfreq(m, d=bin_width_mm / 1000.0), spec.mean(axis=0)
+
+
+def _pooled_two_sigma(rows: np.ndarray) -> float:
+    """2-sigma pooled over rows: ``2 sqrt(mean of the per-row variances)``."""
+    return float(2.0 * math.sqrt(np.mean(np.var(rows, axis=1)))) if rows.size else float("nan")
+
+
+def cd_metrics(open_loop: CDResult, closed_loop: CDResult, *, window_start: int | None = None,
+               basis_weight: float = GRADE_BASIS_WEIGHT, limits: Any = None) -> dict[str, float]:
+    """CD quality metrics of a closed-loop run against the open-loop run of the same disturbance.
+
+    Over the window ``[window_start, K)`` (default: the second half):
+
+    * ``two_sigma_before`` / ``two_sigma_after`` (g/m^2; pooled over scans,
+      ``2 sqrt(mean variance)``) of the true profile, the same in percent of
+      ``basis_weight``, and ``reduction_ratio = before / after``; the
+      measured-profile versions (``*_measured``) include scanner noise and
+      separation residue;
+    * ``band_attenuation_db``: ``10 log10`` of the closed/open power of the
+      profile inside the controllable band (``0 < nu < 1/(2 actuator
+      spacings)``), and ``out_of_band_ratio_db`` above it (0 dB: left alone);
+    * ``picketing_before`` / ``picketing_after``: pooled 2-sigma of the
+      actuator profile's second difference; ``actuator_two_sigma``; and the
+      largest limit violation when ``limits`` is given.
+    """
+    k = closed_loop.n_scans
+    if open_loop.n_scans != k or open_loop.profile.shape != closed_loop.profile.shape:
+        raise ValueError("open and closed loop runs must have the same scans and bins")
+    w0 = k // 2 if window_start is None else int(window_start)
+    if not 0 <= w0 < k:
+        raise ValueError(f"window_start must be in [0, {k - 1}], got {window_start!r}")
+    bw = check_scalar_positive("basis_weight", basis_weight)
+    po, pc_ = open_loop.profile[w0:], closed_loop.profile[w0:]
+    before, after = _pooled_two_sigma(po), _pooled_two_sigma(pc_)
+    bm, am = _pooled_two_sigma(open_loop.cd_raw[w0:]), _pooled_two_sigma(closed_loop.cd_raw[w0:])
+    f, s_open = profile_spectrum(po, open_loop.bin_width_mm)
+    _, s_closed = profile_spectrum(pc_, closed_loop.bin_width_mm)
+    nu_c = 1000.0 / (2.0 * closed_loop.zone_spacing_mm)  # cycles per metre
+    band = (f > 0) & (f < nu_c)
+    above = f >= nu_c
+    db = lambda a, b: float(10 * np.log10(a / b)) if b > 0 and a > 0 else float("nan")  # noqa: E731
+    d2 = lambda uu: np.diff(uu, 2, axis=1) if uu.shape[1] >= 3 else np.zeros((uu.shape[0], 0))  # noqa: E731
+    out = {
+        "two_sigma_before": before, "two_sigma_after": after,
+        "two_sigma_before_pct": 100 * before / bw, "two_sigma_after_pct": 100 * after / bw,
+        "reduction_ratio": before / after if after > 0 else float("inf"),
+        "two_sigma_before_measured": bm, "two_sigma_after_measured": am,
+        "band_attenuation_db": db(s_closed[band].sum(), s_open[band].sum()),
+        "out_of_band_ratio_db": db(s_closed[above].sum(), s_open[above].sum()) if above.any() else float("nan"),
+        "controllable_band_cycles_per_m": nu_c,
+        "picketing_before": _pooled_two_sigma(d2(open_loop.u[w0:])),
+        "picketing_after": _pooled_two_sigma(d2(closed_loop.u[w0:])),
+        "actuator_two_sigma": _pooled_two_sigma(closed_loop.u[w0:]),
+        "window_start_scan": float(w0), "n_scans": float(k),
+    }
+    if limits is not None:
+        viol = 0.0
+        for i in range(k):
+            viol = max(viol, limits.max_violation(closed_loop.u[i], closed_loop.u[i - 1] if i else None))
+        out["max_limit_violation"] = viol
+    return out
