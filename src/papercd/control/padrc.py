@@ -72,7 +72,7 @@ class PADRC(_ADRCCore):
     >>> import papercd as pc
     >>> c = pc.PADRC(b0=0.94, wc=0.5, wo=1.6, model=pc.FOPDT(1.14, 2.43, 8.0), ts=0.1)
     >>> res = pc.simulate(pc.FOPDT(1.14, 2.43, 8.0), c, t_end=60, dt=0.1)
-    >>> abs(res.y[-1] - 1.0) < 1e-3
+    >>> bool(abs(res.y[-1] - 1.0) < 1e-3)
     True
     """
 
