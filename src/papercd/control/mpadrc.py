@@ -284,8 +284,8 @@ class MPADRC(_ADRCCore):
         The feedback path of loop ``index`` (internal models and filters,
         discretised at ``dt``) is driven by ``u = 1`` and by the output of
         ``plant`` (default: the model itself, so ``y_p = y_m1`` and
-        ``y_d = 0``), from rest. This is the signal whose dead time eq. (15)
-        says is cut to ``l_m / p_m``.
+        ``y_d = 0``), from rest, at nominal speed. This is the signal whose
+        dead time eq. (15) says is cut to ``l_m / p_m``.
 
         Parameters
         ----------
