@@ -322,7 +322,8 @@ _OVERWRITE_OPT = typer.Option(False, "--overwrite", help="Replace a non-empty ou
 @app.command("reproduce")
 def reproduce(
     out: Path = typer.Option(Path("reproduction"), "--out", "-o", help="Output directory of the report."),
-    quick: bool = typer.Option(False, "--quick", help="Coarser step and fewer cases (a smoke run)."),
+    quick: bool = typer.Option(False, "--quick", help="Smoke run: small tuning budget, 100 Monte Carlo plants, "
+                               "coarse robustness maps (same experiments, same dt)."),
     overwrite: bool = _OVERWRITE_OPT,
 ) -> None:
     """Reproduce the paper's experiments and write the reproduction report."""

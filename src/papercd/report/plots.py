@@ -79,8 +79,18 @@ def plot_comparison(results: dict[str, Any], title: str = "", ylim: Sequence[flo
         ax[0].plot(res.t, y, lw=1.2, label=lab)
         ax[1].plot(res.t, u, lw=1.0, label=lab)
     ax[0].set_ylim(*(ylim or (-0.5, 2.0)))
-    if ulim:
-        ax[1].set_ylim(*ulim)
+    if ulim is None:
+        # Scale the command axis to the bounded runs so a diverging one does not flatten them.
+        ok = [np.asarray(r.u, float) for r in results.values()
+              if not np.any(is_unstable(np.atleast_2d(np.asarray(r.y, float).T).T,
+                                        np.atleast_2d(np.asarray(r.u, float).T).T, np.atleast_2d(r.r.T).T))]
+        if ok:
+            lo, hi = min(float(np.min(u)) for u in ok), max(float(np.max(u)) for u in ok)
+            pad = 0.15 * max(hi - lo, 1e-3)
+            ulim = (lo - pad, hi + pad)
+        else:
+            ulim = (-5.0, 5.0)
+    ax[1].set_ylim(*ulim)
     ax[0].set_ylabel("basis weight deviation y")
     ax[1].set_ylabel("command u")
     ax[1].set_xlabel("time [s]")

@@ -70,6 +70,24 @@ class Reproduction:
         g = self.margins.set_index(["set", "controller", "case"])[["stable", "ms", "dm"]]
         return m.join(g).reset_index()
 
+    def __rich__(self):
+        """The summary as a rich table (what ``papercd reproduce`` prints at the end)."""
+        from rich.table import Table
+
+        from .document import format_value
+
+        df = self.summary()
+        table = Table(title=f"papercd reproduce: {len(self.claims)} claims, report in {self.out_dir}")
+        for col in df.columns:
+            table.add_column(str(col))
+        for row in df.itertuples(index=False):
+            stable = bool(row.stable)
+            cells = [format_value(v, 3) for v in row]
+            table.add_row(*cells, style=None if stable else "red")
+        verdicts = pd.Series([c["verdict"] for c in self.claims]).value_counts()
+        table.caption = "claims: " + ", ".join(f"{k} {v}" for k, v in verdicts.items())
+        return table
+
 
 class _Progress:
     """A rich progress bar over the named steps, or nothing when disabled."""
