@@ -1,1 +1,3 @@
-"""Figures and the reproduction report."""
+"""Figures and the reproduction report (``papercd reproduce``)."""
+
+__all__: list[str] = []

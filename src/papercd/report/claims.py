@@ -70,8 +70,21 @@ def effective_delay_low_frequency(spec: ControllerSpec) -> float:
 
 
 def step_delay(spec: ControllerSpec, fraction: float = 0.5) -> tuple[float, float]:
-    """Time for the feedback signal's step response to reach ``fraction`` of its final value,
-    for M-PADRC and for the delay-free model alone; their difference is an apparent delay."""
+    """Time for the feedback signal's step response to reach ``fraction`` of its final value.
+
+    Parameters
+    ----------
+    spec : ControllerSpec
+        An M-PADRC specification (its model is taken as the plant: matched model).
+    fraction : float
+        Fraction of the final value (0.5: the 50 % time).
+
+    Returns
+    -------
+    tuple of float
+        The time for M-PADRC's feedback signal and for the delay-free model
+        alone; their difference is an apparent delay.
+    """
     from ..control.registry import make_controller
 
     p = dict(spec.params)

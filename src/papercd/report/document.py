@@ -25,7 +25,19 @@ code { background: #f5f5f5; padding: 0 3px; }
 
 
 def format_value(v: Any, digits: int = 4) -> str:
-    """Format a table cell: floats to ``digits`` significant figures, NaN as an en dash."""
+    """Format a table cell: floats to ``digits`` significant figures, NaN as an en dash.
+
+    Parameters
+    ----------
+    v : object
+        The cell value.
+    digits : int
+        Significant figures of floats.
+
+    Returns
+    -------
+    str
+    """
     if v is None:
         return "–"
     if isinstance(v, bool):

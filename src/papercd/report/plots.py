@@ -65,6 +65,20 @@ def plot_comparison(results: dict[str, Any], title: str = "", ylim: Sequence[flo
     """Several controllers' responses on one figure, in the style of the paper's figs. 6-8.
 
     Diverging runs are clipped to the axis limits and marked "(unstable)" in the legend.
+
+    Parameters
+    ----------
+    results : dict of str to SimResult
+        Label -> single-loop result.
+    title : str
+        Figure title.
+    ylim, ulim : pair of float, optional
+        Axis limits of the output and the command (default: -0.5..2 and the
+        range of the bounded runs).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
     """
     from ..sim.metrics import is_unstable
 

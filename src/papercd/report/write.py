@@ -40,7 +40,23 @@ def _margin_table(doc: Document, rep: Any, set_name: str) -> None:
 
 def write_report(tmp: Path, rep: Any, *, quick: bool, dt: float, timings: dict[str, float],
                  env: dict[str, Any]) -> None:
-    """Compose ``report.md`` / ``report.html`` in ``tmp`` from the run ``rep``."""
+    """Compose ``report.md`` / ``report.html`` in ``tmp`` from the run ``rep``.
+
+    Parameters
+    ----------
+    tmp : Path
+        Output directory (figures already in ``tmp/figures``).
+    rep : Reproduction
+        The finished run.
+    quick : bool
+        Whether it was a smoke-test run (said in the title).
+    dt : float
+        Simulation step used.
+    timings : dict
+        Seconds per step of the run.
+    env : dict
+        Versions and machine, printed at the end.
+    """
     doc = Document("Reproduction of the M-PADRC paper" + (" (quick smoke-test run)" if quick else ""))
     claims = pd.DataFrame(rep.claims)
     counts = claims.verdict.value_counts().to_dict()
