@@ -51,6 +51,7 @@ __all__ = [
     "DecentralisedCD",
     "SteadyStateCDMPC",
     "zone_model",
+    "measurement_delay",
     "whole_scan_delay",
     "simc_zone_pi",
     "design_zone_mpadrc",
@@ -450,20 +451,36 @@ def zone_model(dynamics: FOPDT, mapper: ZoneMapper, zone_map: ZoneMap, scan_time
         raise ValueError(f"filter_factor must be in (0, 1], got {filter_factor!r}")
     if scan_delay not in ("uniform", "per_zone"):
         raise ValueError(f"scan_delay must be 'uniform' or 'per_zone', got {scan_delay!r}")
-    n = zone_map.n_zones
-    if scan_delay == "uniform":
-        path = np.full(n, 0.5 * s)
-    else:
-        phi = np.clip(zone_map.centres / zone_map.n_bins, 0.0, 1.0)
-        path = (1.0 - phi) * s
     tau = float(dynamics.time_constant[0])
-    delay = float(dynamics.delay[0]) / v + path
+    delay = measurement_delay(dynamics, zone_map, s, scan_delay=scan_delay, speed=v)
     if whole_scans:
         delay = s * whole_scan_delay(delay, tau, s, filter_factor=a)
     else:
         delay = delay + s * (1.0 - a) / a
     k = float(dynamics.gain[0]) * mapper.zone_gain
     return FOPDT(k, float(dynamics.time_constant[0]), delay)
+
+
+def measurement_delay(dynamics: FOPDT, zone_map: ZoneMap, scan_time: float, *, scan_delay: str = "per_zone",
+                      speed: float = 1.0) -> np.ndarray:
+    """Delay from an actuator move to the zone's value at the controller's next samples, per zone (s).
+
+    ``l / v`` plus the scan path: a zone measured at fraction ``phi_i`` of a
+    scan is reported at the scan's end, ``(1 - phi_i) scan_time`` later
+    (``"per_zone"``, forward scans, ``phi_i = c_i / M``), or half a scan for
+    every zone (``"uniform"``; the right choice for a bidirectional gauge).
+    The separation filter is not included.
+    """
+    s = check_scalar_positive("scan_time", scan_time)
+    v = check_scalar_positive("speed", speed)
+    if scan_delay not in ("uniform", "per_zone"):
+        raise ValueError(f"scan_delay must be 'uniform' or 'per_zone', got {scan_delay!r}")
+    n = zone_map.n_zones
+    if scan_delay == "uniform":
+        path = np.full(n, 0.5 * s)
+    else:
+        path = (1.0 - np.clip(zone_map.centres / zone_map.n_bins, 0.0, 1.0)) * s
+    return float(dynamics.delay[0]) / v + path
 
 
 def whole_scan_delay(delay: Any, time_constant: float, ts: float, *, filter_factor: float = 1.0,
@@ -590,7 +607,7 @@ def _sensitivity_peak(y: np.ndarray, n_fft: int = 1024) -> np.ndarray:
 
 def tune_zone_mpadrc(model_gain: float, time_constant: float, model_delay: float, ts: float, *,
                      plant_delays: Any, gain_ratios: Any, filter_factor: float = 1.0, ms_max: float = 1.6,
-                     feedback: str = "filtered", n_scans: int = 60, grid: dict[str, Any] | None = None,
+                     feedback: str = "filtered", n_scans: int = 150, grid: dict[str, Any] | None = None,
                      **kwargs: Any) -> dict[str, Any]:
     """Robust tuning of the per-zone M-PADRC for the scan-rate CD loop (a stated procedure).
 
@@ -648,7 +665,7 @@ def tune_zone_mpadrc(model_gain: float, time_constant: float, model_delay: float
                                                    "feedback", "n_scans", "grid"))
     ts = check_scalar_positive("ts", ts)
     km = float(model_gain)
-    g = {"wc_ts": [0.1, 0.2, 0.3, 0.5, 0.7, 1.0, 1.5], "wo_wc": [1.0, 1.5, 2.0, 3.0, 5.0],
+    g = {"wc_ts": [0.03, 0.05, 0.07, 0.1, 0.15, 0.2, 0.3, 0.5, 0.7, 1.0, 1.5], "wo_wc": [1.0, 1.5, 2.0, 3.0, 5.0],
          "pm": [1.0, 2.0, 4.0, 8.0], "tf_ts": [0.0, 0.5, 1.0, 2.0], "b0_factor": [1.0, 2.0]}
     if grid:
         unknown = set(grid) - set(g)
@@ -692,6 +709,17 @@ def tune_zone_mpadrc(model_gain: float, time_constant: float, model_delay: float
             "feasible": int(ok.sum()), "model_delay": float(model_delay)}
 
 
+def _runs(idx: np.ndarray) -> list[list[int]]:
+    """Consecutive runs ``[first, last]`` of sorted zone indices (compact, readable design reports)."""
+    out: list[list[int]] = []
+    for i in idx.tolist():
+        if out and i == out[-1][1] + 1:
+            out[-1][1] = i
+        else:
+            out.append([i, i])
+    return out
+
+
 def _robust_gain_set(mapper: ZoneMapper) -> list[float]:
     """Gain factors for the robustness set: smallest and largest kept modal gain, and 1."""
     g = mapper.mode_gains()
@@ -723,7 +751,7 @@ def design_zone_mpadrc(dynamics: FOPDT, mapper: ZoneMapper, zone_map: ZoneMap, s
     controller : MPADRC
         Batch of ``N`` loops, ``ts = scan_time``.
     info : dict
-        Per group: model delay, zones, robustness set and the tuning result.
+        Per group: model delay, zones (runs ``[first, last]``), robustness set and the tuning result.
     """
     from .mpadrc import MPADRC
 
@@ -749,12 +777,16 @@ def design_zone_mpadrc(dynamics: FOPDT, mapper: ZoneMapper, zone_map: ZoneMap, s
         else:
             td = true_delay[zones]
             delays = sorted({float(td.min()), float(np.median(td)), float(td.max())})
-        res = tune_zone_mpadrc(1.0, tau, float(lm), s, plant_delays=delays, gain_ratios=gains,
-                               filter_factor=filter_factor, ms_max=ms_max, feedback=feedback, grid=grid)
+        try:
+            res = tune_zone_mpadrc(1.0, tau, float(lm), s, plant_delays=delays, gain_ratios=gains,
+                                   filter_factor=filter_factor, ms_max=ms_max, feedback=feedback, grid=grid)
+        except ValueError as exc:
+            raise ValueError(f"zones {_runs(zones)} (model delay {lm:g} s, plant delays "
+                             f"{[round(x, 1) for x in delays]} s, modal gains {gains}): {exc}") from exc
         for k in ("wc", "wo", "pm", "tf"):
             params[k][zones] = res[k]
         params["b0"][zones] = res["b0"] * model.gain[zones]  # tuned for K_m = 1: b0 scales with the gain
-        groups.append({"model_delay": float(lm), "zones": zones.tolist(), "plant_delays": delays,
+        groups.append({"model_delay": float(lm), "zones": _runs(zones), "plant_delays": delays,
                        "gain_ratios": gains, **{k: v for k, v in res.items() if k != "model_delay"}})
     ctrl = MPADRC(b0=params["b0"], wc=params["wc"], wo=params["wo"], model=model, pm=params["pm"],
                   tf=params["tf"], ts=s, feedback=feedback)
