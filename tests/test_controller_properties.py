@@ -167,7 +167,9 @@ def test_observer_and_models_see_the_applied_command(name):
     # commands must end in the same internal state: only the applied command reaches the observer.
     plant = pc.FOPDT(K, T, DELAY)
     limited = factories()[name](u_min=0.0, u_max=0.9)
-    res = pc.simulate(plant, limited, 30, TS, setpoint=pc.Step(0, 1.0), disturbance=pc.Step(15, -0.5))
+    # numpy backend: this compares the internal states the controller's own step code leaves
+    res = pc.simulate(plant, limited, 30, TS, setpoint=pc.Step(0, 1.0), disturbance=pc.Step(15, -0.5),
+                      backend="numpy")
     assert np.any(res.u == 0.9)  # the limit was active
     replay = factories()[name]()
     for k in range(res.t.size):
