@@ -147,7 +147,7 @@ def loop(plant: Any, controller: Controller | LinearForm, omega: Any = None, ind
     >>> import papercd as pc
     >>> from papercd.analysis import loop
     >>> L = loop(pc.FOPDT(1.0, 1.0, 0.0), pc.PI(1.0, 0.0, ts=0.01), omega=[1.0])
-    >>> complex(L.complex[0, 0, 0])   # 1 / (j + 1)
+    >>> complex(L.frdata[0, 0, 0])   # 1 / (j + 1)
     (0.5-0.5j)
     """
     r = loop_response(plant, controller, omega, index, discrete=discrete)
@@ -310,7 +310,7 @@ def pade_loop(plant: Any, controller: Controller | LinearForm, order: int, index
     d = np.array([[0.0, 0.0], [dcr, 0.0]])
     sys = control.ss(a, b, cmat, d, inputs=["r", "d"], outputs=["y", "u"])
     if check != "ignore":
-        err, w_chk = _pade_error(ps, form, sys)
+        err, w_chk = _pade_error(ps, form, order)
         if err > tol:
             msg = (f"Pade order {order} is not enough: the Pade loop's S or T deviates by {err:.3g} (> tol={tol:g}) "
                    f"from the exact one below {w_chk:.3g} rad/s; raise the order")
@@ -320,8 +320,29 @@ def pade_loop(plant: Any, controller: Controller | LinearForm, order: int, index
     return sys
 
 
-def _pade_error(ps, form: LinearForm, sys) -> tuple[float, float]:
-    """Largest |S_pade - S| or |T_pade - T| over the loop bandwidth."""
+def _pade_response(tau: float, order: int, s: np.ndarray) -> np.ndarray:
+    """Frequency response of :func:`pade_delay` (the same sections), evaluated as rational functions."""
+    import control
+
+    if tau == 0:
+        return np.ones(s.shape, dtype=complex)
+    k = int(np.ceil(order / 10))
+    sizes = [order // k + (1 if i < order % k else 0) for i in range(k)]
+    out = np.ones(s.shape, dtype=complex)
+    for n in sizes:
+        num, den = control.pade(tau * n / order, n)
+        out *= np.polyval(num, s) / np.polyval(den, s)
+    return out
+
+
+def _pade_error(ps, form: LinearForm, order: int) -> tuple[float, float]:
+    """Largest |S_pade - S| or |T_pade - T| over the loop bandwidth.
+
+    The Pade loop's response is evaluated by substituting the Pade sections'
+    rational responses for ``e^{-tau s}`` in the exact loop formulas (cheap
+    and well conditioned, unlike a frequency sweep of the large state-space
+    model, whose assembly the tests check through its poles).
+    """
     exact = loop_response(ps, form)
     w = exact.omega
     mag = np.abs(exact.L[0])
@@ -330,11 +351,22 @@ def _pade_error(ps, form: LinearForm, sys) -> tuple[float, float]:
     cross = np.flatnonzero(np.diff(np.sign(np.log(np.maximum(mag, 1e-300)))) != 0)
     if cross.size:
         w_chk = max(w_chk, 2.0 * w[cross.max() + 1])
-    sel = w <= w_chk
-    w = w[sel]
-    resp = sys(1j * w, warn_infinite=False)  # (2 outputs, 2 inputs, N)
-    # closed loop: y/d = G S, y/r = G C_r S; recover S from u/d = -T  (u/d = C_y G/(1 - C_y G) = -T)
-    t_p = -resp[1, 1]
-    s_p = 1.0 - t_p
-    err = max(np.max(np.abs(s_p - exact.S[0, sel])), np.max(np.abs(t_p - exact.T[0, sel])))
+    w = w[w <= w_chk]
+    s = 1j * w
+    ctrl = ControllerEval(form)
+    p = ctrl.P(s)
+    m = ctrl.m
+    if m:
+        dly = np.stack([_pade_response(float(t), order, s) for t in ctrl.tau], axis=1)
+        mz = np.eye(m)[None] - p[:, 1:, 2:] * dly[:, None, :]
+        zsol = np.linalg.solve(mz, p[:, 1:, :2])
+        cy = p[:, 0, 1] + np.einsum("nm,nm,nm->n", p[:, 0, 2:], dly, zsol[:, :, 1])
+    else:
+        cy = p[:, 0, 1]
+    k, t, l = float(ps.gain[0]), float(ps.time_constant[0]), float(ps.delay[0])
+    lp = -cy * k / (t * s + 1.0) * _pade_response(l, order, s)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s_p = 1.0 / (1.0 + lp)
+    sel = exact.omega <= w_chk
+    err = max(np.max(np.abs(s_p - exact.S[0, sel])), np.max(np.abs(lp * s_p - exact.T[0, sel])))
     return float(err), float(w_chk)

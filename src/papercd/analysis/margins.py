@@ -36,6 +36,9 @@ from .stability import _count
 
 __all__ = ["Margins", "margins"]
 
+#: Loop gain below which phase crossovers are not reported (a gain margin above 50 is reported as inf).
+_GM_CAP_GAIN = 0.02
+
 _FIELDS = ("gm", "pm", "dm", "ms", "mt", "w_pc", "w_gc", "w_dm", "w_ms", "w_mt", "stable", "n_unstable")
 
 
@@ -46,7 +49,9 @@ class Margins:
     Attributes
     ----------
     gm : float
-        Gain margin (ratio, not dB); ``inf`` without a phase crossover.
+        Gain margin (ratio, not dB); ``inf`` without a phase crossover where
+        ``|L| >= 0.02`` (a gain margin above 50 is not resolved: with a dead
+        time there are infinitely many phase crossovers of vanishing gain).
     pm : float
         Phase margin in degrees; ``inf`` without a gain crossover.
     dm : float
@@ -63,7 +68,8 @@ class Margins:
     n_unstable : int
         Number of closed-loop roots in the right half plane.
     gain_crossovers, phase_crossovers : list of numpy.ndarray
-        All crossover frequencies found, one array per plant.
+        All gain crossovers, and the phase crossovers with ``|L| >= 0.02``,
+        one array per plant.
     discrete : bool
         Whether the sampled loop (discrete controller, ZOH process) was analysed.
     """
@@ -116,40 +122,49 @@ class _Loop:
         return -cy * plant_response(self.plants.take(idx), 1j * w, self.ctrl.ts, pairs=True)
 
 
-def _bisect(fun, idx: np.ndarray, lo: np.ndarray, hi: np.ndarray, n_iter: int = 60) -> np.ndarray:
-    """Vectorised bisection of ``fun(idx, w)`` (real) on brackets ``[lo, hi]`` with a sign change."""
-    f_lo = fun(idx, lo)
-    lo, hi = lo.copy(), hi.copy()
+def _bisect(fun, idx: np.ndarray, lo: np.ndarray, hi: np.ndarray, n_iter: int = 40) -> np.ndarray:
+    """Vectorised Illinois (modified regula falsi) root of ``fun(idx, w)`` on brackets with a sign change.
+
+    Every bracket keeps a sign change, so the iteration cannot leave it; the
+    Illinois halving makes it converge superlinearly. It stops once every
+    bracket is below 1e-12 relative width or its residual below 1e-13 of the
+    initial one.
+    """
+    a, b = lo.astype(float).copy(), hi.astype(float).copy()
+    fa, fb = fun(idx, a), fun(idx, b)
+    scale = np.maximum(np.abs(fa), np.abs(fb))
     for _ in range(n_iter):
-        mid = 0.5 * (lo + hi)
-        f_mid = fun(idx, mid)
-        left = np.sign(f_mid) == np.sign(f_lo)
-        lo = np.where(left, mid, lo)
-        f_lo = np.where(left, f_mid, f_lo)
-        hi = np.where(left, hi, mid)
-    return 0.5 * (lo + hi)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            c = b - fb * (b - a) / (fb - fa)
+        bad = ~np.isfinite(c) | (c <= np.minimum(a, b)) | (c >= np.maximum(a, b))
+        c = np.where(bad, 0.5 * (a + b), c)
+        fc = fun(idx, c)
+        same = np.sign(fc) == np.sign(fb)
+        a, fa = np.where(same, a, b), np.where(same, 0.5 * fa, fb)
+        b, fb = c, fc
+        if np.all((np.abs(b - a) <= 1e-12 * np.abs(b)) | (np.abs(fb) <= 1e-13 * scale)):
+            break
+    return b
 
 
-def _golden_max(fun, idx: np.ndarray, lo: np.ndarray, hi: np.ndarray, n_iter: int = 60):
-    """Vectorised golden-section search for the maximum of ``fun(idx, w)`` on ``[lo, hi]``."""
+def _golden_max(fun, idx: np.ndarray, lo: np.ndarray, hi: np.ndarray, n_iter: int = 30):
+    """Vectorised golden-section search for the maximum of ``fun(idx, w)`` on ``[lo, hi]``.
+
+    One evaluation per step for all brackets at once (each needs one new point).
+    """
     g = (np.sqrt(5.0) - 1.0) / 2.0
-    a, b = lo.copy(), hi.copy()
+    a, b = lo.astype(float).copy(), hi.astype(float).copy()
     c, d = b - g * (b - a), a + g * (b - a)
-    fc, fd = fun(idx, c), fun(idx, d)
+    f = fun(np.concatenate([idx, idx]), np.concatenate([c, d]))
+    fc, fd = f[:idx.size], f[idx.size:]
     for _ in range(n_iter):
-        left = fc > fd  # maximum in [a, d]
+        left = fc > fd  # maximum in [a, d]: the old c becomes the new d
         b = np.where(left, d, b)
         a = np.where(left, a, c)
-        c_new = np.where(left, b - g * (b - a), d)
-        d_new = np.where(left, c, a + g * (b - a))
-        fc_new = np.where(left, np.nan, fd)
-        fd_new = np.where(left, fc, np.nan)
-        need_c, need_d = np.isnan(fc_new), np.isnan(fd_new)
-        if need_c.any():
-            fc_new[need_c] = fun(idx[need_c], c_new[need_c])
-        if need_d.any():
-            fd_new[need_d] = fun(idx[need_d], d_new[need_d])
-        c, d, fc, fd = c_new, d_new, fc_new, fd_new
+        new = np.where(left, b - g * (b - a), a + g * (b - a))
+        fnew = fun(idx, new)
+        c, d, fc, fd = (np.where(left, new, d), np.where(left, c, new), np.where(left, fnew, fd),
+                        np.where(left, fc, fnew))
     w = np.where(fc > fd, c, d)
     return w, np.maximum(fc, fd)
 
@@ -183,7 +198,9 @@ def _peak(loop: _Loop, w: np.ndarray, vals: np.ndarray, kind: str, n_peaks: int 
     return best, w_best
 
 
-def _margins_core(ctrl: ControllerEval, plants: PlantSet, eps: float = EPS_SHIFT) -> dict[str, Any]:
+def _margins_core(ctrl: ControllerEval, plants: PlantSet, eps: float = EPS_SHIFT, *, only_ms: bool = False
+                  ) -> dict[str, Any]:
+    """All figures per plant as arrays; ``only_ms`` computes just stability and Ms (the tuner's constraints)."""
     grid = frequency_grid(ctrl, plants, eps=eps)
     n_unst, resolved, w = _count(ctrl, plants, grid, eps)
     stable = (n_unst == 0) & resolved
@@ -191,6 +208,10 @@ def _margins_core(ctrl: ControllerEval, plants: PlantSet, eps: float = EPS_SHIFT
     loop = _Loop(ctrl, plants)
     lv = loop.grid(w)
     nb = plants.size
+    if only_ms:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ms, w_ms = _peak(loop, w, np.abs(1.0 / (1.0 + lv)), "s")
+        return {"ms": np.where(stable, ms, np.inf), "w_ms": w_ms, "stable": stable, "n_unstable": n_unst}
 
     # --- gain crossovers |L| = 1
     with np.errstate(divide="ignore"):
@@ -204,7 +225,8 @@ def _margins_core(ctrl: ControllerEval, plants: PlantSet, eps: float = EPS_SHIFT
                         & ((lv.real[:, :-1] < 0) | (lv.real[:, 1:] < 0)))
     wp = _bisect(lambda i, x: loop.pairs(i, x).imag, pb, w[pk], w[pk + 1]) if pb.size else np.zeros(0)
     lp = loop.pairs(pb, wp)
-    keep = lp.real < 0
+    # phase crossovers with |L| < 0.02 (GM > 50) are not searched for: a dead time makes infinitely many
+    keep = (lp.real < 0) & (np.abs(lp) >= _GM_CAP_GAIN)
     pb, wp, lp = pb[keep], wp[keep], lp[keep]
 
     out = {k: np.full(nb, np.nan) for k in ("gm", "pm", "dm", "w_pc", "w_gc", "w_dm")}
