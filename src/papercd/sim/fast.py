@@ -28,10 +28,13 @@ machine speed, speed-reading controllers, a controller in manual mode, and
 controller classes not registered here (subclasses included, since they may
 change the arithmetic).
 
-Batch layout: the batch is cut into blocks of :data:`BLOCK` loops; each
-block runs the whole horizon with the time loop outside and the block's
-loops inside (SIMD over loops, states in L1; see
-``benchmarks/bench_fast.py`` for the measured choice).
+Batch layout: the batch is cut into blocks of :data:`BLK` loops; each
+block runs the whole horizon, the time loop outside and the block's loops
+inside (SIMD over loops, states in L1). See the "memory layout" comment
+below and ``benchmarks/bench_fast.py`` for the measurements behind it.
+
+State continuation: a compiled run's :attr:`SimResult.final_state` is the
+numpy path's (same keys and values), so ``state=`` works across backends.
 """
 
 from __future__ import annotations
@@ -46,6 +49,9 @@ try:  # numba is optional: papercd[fast]
     import numba as _numba
 
     _njit = _numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")
+    # Scalar helpers are inlined in numba's IR: as separate (cached) functions they stay calls,
+    # and a call in the loop body stops SIMD.
+    _inline = _numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy", inline="always")
     _HAVE_NUMBA = True
 except ImportError:  # pragma: no cover - exercised only without numba
     _numba = None
@@ -53,6 +59,8 @@ except ImportError:  # pragma: no cover - exercised only without numba
 
     def _njit(f: Callable) -> Callable:
         return f
+
+    _inline = _njit
 
 def available() -> bool:
     """Whether numba is importable (the compiled backend can run)."""
@@ -72,264 +80,359 @@ def require_numba() -> None:
 # (marked "plant" / "measure" / "hold"): numba passes arrays to an out-of-line helper
 # with reference-count updates (~20 ns a call, and no SIMD), and its IR inlining did
 # not remove that cost here. Helpers below take and return scalars only.
-@_njit
+@_inline
+def _finite(v):
+    # np.isfinite without a library call (a call stops SIMD): v - v is 0 exactly unless v is inf/NaN
+    return v - v == 0.0
+
+
+@_inline
 def _limit(u_raw, u_last, du, lo, hi):
-    # Controller._limit: non-finite -> last command, rate clip, range clip (min(max(.)))
-    u = u_raw if np.isfinite(u_raw) else u_last
-    u = min(max(u, u_last - du), u_last + du)
-    return min(max(u, lo), hi)
+    # Controller._limit: non-finite -> last command, then np.minimum(np.maximum(u, u_last - du),
+    # u_last + du), then the range; written as selects (numba's min/max are calls)
+    u = u_raw if _finite(u_raw) else u_last
+    a = u_last - du
+    u = a if a > u else u
+    a = u_last + du
+    u = a if a < u else u
+    u = lo if lo > u else u
+    return hi if hi < u else u
 
 
-@_njit
+@_inline
 def _wrap(j, size):
     # Ring index j mod size for j in (-size, size): a select, not an integer division.
     return j + size if j < 0 else j
 
 
 # ---------------------------------------------------------------------------
-# PI (control/pi.py); same layout as the ADRC kernel below (see its comment)
+# memory layout (why it looks like this: LLVM must vectorise the loop over loops)
 # ---------------------------------------------------------------------------
-_PI_X, _PI_U, _PI_UH, _PI_YL, _PI_NC, _PI_I, _PI_E = range(7)
-_PI_PHI, _PI_CN, _PI_CO, _PI_KP, _PI_CT, _PI_DU, _PI_LO, _PI_HI = range(8)
+# The batch is cut into blocks of BLK loops; a block runs the whole horizon (time
+# inside, so its states stay in L1). Per block, every state is a row of BLK values
+# in one flat array (S), every coefficient a row in another (P), every integer delay
+# a row in a third (I): rows sit at *compile-time constant* distances (BLK is a
+# frozen global), so LLVM proves they do not overlap. With one array per state it
+# must instead check each pair of arrays for overlap at run time, and gives up
+# (more than 128 checks). Delay-line reads at a per-loop row are done in a separate
+# scalar gather pass into G (a read at a data-dependent row next to a write in the
+# same loop is not vectorisable); signals are copied per step into W (zeros for an
+# absent signal: adding 0.0 changes nothing); records, rings and signals are indexed
+# with unsigned offsets (numba adds negative-index handling to signed ones, which
+# also stops SIMD); the variants are selected per element, not branched on.
+BLK = 64
+
+
+@_inline
+def _u(i):
+    return np.uint64(i)
 
 
 @_njit
-def _pi_kernel(n_run, m, phase0, S, P, G, W, nd, buf, k0, r, d_in, d_out, nz, y_rec, u_rec):
-    sx, su, suh, syl, snc, si, se = S  # the states as separate arrays (see the ADRC kernel)
-    B = sx.shape[0]
-    size = buf.shape[0]
+def _gather(G, gi, buf, size, B, row, I, ii, lag, b0, nb, uniform):
+    # G[gi] = ring[(row - delay - lag) mod size, b0 + j] for the block's loops. With one
+    # delay for the whole block (`uniform` >= 0) this is a contiguous copy (SIMD), else
+    # a scalar gather.
+    if uniform >= 0:
+        o = _u(_wrap(row - uniform - lag, size) * B + b0)
+        for j in range(nb):
+            G[gi * BLK + j] = buf[o + _u(j)]
+        return
+    for j in range(nb):
+        rj = _wrap(row - I[ii * BLK + j] - lag, size)
+        G[gi * BLK + j] = buf[_u(rj * B + b0 + j)]
+
+
+@_njit
+def _signal_fill(sig, k, W, i, b0, nb):
+    # W[i] = row k of an (N, 1) or (N, B) signal (block columns); (1, 1) is an absent
+    # signal and W[i] stays zeros (every run has N >= 2).
+    if sig.shape[0] == 1:
+        return
+    if sig.shape[1] == 1:
+        v = sig[k, 0]
+        for j in range(nb):
+            W[i * BLK + j] = v
+    else:
+        for j in range(nb):
+            W[i * BLK + j] = sig[k, _u(b0 + j)]
+
+
+# ---------------------------------------------------------------------------
+# PI (control/pi.py)
+# ---------------------------------------------------------------------------
+_PI_X, _PI_U, _PI_UH, _PI_YL, _PI_NC, _PI_I, _PI_E, _PI_XO = range(8)
+_PI_PHI, _PI_CN, _PI_CO, _PI_KP, _PI_CT, _PI_DU, _PI_LO, _PI_HI = range(8)
+_PI_NS, _PI_NP = 8, 8
+
+
+@_njit
+def _pi_kernel(n_run, m, phase0, S_all, P_all, I_all, U_all, buf, k0, r, d_in, d_out, nz, yf, uf, B):
+    size = buf.size // B
+    G = np.zeros(2 * BLK)
+    W = np.zeros(4 * BLK)
     ticks = 0
-    for k in range(n_run):
-        row = (k0 + k) % size
-        _gather(G, 0, buf, row, nd, 0)
-        _gather(G, 1, buf, row, nd, 1)
-        _signal_fill(d_in, k, W, 0)
-        _signal_fill(d_out, k, W, 1)
-        _signal_fill(nz, k, W, 2)
-        _signal_fill(r, k, W, 3)
-        tick = (k + phase0) % m == 0
-        for b in range(B):
-            # measure: y = x + d_out + noise (engine order)
-            y = sx[b] + W[1, b] + W[2, b]
-            y_rec[k, b] = y
-            ub = suh[b]
+    for bi in range((B + BLK - 1) // BLK):
+        b0 = bi * BLK
+        nb = min(BLK, B - b0)
+        S = S_all[bi * _PI_NS * BLK:(bi + 1) * _PI_NS * BLK]
+        P = P_all[bi * _PI_NP * BLK:(bi + 1) * _PI_NP * BLK]
+        I = I_all[bi * BLK:(bi + 1) * BLK]
+        uni = U_all[bi]
+        # u[k-n-1] of step k is u[k-1-n] of step k-1: carried in XO, read from the ring once
+        _gather(G, 1, buf, size, B, k0 % size, I, 0, 1, b0, nb, uni)
+        for j in range(nb):
+            S[_PI_XO * BLK + j] = G[BLK + j]
+        ticks = 0
+        for k in range(n_run):
+            row = (k0 + k) % size
+            _gather(G, 0, buf, size, B, row, I, 0, 0, b0, nb, uni)
+            _signal_fill(d_in, k, W, 0, b0, nb)
+            _signal_fill(d_out, k, W, 1, b0, nb)
+            _signal_fill(nz, k, W, 2, b0, nb)
+            _signal_fill(r, k, W, 3, b0, nb)
+            tick = (k + phase0) % m == 0
+            orec = _u(k * B + b0)
+            obuf = _u(row * B + b0)
+            for j in range(nb):
+                # measure: y = x + d_out + noise (engine order)
+                y = S[_PI_X * BLK + j] + W[BLK + j] + W[2 * BLK + j]
+                yf[orec + _u(j)] = y
+                ub = S[_PI_UH * BLK + j]
+                if tick:
+                    # hold a non-finite y, counted; PI._control, Controller._limit, PI._commit
+                    bad = not _finite(y)
+                    S[_PI_NC * BLK + j] += 1.0 if bad else 0.0
+                    yc = S[_PI_YL * BLK + j] if bad else y
+                    e = W[3 * BLK + j] - yc
+                    u_raw = P[_PI_KP * BLK + j] * e + S[_PI_I * BLK + j]
+                    ub = _limit(u_raw, S[_PI_U * BLK + j], P[_PI_DU * BLK + j], P[_PI_LO * BLK + j],
+                                P[_PI_HI * BLK + j])
+                    S[_PI_I * BLK + j] = ub + P[_PI_CT * BLK + j] * e  # integral = u + (ki ts - kp) e
+                    S[_PI_E * BLK + j] = e
+                    S[_PI_U * BLK + j] = ub
+                    S[_PI_UH * BLK + j] = ub
+                    S[_PI_YL * BLK + j] = yc
+                uf[orec + _u(j)] = ub
+                # plant: DiscreteFOPDT.advance at constant speed
+                ui = ub + W[j]
+                buf[obuf + _u(j)] = ui
+                new = ui if I[j] == 0 else G[j]
+                S[_PI_X * BLK + j] = (P[_PI_PHI * BLK + j] * S[_PI_X * BLK + j] + P[_PI_CN * BLK + j] * new
+                                      + P[_PI_CO * BLK + j] * S[_PI_XO * BLK + j])
+                S[_PI_XO * BLK + j] = new
             if tick:
-                # hold a non-finite y, counted; PI._control, Controller._limit, PI._commit
-                bad = not np.isfinite(y)
-                snc[b] += 1.0 if bad else 0.0
-                yc = syl[b] if bad else y
-                e = W[3, b] - yc
-                u_raw = P[_PI_KP, b] * e + si[b]
-                ub = _limit(u_raw, su[b], P[_PI_DU, b], P[_PI_LO, b], P[_PI_HI, b])
-                si[b] = ub + P[_PI_CT, b] * e  # integral = u + (ki ts - kp) e
-                se[b] = e
-                su[b] = ub
-                suh[b] = ub
-                syl[b] = yc
-            u_rec[k, b] = ub
-            # plant: DiscreteFOPDT.advance at constant speed
-            ui = ub + W[0, b]
-            buf[row, b] = ui
-            new = ui if nd[b] == 0 else G[0, b]
-            sx[b] = P[_PI_PHI, b] * sx[b] + P[_PI_CN, b] * new + P[_PI_CO, b] * G[1, b]
-        if tick:
-            ticks += 1
+                ticks += 1
     return ticks
 
 
-def _rows(n: int, batch: int, values: tuple) -> np.ndarray:
-    out = np.empty((n, batch))
+def _blocked(rows: int, batch: int, values: tuple, dtype: Any = float) -> np.ndarray:
+    """Flat block layout: element (row i, loop b) at ``((b // BLK) * rows + i) * BLK + b % BLK``.
+
+    Padding loops of the last block repeat the last loop (their results are never read).
+    """
+    nblk = -(-batch // BLK)
+    out = np.empty((nblk * BLK, rows), dtype=dtype)
     for i, v in values:
-        out[i] = np.broadcast_to(np.asarray(v, dtype=float), (batch,))
-    return out
+        col = np.broadcast_to(np.asarray(v, dtype=dtype), (batch,))
+        out[:batch, i] = col
+        out[batch:, i] = col[-1]
+    return np.ascontiguousarray(out.reshape(nblk, BLK, rows).transpose(0, 2, 1)).reshape(-1)
+
+
+def _uniform_rows(flat: np.ndarray, rows: int, batch: int) -> np.ndarray:
+    """Per block and integer row of a :func:`_blocked` array: the common value, or -1 if they differ."""
+    nblk = -(-batch // BLK)
+    out = np.full((nblk, rows), -1, dtype=np.int64)
+    v = flat.reshape(nblk, rows, BLK)
+    for bi in range(nblk):
+        nb = min(BLK, batch - bi * BLK)
+        for i in range(rows):
+            col = v[bi, i, :nb]
+            if np.all(col == col[0]):
+                out[bi, i] = col[0]
+    return out.reshape(-1)
+
+
+def _unblocked(flat: np.ndarray, rows: int, i: int, batch: int) -> np.ndarray:
+    """Row ``i`` of a :func:`_blocked` array as a fresh ``(B,)`` array."""
+    return flat.reshape(-1, rows, BLK)[:, i, :].reshape(-1)[:batch].copy()
 
 
 def _pi_run(ctrl: Any, common: dict[str, Any]) -> int:
     b = common["batch"]
     pl = common["plant"]
-    S = _rows(7, b, ((_PI_X, pl["x"]), (_PI_U, ctrl._u_last), (_PI_UH, common["u"]), (_PI_YL, ctrl._y_last),
-                     (_PI_NC, 0.0), (_PI_I, ctrl.integral), (_PI_E, ctrl._e)))
-    P = _rows(8, b, ((_PI_PHI, pl["phi"]), (_PI_CN, pl["c_new"]), (_PI_CO, pl["c_old"]), (_PI_KP, ctrl.kp),
-                     (_PI_CT, ctrl._c_track), (_PI_DU, common["du"]), (_PI_LO, common["lo"]),
-                     (_PI_HI, common["hi"])))
-    ticks = _pi_kernel(*common["head"], tuple(S), P, np.zeros((2, b)), np.zeros((4, b)), pl["n"], pl["buffer"], pl["k"], *common["signals"], *common["rec"])
-    pl["x"], common["u"] = S[_PI_X].copy(), S[_PI_UH].copy()
-    ctrl.integral, ctrl._e = S[_PI_I].copy(), S[_PI_E].copy()
+    S = _blocked(_PI_NS, b, ((_PI_X, pl["x"]), (_PI_U, ctrl._u_last), (_PI_UH, common["u"]),
+                             (_PI_YL, ctrl._y_last), (_PI_NC, 0.0), (_PI_I, ctrl.integral), (_PI_E, ctrl._e),
+                             (_PI_XO, 0.0)))
+    P = _blocked(_PI_NP, b, ((_PI_PHI, pl["phi"]), (_PI_CN, pl["c_new"]), (_PI_CO, pl["c_old"]),
+                             (_PI_KP, ctrl.kp), (_PI_CT, ctrl._c_track), (_PI_DU, common["du"]),
+                             (_PI_LO, common["lo"]), (_PI_HI, common["hi"])))
+    I = _blocked(1, b, ((0, pl["n"]),), dtype=np.int64)
+    ticks = _pi_kernel(*common["head"], S, P, I, _uniform_rows(I, 1, b), pl["buffer"].reshape(-1), pl["k"], *common["signals"],
+                       *common["flat_rec"], b)
+    row = lambda i: _unblocked(S, _PI_NS, i, b)  # noqa: E731
+    pl["x"], common["u"] = row(_PI_X), row(_PI_UH)
+    ctrl.integral, ctrl._e = row(_PI_I), row(_PI_E)
     if ticks:
-        ctrl._u_last, ctrl._y_last = S[_PI_U].copy(), S[_PI_YL].copy()
-    ctrl.nan_count = ctrl.nan_count + S[_PI_NC].astype(np.int64)
+        ctrl._u_last, ctrl._y_last = row(_PI_U), row(_PI_YL)
+    ctrl.nan_count = ctrl.nan_count + row(_PI_NC).astype(np.int64)
     return ticks
 
 
 # ---------------------------------------------------------------------------
 # ADRC family (control/ladrc.py _ADRCCore and its subclasses)
 # ---------------------------------------------------------------------------
-# Layout chosen so that LLVM vectorises the loop over the batch (measured in
-# benchmarks/bench_fast.py): every per-loop state is a row of one array S and
-# every coefficient a row of one array P (LLVM gives up on SIMD when it must
-# check too many separate arrays for overlap), the delay lines are read in a
-# separate gather pass before each step (a read at a per-loop row next to a
-# write in the same loop is not vectorisable), absent signals are rows of zeros
-# (adding 0.0 changes nothing), and the variants are selected per element, not
-# branched on. LADRC is the delayed-input ADRC with zero delay (the select then
-# returns u itself).
+# One kernel; LADRC is the delayed-input ADRC with zero delay (the select then returns
+# u itself), and the feedback signal of each variant is selected per element.
 _LADRC, _DELAYED, _PADRC, _MPADRC_FILTERED, _MPADRC_WEIGHTED = 0, 1, 2, 3, 4
 # rows of S (states)
-_X, _XP, _XM, _XP1, _XP2, _Z1, _Z2, _U, _YL, _XW, _XD, _NC, _UH = range(13)
-_NS = 13
+_X, _XP, _XM, _XP1, _XP2, _Z1, _Z2, _U, _YL, _XW, _XD, _NC, _UH, _XO, _XMO = range(15)
+_NS = 15
 # rows of P (coefficients)
 (_PHI, _CN, _CO, _PHIP, _CNP, _PHIM, _CNM, _COM, _B0, _L1, _L2, _KR, _K2, _B0TS, _GW, _PHW, _CW, _PHD, _CD,
  _DU, _LO, _HI) = range(22)
 _NP = 22
+# rows of I (delays in steps): plant, delayed model, delayed-input ring
+_ND, _NM, _NU = range(3)
 # rows of G (gathered delay-line reads)
 _G_NEW, _G_OLD, _G_MNEW, _G_MOLD, _G_U = range(5)
 
 
 @_njit
-def _gather(G, gi, buf, row, nd, lag):
-    # G[gi, b] = buf[(row - nd[b] - lag) mod size, b]: the delay line's read, scalar gather
-    size = buf.shape[0]
-    for b in range(G.shape[1]):
-        G[gi, b] = buf[_wrap(row - nd[b] - lag, size), b]
-
-
-@_njit
-def _signal_fill(sig, k, W, i):
-    # W[i] = row k of an (N, 1) or (N, B) signal; (1, 1) is an absent signal and W[i] stays
-    # zeros (every run has N >= 2). The SIMD loops read only rows of argument arrays:
-    # numba passes those as non-aliasing, so LLVM needs no overlap checks for them.
-    if sig.shape[0] == 1:
-        return
-    if sig.shape[1] == W.shape[1]:
-        for b in range(W.shape[1]):
-            W[i, b] = sig[k, b]
-    else:
-        v = sig[k, 0]
-        for b in range(W.shape[1]):
-            W[i, b] = v
-
-
-@_njit
-def _adrc_kernel(n_run, m, phase0, mode, first_tick, ts, S, P, G, W, nd, buf, k0, nM, bufM, kM0, nu, ubuf, ku0,
-                 r, d_in, d_out, nz, y_rec, u_rec):
-    # S: the per-loop states as separate arrays (a tuple), each its own non-aliasing argument
-    sx, sxp, sxm, sxp1, sxp2, sz1, sz2, su, syl, sxw, sxd, snc, suh = S
-    B = sx.shape[0]
-    size, sizeM, sizeU = buf.shape[0], bufM.shape[0], ubuf.shape[0]
+def _adrc_kernel(n_run, m, phase0, mode, first_tick, ts, S_all, P_all, I_all, U_all, buf, k0, bufM, kM0, ubuf,
+                 ku0,
+                 r, d_in, d_out, nz, yf, uf, B):
+    size, sizeM, sizeU = buf.size // B, bufM.size // B, ubuf.size // B
     filtered = mode == _MPADRC_FILTERED
     weighted = mode == _MPADRC_WEIGHTED
     padrc = mode == _PADRC
+    use_m = filtered or padrc
+    G = np.zeros(5 * BLK)
+    W = np.zeros(4 * BLK)
     ticks = 0
-    for k in range(n_run):
-        row = (k0 + k) % size
-        _gather(G, _G_NEW, buf, row, nd, 0)
-        _gather(G, _G_OLD, buf, row, nd, 1)
-        _signal_fill(d_in, k, W, 0)
-        _signal_fill(d_out, k, W, 1)
-        _signal_fill(nz, k, W, 2)
-        if (k + phase0) % m != 0:
-            # between samples: the command is held, only the plant moves
-            for b in range(B):
-                y = sx[b] + W[1, b] + W[2, b]
-                y_rec[k, b] = y
-                ub = suh[b]
-                u_rec[k, b] = ub
-                ui = ub + W[0, b]
-                buf[row, b] = ui
-                new = ui if nd[b] == 0 else G[_G_NEW, b]
-                sx[b] = P[_PHI, b] * sx[b] + P[_CN, b] * new + P[_CO, b] * G[_G_OLD, b]
-            continue
-        rowM = (kM0 + ticks) % sizeM
-        rowU = (ku0 + ticks) % sizeU
-        _gather(G, _G_MNEW, bufM, rowM, nM, 0)
-        _gather(G, _G_MOLD, bufM, rowM, nM, 1)
-        _gather(G, _G_U, ubuf, rowU, nu, 0)
-        _signal_fill(r, k, W, 3)
-        if k == first_tick:
-            # _ADRCCore._start (and M-PADRC's filter start) on the first sample: set the states
-            # so that the general update below reproduces it (e = 0, filters from their input)
-            for b in range(B):
-                y = sx[b] + W[1, b] + W[2, b]
-                yc = syl[b] if not np.isfinite(y) else y
-                xpv, xmv = sxp[b], sxm[b]
+    for bi in range((B + BLK - 1) // BLK):
+        b0 = bi * BLK
+        nb = min(BLK, B - b0)
+        S = S_all[bi * _NS * BLK:(bi + 1) * _NS * BLK]
+        P = P_all[bi * _NP * BLK:(bi + 1) * _NP * BLK]
+        I = I_all[bi * 3 * BLK:(bi + 1) * 3 * BLK]
+        uni, uniM, uniU = U_all[3 * bi], U_all[3 * bi + 1], U_all[3 * bi + 2]
+        # u[k-n-1] of step k is u[k-1-n] of step k-1 (the same for the delayed model, per
+        # sample): carried in XO / XMO, read from the rings once
+        _gather(G, _G_OLD, buf, size, B, k0 % size, I, _ND, 1, b0, nb, uni)
+        _gather(G, _G_MOLD, bufM, sizeM, B, kM0 % sizeM, I, _NM, 1, b0, nb, uniM)
+        for j in range(nb):
+            S[_XO * BLK + j] = G[_G_OLD * BLK + j]
+            S[_XMO * BLK + j] = G[_G_MOLD * BLK + j]
+        ticks = 0
+        for k in range(n_run):
+            row = (k0 + k) % size
+            _gather(G, _G_NEW, buf, size, B, row, I, _ND, 0, b0, nb, uni)
+            _signal_fill(d_in, k, W, 0, b0, nb)
+            _signal_fill(d_out, k, W, 1, b0, nb)
+            _signal_fill(nz, k, W, 2, b0, nb)
+            orec = _u(k * B + b0)
+            obuf = _u(row * B + b0)
+            if (k + phase0) % m != 0:
+                # between samples: the command is held, only the plant moves
+                for j in range(nb):
+                    y = S[_X * BLK + j] + W[BLK + j] + W[2 * BLK + j]
+                    yf[orec + _u(j)] = y
+                    ub = S[_UH * BLK + j]
+                    uf[orec + _u(j)] = ub
+                    ui = ub + W[j]
+                    buf[obuf + _u(j)] = ui
+                    new = ui if I[_ND * BLK + j] == 0 else G[_G_NEW * BLK + j]
+                    S[_X * BLK + j] = (P[_PHI * BLK + j] * S[_X * BLK + j] + P[_CN * BLK + j] * new
+                                       + P[_CO * BLK + j] * S[_XO * BLK + j])
+                    S[_XO * BLK + j] = new
+                continue
+            rowM = (kM0 + ticks) % sizeM
+            rowU = (ku0 + ticks) % sizeU
+            if use_m:
+                _gather(G, _G_MNEW, bufM, sizeM, B, rowM, I, _NM, 0, b0, nb, uniM)
+            if mode == _DELAYED:
+                _gather(G, _G_U, ubuf, sizeU, B, rowU, I, _NU, 0, b0, nb, uniU)
+            _signal_fill(r, k, W, 3, b0, nb)
+            obufM = _u(rowM * B + b0)
+            obufU = _u(rowU * B + b0)
+            if k == first_tick:
+                # _ADRCCore._start (and M-PADRC's filter start) on the first sample: set the
+                # states so that the general update below reproduces it (e = 0, filters at
+                # the steady state of their first input)
+                for j in range(nb):
+                    y = S[_X * BLK + j] + W[BLK + j] + W[2 * BLK + j]
+                    yc = S[_YL * BLK + j] if not _finite(y) else y
+                    xpv, xmv = S[_XP * BLK + j], S[_XM * BLK + j]
+                    dw = xpv - xmv if filtered else xpv - yc
+                    dd = yc - xmv
+                    S[_XW * BLK + j] = P[_GW * BLK + j] * dw
+                    S[_XD * BLK + j] = dd
+                    xwv = P[_PHW * BLK + j] * S[_XW * BLK + j] + P[_CW * BLK + j] * dw
+                    xdv = P[_PHD * BLK + j] * S[_XD * BLK + j] + P[_CD * BLK + j] * dd
+                    if filtered:
+                        yfb = xmv + xwv + xdv
+                    elif weighted:
+                        yfb = yc + xwv
+                    elif padrc:
+                        yfb = xpv + (yc - xmv)
+                    else:
+                        yfb = yc
+                    S[_XP1 * BLK + j] = yfb
+                    S[_XP2 * BLK + j] = -P[_B0 * BLK + j] * S[_U * BLK + j]
+            for j in range(nb):
+                # measure: y = x + d_out + noise (engine order); hold a non-finite y, counted
+                y = S[_X * BLK + j] + W[BLK + j] + W[2 * BLK + j]
+                yf[orec + _u(j)] = y
+                bad = not _finite(y)
+                S[_NC * BLK + j] += 1.0 if bad else 0.0
+                yc = S[_YL * BLK + j] if bad else y
+                # _feedback(y): the ESO's measurement of each variant
+                xpv, xmv = S[_XP * BLK + j], S[_XM * BLK + j]
                 dw = xpv - xmv if filtered else xpv - yc
                 dd = yc - xmv
-                sxw[b] = P[_GW, b] * dw
-                sxd[b] = dd
-                xwv = P[_PHW, b] * sxw[b] + P[_CW, b] * dw
-                xdv = P[_PHD, b] * sxd[b] + P[_CD, b] * dd
-                if filtered:
-                    yfb = xmv + xwv + xdv
-                elif weighted:
-                    yfb = yc + xwv
-                elif padrc:
-                    yfb = xpv + (yc - xmv)
-                else:
-                    yfb = yc
-                sxp1[b] = yfb
-                sxp2[b] = -P[_B0, b] * su[b]
-        for b in range(B):
-            # measure: y = x + d_out + noise (engine order); hold a non-finite y, counted
-            y = sx[b] + W[1, b] + W[2, b]
-            y_rec[k, b] = y
-            bad = not np.isfinite(y)
-            snc[b] += 1.0 if bad else 0.0
-            yc = syl[b] if bad else y
-            # _feedback(y): the ESO's measurement, per variant (selects: no branch in the SIMD loop)
-            xpv, xmv = sxp[b], sxm[b]
-            dw = xpv - xmv if filtered else xpv - yc
-            dd = yc - xmv
-            xwv = P[_PHW, b] * sxw[b] + P[_CW, b] * dw
-            xdv = P[_PHD, b] * sxd[b] + P[_CD, b] * dd
-            yfb_f = xmv + xwv + xdv
-            yfb_w = yc + xwv
-            yfb_p = xpv + (yc - xmv)
-            yfb = yfb_f if filtered else (yfb_w if weighted else (yfb_p if padrc else yc))
-            # _control: current observer correction, control law
-            xp1 = sxp1[b]
-            e = yfb - xp1
-            z1v = xp1 + P[_L1, b] * e
-            z2v = sxp2[b] + P[_L2, b] * e
-            u_raw = P[_KR, b] * (W[3, b] - z1v) - P[_K2, b] * z2v
-            ub = _limit(u_raw, su[b], P[_DU, b], P[_LO, b], P[_HI, b])
-            # _commit: the internal models and the ESO prediction follow the applied command
-            sxp[b] = P[_PHIP, b] * xpv + P[_CNP, b] * ub
-            bufM[rowM, b] = ub
-            newm = ub if nM[b] == 0 else G[_G_MNEW, b]
-            sxm[b] = P[_PHIM, b] * xmv + P[_CNM, b] * newm + P[_COM, b] * G[_G_MOLD, b]
-            ubuf[rowU, b] = ub
-            ue = ub if nu[b] == 0 else G[_G_U, b]
-            sxp1[b] = z1v + ts * z2v + P[_B0TS, b] * ue
-            sxp2[b] = z2v
-            sz1[b] = z1v
-            sz2[b] = z2v
-            sxw[b] = xwv
-            sxd[b] = xdv
-            su[b] = ub
-            suh[b] = ub
-            syl[b] = yc
-            u_rec[k, b] = ub
-            # plant: DiscreteFOPDT.advance at constant speed
-            ui = ub + W[0, b]
-            buf[row, b] = ui
-            new = ui if nd[b] == 0 else G[_G_NEW, b]
-            sx[b] = P[_PHI, b] * sx[b] + P[_CN, b] * new + P[_CO, b] * G[_G_OLD, b]
-        ticks += 1
+                xwv = P[_PHW * BLK + j] * S[_XW * BLK + j] + P[_CW * BLK + j] * dw
+                xdv = P[_PHD * BLK + j] * S[_XD * BLK + j] + P[_CD * BLK + j] * dd
+                yfb_f = xmv + xwv + xdv
+                yfb_w = yc + xwv
+                yfb_p = xpv + (yc - xmv)
+                yfb = yfb_f if filtered else (yfb_w if weighted else (yfb_p if padrc else yc))
+                # _control: current observer correction, control law
+                xp1 = S[_XP1 * BLK + j]
+                e = yfb - xp1
+                z1v = xp1 + P[_L1 * BLK + j] * e
+                z2v = S[_XP2 * BLK + j] + P[_L2 * BLK + j] * e
+                u_raw = P[_KR * BLK + j] * (W[3 * BLK + j] - z1v) - P[_K2 * BLK + j] * z2v
+                ub = _limit(u_raw, S[_U * BLK + j], P[_DU * BLK + j], P[_LO * BLK + j], P[_HI * BLK + j])
+                # _commit: the internal models and the ESO prediction follow the applied command
+                S[_XP * BLK + j] = P[_PHIP * BLK + j] * xpv + P[_CNP * BLK + j] * ub
+                bufM[obufM + _u(j)] = ub
+                newm = ub if I[_NM * BLK + j] == 0 else G[_G_MNEW * BLK + j]
+                S[_XM * BLK + j] = (P[_PHIM * BLK + j] * xmv + P[_CNM * BLK + j] * newm
+                                    + P[_COM * BLK + j] * S[_XMO * BLK + j])
+                S[_XMO * BLK + j] = newm
+                ubuf[obufU + _u(j)] = ub
+                ue = ub if I[_NU * BLK + j] == 0 else G[_G_U * BLK + j]
+                S[_XP1 * BLK + j] = z1v + ts * z2v + P[_B0TS * BLK + j] * ue
+                S[_XP2 * BLK + j] = z2v
+                S[_Z1 * BLK + j] = z1v
+                S[_Z2 * BLK + j] = z2v
+                S[_XW * BLK + j] = xwv
+                S[_XD * BLK + j] = xdv
+                S[_U * BLK + j] = ub
+                S[_UH * BLK + j] = ub
+                S[_YL * BLK + j] = yc
+                uf[orec + _u(j)] = ub
+                # plant: DiscreteFOPDT.advance at constant speed
+                ui = ub + W[j]
+                buf[obuf + _u(j)] = ui
+                new = ui if I[_ND * BLK + j] == 0 else G[_G_NEW * BLK + j]
+                S[_X * BLK + j] = (P[_PHI * BLK + j] * S[_X * BLK + j] + P[_CN * BLK + j] * new
+                                   + P[_CO * BLK + j] * S[_XO * BLK + j])
+                S[_XO * BLK + j] = new
+            ticks += 1
     return ticks
-
-
-def _bc(a: Any, batch: int) -> np.ndarray:
-    """Parameter or state as a fresh contiguous ``(B,)`` float array."""
-    return np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=float), (batch,))).copy()
-
-
-def _pi_run(ctrl: Any, common: dict[str, Any]) -> None:
-    b = common["batch"]
-    kp, c_track = _bc(ctrl.kp, b), _bc(ctrl._c_track, b)
-    integral, e_st = _bc(ctrl.integral, b), _bc(ctrl._e, b)
-    _pi_kernel(*common["head"], *common["plant"], *common["signals"], *common["base"],
-               kp, c_track, integral, e_st, *common["rec"])
-    ctrl.integral, ctrl._e = integral, e_st
 
 
 def _sim_rows(sim: Any, batch: int) -> tuple[np.ndarray, ...]:
@@ -376,26 +479,28 @@ def _adrc_run(ctrl: Any, common: dict[str, Any]) -> int:
     zero = np.zeros(1)
     mp = mode >= _MPADRC_FILTERED
     pl = common["plant"]
-    S = _rows(_NS, b, ((_X, pl["x"]), (_XP, xP), (_XM, xM), (_XP1, ctrl._xp1), (_XP2, ctrl._xp2), (_Z1, ctrl._z1),
+    S = _blocked(_NS, b, ((_X, pl["x"]), (_XP, xP), (_XM, xM), (_XP1, ctrl._xp1), (_XP2, ctrl._xp2), (_Z1, ctrl._z1),
                  (_Z2, ctrl._z2), (_U, ctrl._u_last), (_YL, ctrl._y_last), (_XW, ctrl._xw if mp else zero),
-                 (_XD, ctrl._xd if mp else zero), (_NC, zero), (_UH, common["u"])))
-    P = _rows(_NP, b, ((_PHI, pl["phi"]), (_CN, pl["c_new"]), (_CO, pl["c_old"]), (_PHIP, phiP), (_CNP, cnP),
+                 (_XD, ctrl._xd if mp else zero), (_NC, zero), (_UH, common["u"]), (_XO, zero), (_XMO, zero)))
+    P = _blocked(_NP, b, ((_PHI, pl["phi"]), (_CN, pl["c_new"]), (_CO, pl["c_old"]), (_PHIP, phiP), (_CNP, cnP),
                  (_PHIM, phiM), (_CNM, cnM), (_COM, coM), (_B0, ctrl.b0), (_L1, ctrl._l1), (_L2, ctrl._l2),
                  (_KR, ctrl._kr), (_K2, ctrl._k2), (_B0TS, ctrl._b0ts), (_GW, ctrl._gw if mp else zero),
                  (_PHW, ctrl._phw if mp else zero), (_CW, ctrl._cw if mp else zero),
                  (_PHD, ctrl._phd if mp else zero), (_CD, ctrl._cd if mp else zero), (_DU, common["du"]),
                  (_LO, common["lo"]), (_HI, common["hi"])))
-    buf = pl["buffer"]
-    ticks = _adrc_kernel(n_run, m, phase0, mode, first_tick, float(ctrl.ts), tuple(S), P, np.zeros((5, b)),
-                         np.zeros((4, b)), pl["n"], buf, pl["k"],
-                         nM, bufM, kM0, nu, ubuf, ku0, *common["signals"], *common["rec"])
+    I = _blocked(3, b, ((_ND, pl["n"]), (_NM, nM), (_NU, nu)), dtype=np.int64)
+    ticks = _adrc_kernel(n_run, m, phase0, mode, first_tick, float(ctrl.ts), S, P, I, _uniform_rows(I, 3, b),
+                         pl["buffer"].reshape(-1),
+                         pl["k"], bufM.reshape(-1), kM0, ubuf.reshape(-1), ku0, *common["signals"],
+                         *common["flat_rec"], b)
+    row = lambda i: _unblocked(S, _NS, i, b)  # noqa: E731
     # write everything back where the numpy objects keep it
-    pl["x"] = S[_X].copy()
-    common["u"] = S[_UH].copy()
-    ctrl._xp1, ctrl._xp2, ctrl._z1, ctrl._z2 = (S[i].copy() for i in (_XP1, _XP2, _Z1, _Z2))
+    pl["x"] = row(_X)
+    common["u"] = row(_UH)
+    ctrl._xp1, ctrl._xp2, ctrl._z1, ctrl._z2 = (row(i) for i in (_XP1, _XP2, _Z1, _Z2))
     if ticks:
-        ctrl._u_last, ctrl._y_last = S[_U].copy(), S[_YL].copy()
-    ctrl.nan_count = ctrl.nan_count + S[_NC].astype(np.int64)
+        ctrl._u_last, ctrl._y_last = row(_U), row(_YL)
+    ctrl.nan_count = ctrl.nan_count + row(_NC).astype(np.int64)
     if ticks and first_tick >= 0:
         ctrl._started = True
     if sim_p is not None:
@@ -405,13 +510,13 @@ def _adrc_run(ctrl: Any, common: dict[str, Any]) -> int:
         tick_steps = [k for k in range(n_run - 1, -1, -1) if (k + phase0) % m == 0][:bufP.shape[0]]
         for j, k in enumerate(tick_steps):
             bufP[(kP0 + ticks - 1 - j) % bufP.shape[0]] = ur[k]
-        sim_p.x, sim_p.buffer, sim_p.k = S[_XP].copy(), bufP, kP0 + ticks
+        sim_p.x, sim_p.buffer, sim_p.k = row(_XP), bufP, kP0 + ticks
     if sim_m is not None:
-        sim_m.x, sim_m.buffer, sim_m.k = S[_XM].copy(), bufM, kM0 + ticks
+        sim_m.x, sim_m.buffer, sim_m.k = row(_XM), bufM, kM0 + ticks
     if mode == _DELAYED:
         ctrl._ubuf, ctrl._k = ubuf, ku0 + ticks
     if mp:
-        ctrl._xw, ctrl._xd = S[_XW].copy(), S[_XD].copy()
+        ctrl._xw, ctrl._xd = row(_XW), row(_XD)
     return ticks
 
 
@@ -519,6 +624,7 @@ def run_prefix(sim: Any, controller: Any, *, r: np.ndarray | None, d_in: np.ndar
         "lo": -inf if controller.u_min is None else controller.u_min,
         "hi": inf if controller.u_max is None else controller.u_max,
         "rec": (yr, ur),
+        "flat_rec": (yr.reshape(-1), ur.reshape(-1)),
     }
     ticks = run(controller, common)
     if yr is not y_rec:
