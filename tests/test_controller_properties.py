@@ -114,10 +114,21 @@ finite_or_not = st.one_of(
 )
 
 
+#: every controller class papercd.control exports, by the names the strategy below draws
+HYPOTHESIS_KINDS = ["PI", "LADRC", "DelayedInputADRC", "PADRC", "MPADRC-filtered", "MPADRC-weighted",
+                    "FuzzyPIDSmith", "FilteredSmithPI"]
+
+
+def test_hypothesis_covers_every_exported_controller():
+    exported = {n for n in pc.control.__all__
+                if isinstance(getattr(pc.control, n), type) and issubclass(getattr(pc.control, n), pc.Controller)
+                and getattr(pc.control, n) is not pc.Controller}
+    assert exported <= {k.split("-")[0] for k in HYPOTHESIS_KINDS}
+
+
 @st.composite
 def controller_case(draw):
-    kind = draw(st.sampled_from(["PI", "LADRC", "DelayedInputADRC", "PADRC", "MPADRC-filtered",
-                                 "MPADRC-weighted"]))
+    kind = draw(st.sampled_from(HYPOTHESIS_KINDS))
     ts = draw(st.sampled_from([0.01, 0.1, 0.5]))
     pos = st.floats(min_value=1e-3, max_value=1e3)
     b0, wc, wo = draw(pos), draw(pos), draw(pos)
@@ -128,7 +139,16 @@ def controller_case(draw):
     u_max = u_min + draw(st.floats(min_value=1e-3, max_value=100))
     rate = draw(st.one_of(st.none(), st.floats(min_value=1e-3, max_value=1e3)))
     common = dict(u_min=u_min, u_max=u_max, rate_limit=rate, u0=draw(st.floats(min_value=-10, max_value=10)))
-    if kind == "PI":
+    # Gains of the two Smith-predictor controllers are 0 or >= 1e-9: a subnormal ki makes
+    # FuzzyPIDSmith's default-scaling code overflow with a RuntimeWarning at construction (reported).
+    gain = st.one_of(st.just(0.0), st.floats(min_value=1e-9, max_value=1e3))
+    if kind == "FuzzyPIDSmith":
+        c = pc.FuzzyPIDSmith(draw(gain), draw(gain), draw(st.floats(min_value=0, max_value=1e2)), model, ts,
+                             **common)
+    elif kind == "FilteredSmithPI":
+        c = pc.FilteredSmithPI(draw(gain), draw(gain), model, ts, draw(st.floats(min_value=0, max_value=100)),
+                               **common)
+    elif kind == "PI":
         c = pc.PI(draw(st.floats(min_value=-1e3, max_value=1e3)), draw(st.floats(min_value=0, max_value=1e3)), ts,
                   **common)
     elif kind == "LADRC":
