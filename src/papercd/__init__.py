@@ -9,15 +9,16 @@ tuning and the paper's reproduction.
 >>> plant = pc.FOPDT(1.14, 2.43, 8.0)
 """
 
-from . import control, plant, sim, tuning
+from . import analysis, control, plant, sim, tuning
 from .control import LADRC, MPADRC, PADRC, PI, Controller, DelayedInputADRC, LinearForm
 from .control import FilteredSmithPI, FuzzyPIDSmith
 from .plant import FOPDT, Constant, FilteredNoise, Ramp, Sine, Step, WhiteNoise
 from .sim import SimResult, simulate
+from .tuning import tune
 
 __version__ = "0.1.0"
 
 __all__ = ["FOPDT", "Step", "Ramp", "Sine", "Constant", "WhiteNoise", "FilteredNoise", "Controller",
            "LinearForm", "PI", "LADRC", "DelayedInputADRC", "PADRC", "MPADRC",
-           "FuzzyPIDSmith", "FilteredSmithPI", "tuning",
+           "FuzzyPIDSmith", "FilteredSmithPI", "tuning", "analysis", "tune",
            "simulate", "SimResult", "control", "plant", "sim", "__version__"]
