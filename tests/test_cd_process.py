@@ -91,7 +91,8 @@ def test_spatial_frequency_response_matches_the_dft_of_the_shape(divergence):
 def test_interaction_matrix_sparse_equals_dense():
     m = uniform_map(20, 3)
     r = SpatialResponse()
-    np.testing.assert_allclose(interaction_matrix(m, r, sparse=True).toarray(), interaction_matrix(m, r), atol=1e-9)
+    np.testing.assert_array_equal(interaction_matrix(m, r, sparse=True).toarray(), interaction_matrix(m, r))
+    assert interaction_matrix(m, r, sparse=True).nnz < 0.5 * 60 * 20  # banded
 
 
 # ----------------------------------------------------------------------------- mapping
