@@ -267,7 +267,7 @@ class ConstraintProjector:
             self._setup()
         # The box bounds stay finite-or-infinite as given; OSQP accepts +/-inf.
         self._solver.update(q=-u_req, l=np.concatenate([lo, self._l_diff]), u=np.concatenate([hi, self._u_diff]))
-        res = self._solver.solve()
+        res = self._solver.solve(raise_error=False)  # whatever the status, x is checked below
         x = None if res.x is None else np.asarray(res.x, dtype=float)
         if x is not None and np.all(np.isfinite(x)):
             x = np.clip(x, lo, hi)
@@ -307,6 +307,8 @@ class ZoneMapper:
         above ``cutoff / 2`` cycles per zone are dropped.
     padding : {"none", "mean", "linear", "reflection"}
         Profile padding for the average of edge zones that run off the sheet.
+    control_mean : bool
+        Keep the actuator-average mode (default False, see Notes).
 
     Attributes
     ----------
@@ -327,12 +329,17 @@ class ZoneMapper:
     Notes
     -----
     The actuator-average mode (a right singular vector close to uniform) is
-    never kept: once the scan mean is removed it shows only at the edges.
+    not kept by default: once the scan mean is removed it shows only at the
+    edges and its singular value is tiny (0.06 of the largest in the pilot
+    example), so decentralised integrators drive it with almost no feedback;
+    together with unprojected moves this gives a slow picketing growth. The
+    mean is MD control's business.
     """
 
     def __init__(self, G: Any, zone_map: ZoneMap, *, mode: str = "average", cutoff: float = 0.8,
-                 padding: str = "none", **kwargs: Any) -> None:
-        check_no_kwargs("ZoneMapper()", kwargs, ("G", "zone_map", "mode", "cutoff", "padding"))
+                 padding: str = "none", control_mean: bool = False, **kwargs: Any) -> None:
+        check_no_kwargs("ZoneMapper()", kwargs, ("G", "zone_map", "mode", "cutoff", "padding", "control_mean"))
+        self.control_mean = bool(control_mean)
         g = np.asarray(G, dtype=float)
         if g.ndim != 2 or g.shape != (zone_map.n_bins, zone_map.n_zones):
             raise ValueError(f"G must have shape (n_bins, n_zones) = {(zone_map.n_bins, zone_map.n_zones)}, "
@@ -354,7 +361,8 @@ class ZoneMapper:
         # The actuator-average mode (right vector ~ uniform) only shows at the edges once the scan
         # mean is removed: badly conditioned and MD control's business, so it is not controlled.
         n_z = g.shape[1]
-        keep &= np.abs(vt.sum(axis=1)) / math.sqrt(n_z) <= 0.9
+        if not self.control_mean:
+            keep &= np.abs(vt.sum(axis=1)) / math.sqrt(n_z) <= 0.9
         self.singular_values = s
         self.frequencies = freq
         self.keep = keep
@@ -560,13 +568,16 @@ def simc_zone_pi(model: FOPDT, ts: float, *, tau_c: Any = None, sampled: bool = 
 
 # =========================================================================== scan-rate tuning
 def scan_loop_response(controller: Controller, plant: FOPDT, ts: float, n_scans: int, *,
-                       filter_factor: float = 1.0) -> np.ndarray:
+                       filter_factor: float = 1.0, n_pre: int = 3) -> tuple[np.ndarray, np.ndarray]:
     """Output of a zone loop after a unit step output disturbance, at scan rate.
 
     The loop is the discrete one the CD system runs: the plant (a batch of
     FOPDT, simulated exactly at ``dt = ts`` with its fractional delay), a unit
-    step added to its output at sample 0, the exponential filter of the
-    MD/CD separation, and the controller (setpoint 0).
+    step added to its output, the exponential filter of the MD/CD
+    separation, and the controller (setpoint 0). The loop runs ``n_pre``
+    samples at rest before the step, so that a controller which initialises
+    its observer from the first measurement (bumpless start) has started at
+    zero and the response is the linear loop's step response.
 
     Returns
     -------
@@ -584,11 +595,12 @@ def scan_loop_response(controller: Controller, plant: FOPDT, ts: float, n_scans:
     out = np.empty((n_scans, b))
     outf = np.empty((n_scans, b))
     with np.errstate(all="ignore"):
-        for k in range(n_scans):
-            y = sim.output() + 1.0
+        for k in range(-int(n_pre), n_scans):
+            y = sim.output() + (1.0 if k >= 0 else 0.0)
             yf = y.copy() if yf is None else yf + a * (y - yf)
-            out[k] = y
-            outf[k] = yf
+            if k >= 0:
+                out[k] = y
+                outf[k] = yf
             u = controller.step_array(0.0, yf)
             sim.advance(u)
     return out, outf
@@ -812,10 +824,12 @@ class DecentralisedCD:
         Target CD profile (default flat: zero deviation).
     project_moves : bool
         Keep each requested move inside the controllable actuator subspace
-        (``mapper.move_projection``) before the limits. Without it, the
-        zone-to-zone differences of the zone models (edges) and noise walk
-        the actuator profile at random in directions the measurement cannot
-        see (no feedback acts there): slow picketing.
+        (``mapper.move_projection``) before the limits, so the actuator
+        profile never gains components the controller cannot see (only the
+        limits can put some there): no feedback acts on those. With the
+        actuator-average mode kept (``ZoneMapper(control_mean=True)``) and no
+        projection, picketing grows steadily (``tests/test_cd_control.py``);
+        either measure alone stops it.
 
     Notes
     -----
@@ -867,6 +881,11 @@ class DecentralisedCD:
         self.controller.reset(batch_size=self.n_zones)
         self._u_prev = u0.copy()
         self.last_zone_measurement = np.full(self.n_zones, np.nan)
+
+    @property
+    def last_u(self) -> np.ndarray:
+        """The actuator profile applied last (``u0`` before the first step)."""
+        return self._u_prev.copy()
 
     def _limit(self, u_raw: np.ndarray) -> np.ndarray:
         if self.project_moves:
@@ -1024,6 +1043,11 @@ class SteadyStateCDMPC:
         self._sim = self.model.discretize(self.ts, batch_size=n, u0=u0)
         self._xf: np.ndarray | None = None
 
+    @property
+    def last_u(self) -> np.ndarray:
+        """The actuator profile applied last (``u0`` before the first step)."""
+        return self._u.copy()
+
     def step(self, cd_profile: Any) -> np.ndarray:
         """One scan: the separated CD profile (M,) in, the applied actuator profile (N,) out."""
         y = np.asarray(cd_profile, dtype=float)
@@ -1040,8 +1064,9 @@ class SteadyStateCDMPC:
             wide = ActuatorLimits(self.limits.u_min, self.limits.u_max, self.limits.max_move / self.move_filter)
             lo, hi = wide.box(self._u, n)
         self._qp.update(q=q, l=np.concatenate([lo, self._lo_d]), u=np.concatenate([hi, self._hi_d]))
-        res = self._qp.solve()
-        x = None if res.x is None else np.asarray(res.x[:n], dtype=float)
+        res = self._qp.solve(raise_error=False)  # a failure holds the profile (below)
+        ok = int(res.info.status_val) in (1, 2)  # OSQP_SOLVED, OSQP_SOLVED_INACCURATE
+        x = None if res.x is None or not ok else np.asarray(res.x[:n], dtype=float)
         if x is None or not np.all(np.isfinite(x)):
             self.counts["failed"] += 1
             u_new = self._u.copy()

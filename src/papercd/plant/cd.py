@@ -419,7 +419,7 @@ def pad_profile(profile: Any, n_pad: int, mode: str) -> np.ndarray:
 
 # --------------------------------------------------------------------------- interaction matrix
 def interaction_matrix(zone_map: ZoneMap, response: SpatialResponse, *, padding: str = "none",
-                       sparse: bool = False, tol: float = 1e-9):
+                       sparse: bool = False, tol: float = 1e-12):
     """Interaction matrix ``G`` (bins x actuators): column ``i`` is ``b_i`` sampled at the bin centres.
 
     Parameters
@@ -436,9 +436,12 @@ def interaction_matrix(zone_map: ZoneMap, response: SpatialResponse, *, padding:
         spacing) and move as :func:`padding_matrix` says, i.e.
         ``G = G_aug E``: the edge columns absorb the virtual zones' effect.
     sparse : bool
-        Return a ``scipy.sparse.csc_matrix`` (entries below ``tol`` dropped).
+        Return a ``scipy.sparse.csc_matrix``.
     tol : float
-        Relative magnitude below which entries are dropped in the sparse form.
+        Entries with ``|b| < tol`` (the response peak is 1) are set to zero.
+        The Gaussian tails reach ``1e-300``; their products underflow to
+        subnormal numbers, which make LAPACK (the SVD of ``G``) hundreds of
+        times slower, and they carry no information.
 
     Returns
     -------
@@ -459,10 +462,10 @@ def interaction_matrix(zone_map: ZoneMap, response: SpatialResponse, *, padding:
         c_aug = np.concatenate([c[0] - offs[::-1], c, c[-1] + offs])
         g_aug = response.evaluate(x[:, None], c_aug[None, :], sp)
         g = g_aug @ padding_matrix(n, n_pad, padding)
+    g = np.where(np.abs(g) >= tol, g, 0.0)
     if sparse:
         from scipy import sparse as sps
 
-        g = np.where(np.abs(g) > tol, g, 0.0)
         return sps.csc_matrix(g)
     return g
 

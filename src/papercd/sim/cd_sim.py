@@ -78,6 +78,9 @@ class CDResult:
         Geometry and timing.
     control_start : int or None
         First scan at whose end the controller acted (None: open loop).
+    u_next : numpy.ndarray (N,)
+        The command computed at the end of the last scan (to be held over the
+        next one; ``u[-1]`` for an open-loop run).
     meta : dict
         Descriptions.
     """
@@ -94,6 +97,7 @@ class CDResult:
     zone_spacing_mm: float
     scan_time: float
     control_start: int | None
+    u_next: np.ndarray | None = None
     meta: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -283,7 +287,7 @@ def simulate_cd(process: CDProcess, controller: Any, n_scans: int, *, gauge: Sca
     return CDResult(t=s * np.arange(1, k_scans + 1), u=rec_u, profile=rec_p, scan=rec_scan, cd_raw=rec_cdr,
                     cd=rec_cd, md_estimate=rec_md, zone=rec_zone, bin_width_mm=process.bin_width_mm,
                     zone_spacing_mm=process.model_map.mean_spacing * process.bin_width_mm, scan_time=s,
-                    control_start=None if controller is None else control_start, meta=meta)
+                    control_start=None if controller is None else control_start, u_next=u.copy(), meta=meta)
 
 
 # =========================================================================== metrics
