@@ -1,0 +1,553 @@
+"""Parameter sweeps and Monte Carlo batches of closed loops, on local cores or a Dask cluster.
+
+A sweep is a simulation configuration (the TOML schema of :mod:`papercd.config`:
+``[simulation]``, ``[plant]``, ``[controller]``, disturbances, ``[metrics]``)
+plus a ``[sweep]`` table saying which values change from run to run::
+
+    [sweep]
+    mode = "random"          # "grid": every combination; "random": seeded draws
+    runs = 100000            # random only
+    seed = 1                 # random only (numpy default_rng)
+    chunk_size = 2000        # runs per chunk: simulated as one batch, written as one file
+
+    [sweep.params]           # dotted paths into the configuration, or "speed"
+    "plant.gain" = { low = 0.9, high = 1.4 }            # uniform
+    "plant.delay" = { low = 6.4, high = 9.6 }
+    "controller.wc" = { low = 0.1, high = 1.0, log = true }   # log-uniform
+    "disturbance.0.size" = { values = [-1.0, -0.5] }    # choice
+    "speed" = { mean = 1.0, std = 0.05 }                # normal
+    # grid mode: a list of values, or { low, high, num } (evenly spaced), or { values = [...] }
+
+Any per-loop (batchable) field of the configuration can be swept: the plant
+and internal-model parameters, every numeric controller parameter and limit,
+step sizes; a path that cannot take one value per loop is a configuration
+error naming it. ``"speed"`` is the constant relative machine speed of a run:
+for a controller that does not read the speed it is applied exactly as the
+plant delay ``l / speed`` (what the engine does for a constant speed); a
+speed-scheduled controller gets it as a measured signal.
+
+Results: one Parquet dataset directory, one row per run (``run_id``, the
+swept values under their paths, the metrics of
+:func:`papercd.sim.metrics.compute_metrics` as ``<window>.<metric>``, and
+``unstable`` for the whole record), written chunk by chunk as
+``chunk-NNNNNN.parquet`` (temporary file + rename: a chunk file is complete
+or absent). A killed sweep loses at most the chunks in progress; running it
+again into the same directory computes only the missing chunks. The
+directory's ``_manifest.json`` holds a hash of the configuration, and a
+different sweep into the same directory is refused. ``pandas.read_parquet``
+(or :func:`load_sweep`) reads the dataset.
+
+Execution: all local cores by default (:class:`concurrent.futures.ProcessPoolExecutor`);
+``scheduler="tcp://HOST:PORT"`` runs the chunks on an existing Dask
+distributed cluster, ``dask_local=True`` starts a ``LocalCluster``. Workers
+return each chunk's table and the calling process writes it, so a remote
+cluster needs no shared file system. Every chunk is one batched
+:func:`papercd.simulate` call (compiled when numba is installed).
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import itertools
+import json
+import math
+import os
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+
+__all__ = ["run_sweep", "load_sweep", "sweep_runs", "SWEEP_MODES"]
+
+#: How the runs of a sweep are formed.
+SWEEP_MODES = ("grid", "random")
+
+_MANIFEST = "_manifest.json"
+_FORMAT = 1
+_SPEC_KEYS = {"low", "high", "num", "values", "log", "mean", "std"}
+# Runs simulated at once inside a chunk: bounds a worker's memory (records are (N, B) arrays)
+# without changing any result.
+_SIM_BATCH = 1000
+
+
+def _error(path: str, message: str) -> Exception:
+    from ..config import ConfigError
+
+    return ConfigError(path, message)
+
+
+# ---------------------------------------------------------------------------- the [sweep] table
+def _flatten_params(table: Any, prefix: str = "") -> dict[str, Any]:
+    """``[sweep.params]`` as ``{dotted path: spec}`` (nested TOML tables and quoted dotted keys)."""
+    if not isinstance(table, dict) or not table:
+        raise _error("sweep.params" + (f".{prefix}" if prefix else ""), "must be a non-empty table of "
+                     "parameter paths")
+    out: dict[str, Any] = {}
+    for key, spec in table.items():
+        path = f"{prefix}.{key}" if prefix else str(key)
+        if isinstance(spec, dict) and spec and not (set(spec) & _SPEC_KEYS):
+            out.update(_flatten_params(spec, path))
+        else:
+            out[path] = spec
+    return out
+
+
+def _number_list(path: str, v: Any) -> list[float]:
+    if not isinstance(v, list) or not v:
+        raise _error(path, f"must be a non-empty list of numbers (got {v!r})")
+    for x in v:
+        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+            raise _error(path, f"must hold finite numbers only (got {x!r})")
+    return [float(x) for x in v]
+
+
+def _number(path: str, spec: dict, key: str) -> float:
+    v = spec.get(key)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise _error(f"{path}.{key}", f"must be a finite number (got {v!r})")
+    return float(v)
+
+
+def _check_keys(path: str, spec: dict, allowed: set[str]) -> None:
+    extra = set(spec) - allowed
+    if extra:
+        raise _error(path, f"unknown key(s) {', '.join(sorted(extra))} (allowed here: {', '.join(sorted(allowed))})")
+
+
+def _grid_axis(path: str, spec: Any) -> np.ndarray:
+    if isinstance(spec, list):
+        return np.array(_number_list(path, spec))
+    if isinstance(spec, dict) and "values" in spec:
+        _check_keys(path, spec, {"values"})
+        return np.array(_number_list(f"{path}.values", spec["values"]))
+    if isinstance(spec, dict) and {"low", "high", "num"} <= set(spec):
+        _check_keys(path, spec, {"low", "high", "num", "log"})
+        lo, hi = _number(path, spec, "low"), _number(path, spec, "high")
+        num = spec["num"]
+        if isinstance(num, bool) or not isinstance(num, int) or num < 1:
+            raise _error(f"{path}.num", f"must be an integer >= 1 (got {num!r})")
+        if spec.get("log", False):
+            if lo <= 0 or hi <= 0:
+                raise _error(path, f"log spacing needs low > 0 and high > 0 (got {lo!r}, {hi!r})")
+            return np.geomspace(lo, hi, num)
+        return np.linspace(lo, hi, num)
+    raise _error(path, "a grid axis is a list of values, {values = [...]} or {low, high, num} "
+                       f"(got {spec!r})")
+
+
+def _random_draw(path: str, spec: Any, rng: np.random.Generator, n: int) -> np.ndarray:
+    if isinstance(spec, list):
+        return rng.choice(np.array(_number_list(path, spec)), size=n)
+    if not isinstance(spec, dict):
+        raise _error(path, f"must be a table ({{low, high}}, {{mean, std}}, {{values}}) or a list (got {spec!r})")
+    if "values" in spec:
+        _check_keys(path, spec, {"values"})
+        return rng.choice(np.array(_number_list(f"{path}.values", spec["values"])), size=n)
+    if {"low", "high"} <= set(spec):
+        _check_keys(path, spec, {"low", "high", "log"})
+        lo, hi = _number(path, spec, "low"), _number(path, spec, "high")
+        if not lo < hi:
+            raise _error(path, f"needs low < high (got low={lo!r}, high={hi!r})")
+        if spec.get("log", False):
+            if lo <= 0:
+                raise _error(path, f"log-uniform needs low > 0 (got {lo!r})")
+            return np.exp(rng.uniform(np.log(lo), np.log(hi), size=n))
+        return rng.uniform(lo, hi, size=n)
+    if {"mean", "std"} <= set(spec):
+        _check_keys(path, spec, {"mean", "std"})
+        mean, std = _number(path, spec, "mean"), _number(path, spec, "std")
+        if std < 0:
+            raise _error(f"{path}.std", f"must be >= 0 (got {std!r})")
+        return rng.normal(mean, std, size=n)
+    raise _error(path, f"a random parameter is {{low, high[, log]}}, {{mean, std}}, {{values = [...]}} or a list "
+                       f"(got {spec!r})")
+
+
+def _int_field(sweep: dict, key: str, default: int | None, lo: int) -> int | None:
+    v = sweep.get(key, default)
+    if v is None:
+        return None
+    if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+        raise _error(f"sweep.{key}", f"must be an integer >= {lo} (got {v!r})")
+    return int(v)
+
+
+def sweep_runs(config: dict[str, Any]) -> tuple[list[str], dict[str, np.ndarray]]:
+    """The runs a sweep configuration defines.
+
+    Parameters
+    ----------
+    config : dict
+        Parsed sweep TOML (a simulation configuration with a ``[sweep]`` table).
+
+    Returns
+    -------
+    names : list of str
+        Swept parameter paths, in the order written.
+    values : dict of str to numpy.ndarray
+        One ``(n_runs,)`` array per path; run ``i`` uses ``values[p][i]``.
+        Grid runs enumerate the combinations with the last path varying
+        fastest; random runs are drawn per path in order from
+        ``numpy.random.default_rng(seed)``.
+
+    Raises
+    ------
+    ConfigError
+        A malformed ``[sweep]`` table (the message names the field).
+    """
+    sweep = config.get("sweep")
+    if not isinstance(sweep, dict):
+        raise _error("sweep", "a sweep configuration needs a [sweep] table")
+    allowed = {"mode", "runs", "seed", "chunk_size", "params"}
+    extra = set(sweep) - allowed
+    if extra:
+        raise _error("sweep", f"unknown key(s) {', '.join(sorted(extra))} (allowed: {', '.join(sorted(allowed))})")
+    mode = sweep.get("mode", "grid")
+    if mode not in SWEEP_MODES:
+        raise _error("sweep.mode", f"must be one of {', '.join(SWEEP_MODES)} (got {mode!r})")
+    _int_field(sweep, "chunk_size", None, 1)
+    params = _flatten_params(sweep.get("params"))
+    names = list(params)
+    if mode == "grid":
+        if "runs" in sweep or "seed" in sweep:
+            raise _error("sweep", "runs and seed are for mode = \"random\"; a grid runs every combination")
+        axes = [_grid_axis(f"sweep.params.{p}", params[p]) for p in names]
+        mesh = np.meshgrid(*axes, indexing="ij")
+        return names, {p: m.reshape(-1) for p, m in zip(names, mesh)}
+    n = _int_field(sweep, "runs", None, 1)
+    if n is None:
+        raise _error("sweep.runs", "is required for mode = \"random\" (number of runs)")
+    rng = np.random.default_rng(_int_field(sweep, "seed", 0, 0))
+    return names, {p: _random_draw(f"sweep.params.{p}", params[p], rng, n) for p in names}
+
+
+# ---------------------------------------------------------------------------- one chunk
+def _set_path(cfg: dict[str, Any], path: str, value: Any) -> None:
+    """Set ``cfg[a][b]...`` for ``path = "a.b..."`` (integer parts index lists)."""
+    parts = path.split(".")
+    node: Any = cfg
+    for i, part in enumerate(parts[:-1]):
+        nxt = parts[i + 1]
+        if isinstance(node, list):
+            try:
+                node = node[int(part)]
+            except (ValueError, IndexError):
+                raise _error(f"sweep.params.{path}", f"no list element {part!r} in the configuration") from None
+            continue
+        if part not in node:
+            node[part] = [] if nxt.isdigit() else {}
+        elif isinstance(node[part], dict) and nxt.isdigit():
+            node[part] = [node[part]]  # a single [disturbance] table is a list of one
+        node = node[part]
+    last = parts[-1]
+    if isinstance(node, list):
+        try:
+            node[int(last)] = value
+        except (ValueError, IndexError):
+            raise _error(f"sweep.params.{path}", f"no list element {last!r} in the configuration") from None
+    elif isinstance(node, dict):
+        node[last] = value
+    else:
+        raise _error(f"sweep.params.{path}", "does not name a field of the configuration")
+
+
+def _chunk_config(base: dict[str, Any], values: dict[str, np.ndarray]) -> tuple[dict[str, Any], np.ndarray | None]:
+    cfg = copy.deepcopy(base)
+    speed = None
+    for path, v in values.items():
+        if path == "speed":
+            speed = np.asarray(v, dtype=float)
+            if not np.all(np.isfinite(speed)) or np.any(speed <= 0):
+                bad = speed[~(np.isfinite(speed) & (speed > 0))][0]
+                raise _error("sweep.params.speed", f"relative speeds must be in (0, inf) (drew {bad!r})")
+            continue
+        _set_path(cfg, path, [float(x) for x in v])
+    return cfg, speed
+
+
+def _metric_frame(res: Any, mk: dict[str, Any]) -> Any:
+    """Metrics of a batched result as one row per loop, columns ``<window>.<metric>``."""
+    from .metrics import METRIC_NAMES
+
+    long = res.metrics(**mk)
+    names = list(dict.fromkeys(long["window"]))
+    cols: dict[str, Any] = {}
+    for w in names:
+        part = long[long["window"] == w].sort_values("loop")
+        for m in (*METRIC_NAMES, "unstable"):
+            cols[f"{w}.{m}"] = part[m].to_numpy()
+    return cols
+
+
+def _simulate_chunk(base: dict[str, Any], run_ids: np.ndarray, values: dict[str, np.ndarray]) -> Any:
+    """Simulate one chunk (a batch per ``_SIM_BATCH`` runs) and return its table (pandas)."""
+    import pandas as pd
+
+    from ..config import build_simulation, metrics_kwargs
+    from ..plant.disturbances import Constant
+    from ..plant.fopdt import FOPDT
+    from .engine import simulate
+
+    frames = []
+    for s in range(0, run_ids.size, _SIM_BATCH):
+        sl = slice(s, s + _SIM_BATCH)
+        part = {p: v[sl] for p, v in values.items()}
+        cfg, speed = _chunk_config(base, part)
+        sim = build_simulation(cfg)
+        mk = metrics_kwargs(cfg)
+        plant = sim.pop("plant")
+        controller = sim.pop("controller")
+        if speed is not None:
+            if getattr(controller, "uses_speed", False):
+                sim["speed"] = Constant(speed)  # a measured signal for a speed-scheduled controller
+            else:
+                # a constant speed is the delay l / v, exactly as the engine applies it
+                plant = FOPDT(plant.gain, plant.time_constant, plant.delay / speed)
+        res = simulate(plant, controller, **sim)
+        cols: dict[str, Any] = {"run_id": run_ids[sl].astype(np.int64)}
+        cols.update({p: np.asarray(v, dtype=float) for p, v in part.items()})
+        cols.update(_metric_frame(res, mk))
+        cols["unstable"] = np.asarray(res.unstable, dtype=bool).reshape(-1)
+        frames.append(pd.DataFrame(cols))
+    return pd.concat(frames, ignore_index=True)
+
+
+# ---------------------------------------------------------------------------- the dataset
+def _config_hash(config: dict[str, Any], chunk_size: int) -> str:
+    text = json.dumps({"config": config, "chunk_size": chunk_size, "format": _FORMAT}, sort_keys=True,
+                      default=str, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _chunk_path(out: Path, i: int) -> Path:
+    return out / f"chunk-{i:06d}.parquet"
+
+
+def _write_chunk(out: Path, i: int, frame: Any) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    # temp name starts with "." so dataset readers skip it; os.replace is atomic on one file system
+    tmp = out / f".chunk-{i:06d}.{os.getpid()}.tmp"
+    pq.write_table(pa.Table.from_pandas(frame, preserve_index=False), tmp)
+    os.replace(tmp, _chunk_path(out, i))
+
+
+def _prepare_dir(out: Path, digest: str, n_runs: int, chunk_size: int, names: list[str]) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    man = out / _MANIFEST
+    info = {"config_sha256": digest, "runs": n_runs, "chunk_size": chunk_size,
+            "chunks": -(-n_runs // chunk_size), "params": names, "format": _FORMAT}
+    if man.exists():
+        old = json.loads(man.read_text())
+        if old.get("config_sha256") != digest:
+            raise ValueError(f"{out} holds the results of a different sweep (configuration hash "
+                             f"{old.get('config_sha256', '?')[:12]} != {digest[:12]}); use another directory")
+    else:
+        stray = [p.name for p in out.glob("chunk-*.parquet")]
+        if stray:
+            raise ValueError(f"{out} has chunk files but no {_MANIFEST}: not a sweep directory of this config")
+        tmp = out / f".{_MANIFEST}.tmp"
+        tmp.write_text(json.dumps(info, indent=1))
+        os.replace(tmp, man)
+    for t in out.glob(".chunk-*.tmp"):  # left by a killed run
+        t.unlink(missing_ok=True)
+
+
+def load_sweep(out_dir: str | Path) -> Any:
+    """Read a sweep's dataset as a pandas DataFrame sorted by ``run_id``.
+
+    Parameters
+    ----------
+    out_dir : str or pathlib.Path
+        The directory :func:`run_sweep` wrote.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per completed run.
+    """
+    import pandas as pd
+
+    out = Path(out_dir)
+    files = sorted(out.glob("chunk-*.parquet"))
+    if not files:
+        raise ValueError(f"{out} holds no sweep chunks")
+    return pd.concat([pd.read_parquet(f) for f in files], ignore_index=True).sort_values(
+        "run_id", ignore_index=True)
+
+
+# ---------------------------------------------------------------------------- execution
+def _progress(enabled: bool, total: int, done: int, label: str):
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    prog = Progress(TextColumn("[bold]sweep[/] " + label), BarColumn(), MofNCompleteColumn(),
+                    TextColumn("runs"), TimeRemainingColumn(), disable=not enabled, transient=False)
+    task = prog.add_task("runs", total=total, completed=done)
+    return prog, task
+
+
+def _pending(out: Path, n_chunks: int) -> list[int]:
+    return [i for i in range(n_chunks) if not _chunk_path(out, i).exists()]
+
+
+def _tasks(base: dict, values: dict[str, np.ndarray], n_runs: int, cs: int,
+           todo: list[int]) -> Iterator[tuple[int, tuple]]:
+    for i in todo:
+        lo, hi = i * cs, min(n_runs, (i + 1) * cs)
+        yield i, (base, np.arange(lo, hi), {p: v[lo:hi] for p, v in values.items()})
+
+
+def run_sweep(config: dict[str, Any] | str | Path, out_dir: str | Path | None = None, scheduler: str | None = None,
+              dask_local: bool = False, workers: int | None = None, chunk_size: int | None = None,
+              progress: bool = True, *, max_chunks: int | None = None, out: str | Path | None = None,
+              dask: str | None = None) -> Path:
+    """Run a sweep into a Parquet dataset directory (resuming one that was interrupted).
+
+    Parameters
+    ----------
+    config : dict, str or pathlib.Path
+        Parsed sweep TOML, or the path of the TOML file (module docstring).
+    out_dir : str or pathlib.Path
+        Dataset directory; created if absent. If it holds part of the same
+        sweep, only the missing chunks are computed.
+    scheduler : str, optional
+        ``tcp://HOST:PORT`` of a running Dask distributed scheduler.
+    dask_local : bool
+        Start a Dask ``LocalCluster`` (``workers`` processes) for this sweep.
+    workers : int, optional
+        Worker processes (local pool or ``LocalCluster``); default: all cores.
+    chunk_size : int, optional
+        Runs per chunk; default ``sweep.chunk_size`` or 2000. Part of the
+        sweep's identity (a resumed sweep must use the same).
+    progress : bool
+        Show a progress bar (rich).
+    max_chunks : int, optional
+        Stop after computing this many new chunks (incremental runs; a later
+        call continues).
+    out, dask : optional
+        Aliases used by the command line: ``out`` for ``out_dir``,
+        ``dask="local"`` for ``dask_local=True``.
+
+    Returns
+    -------
+    pathlib.Path
+        The dataset directory.
+
+    Raises
+    ------
+    ConfigError
+        Invalid configuration (the message names the field).
+    ValueError
+        Bad arguments, or ``out_dir`` holding a different sweep.
+    """
+    from ..config import load_config, validate_config
+
+    if out is not None:
+        if out_dir is not None:
+            raise ValueError("give out_dir or out, not both")
+        out_dir = out
+    if out_dir is None:
+        raise ValueError("out_dir is required (the dataset directory)")
+    if dask is not None:
+        if dask != "local":
+            raise ValueError(f"dask must be 'local' (start a LocalCluster), got {dask!r}")
+        dask_local = True
+    if scheduler is not None and dask_local:
+        raise ValueError("scheduler and dask_local are exclusive: connect to a cluster or start a local one")
+    if scheduler is not None and (not isinstance(scheduler, str) or "://" not in scheduler):
+        raise ValueError(f"scheduler must be an address like tcp://HOST:PORT, got {scheduler!r}")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+    if max_chunks is not None and (isinstance(max_chunks, bool) or not isinstance(max_chunks, int)
+                                   or max_chunks < 0):
+        raise ValueError(f"max_chunks must be an integer >= 0, got {max_chunks!r}")
+    if not isinstance(config, dict):
+        config = load_config(config)
+    names, values = sweep_runs(config)
+    n_runs = next(iter(values.values())).size
+    cs = chunk_size if chunk_size is not None else config["sweep"].get("chunk_size", 2000)
+    if isinstance(cs, bool) or not isinstance(cs, int) or cs < 1:
+        raise ValueError(f"chunk_size must be an integer >= 1, got {cs!r}")
+    base = {k: v for k, v in config.items() if k != "sweep"}
+    # validate the base scenario and every run's values before any work or any file
+    validate_config(base)
+    validate_config(_chunk_config(base, values)[0])
+
+    outp = Path(out_dir)
+    _prepare_dir(outp, _config_hash(config, cs), n_runs, cs, names)
+    n_chunks = -(-n_runs // cs)
+    todo = _pending(outp, n_chunks)
+    if max_chunks is not None:
+        todo = todo[:max_chunks]
+    done_runs = n_runs - sum(min(n_runs, (i + 1) * cs) - i * cs for i in _pending(outp, n_chunks))
+    mode = "dask" if (scheduler or dask_local) else "local"
+    prog, task = _progress(progress, n_runs, done_runs, f"({mode})")
+    with prog:
+        if not todo:
+            return outp
+        if mode == "local":
+            _run_local(outp, base, values, n_runs, cs, todo, workers, prog, task)
+        else:
+            _run_dask(outp, base, values, n_runs, cs, todo, workers, scheduler, prog, task)
+    return outp
+
+
+def _run_local(outp, base, values, n_runs, cs, todo, workers, prog, task) -> None:
+    n_workers = workers or os.cpu_count() or 1
+    if n_workers == 1 or len(todo) == 1:
+        for i, args in _tasks(base, values, n_runs, cs, todo):
+            frame = _simulate_chunk(*args)
+            _write_chunk(outp, i, frame)
+            prog.advance(task, len(frame))
+        return
+    with ProcessPoolExecutor(max_workers=min(n_workers, len(todo))) as pool:
+        # keep at most 2 chunks per worker in flight: the queue does not hold every chunk's inputs
+        it = iter(_tasks(base, values, n_runs, cs, todo))
+        running: dict[Any, int] = {}
+        for i, args in itertools.islice(it, 2 * n_workers):
+            running[pool.submit(_simulate_chunk, *args)] = i
+        while running:
+            finished, _ = wait(running, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                i = running.pop(fut)
+                frame = fut.result()
+                _write_chunk(outp, i, frame)
+                prog.advance(task, len(frame))
+                nxt = next(it, None)
+                if nxt is not None:
+                    running[pool.submit(_simulate_chunk, *nxt[1])] = nxt[0]
+
+
+def _run_dask(outp, base, values, n_runs, cs, todo, workers, scheduler, prog, task) -> None:
+    try:
+        from distributed import Client, LocalCluster, as_completed
+    except ImportError as exc:  # pragma: no cover - dask is a declared extra
+        raise ImportError("a Dask sweep needs dask.distributed: pip install papercd[dist]") from exc
+    cluster = None
+    try:
+        if scheduler is None:
+            cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                                   processes=True, dashboard_address=None)
+            client = Client(cluster)
+        else:
+            client = Client(scheduler)
+        try:
+            base_f = client.scatter(base, broadcast=True)
+            futures = {}
+            for i, (b, ids, vals) in _tasks(base, values, n_runs, cs, todo):
+                futures[client.submit(_simulate_chunk, base_f, ids, vals, pure=False, key=f"papercd-chunk-{i}-"
+                                      f"{os.getpid()}-{id(outp)}")] = i
+            for fut in as_completed(futures):
+                frame = fut.result()
+                i = futures[fut]
+                _write_chunk(outp, i, frame)
+                prog.advance(task, len(frame))
+                fut.release()
+        finally:
+            client.close()
+    finally:
+        if cluster is not None:
+            cluster.close()
