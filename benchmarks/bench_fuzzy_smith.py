@@ -2,8 +2,16 @@
 
 160 s at dt = ts = 0.01 s (16 001 steps), nominal plant ``1.14 / (2.43 s + 1)
 e^{-8 s}``, unit setpoint step and the paper's -0.5 load step at 80 s, batch
-of 1 and of 1000 loops. Prints wall time and ns per loop-step (wall time /
-(steps x loops)); the PI baseline is the engine's own reference loop.
+of 1 and of 1000 loops (batched ``kp``, as a sweep would have). Prints wall
+time and ns per loop-step (wall time / (steps x loops)).
+
+Every row runs the per-sample engine (``simulate(..., backend="numpy")``), so
+the PI row is the engine's own cost with the cheapest controller, like for
+like; the engine's whole-loop compiled path (:mod:`papercd.sim.fast`) is a
+separate matter with its own benchmark.
+FuzzyPIDSmith's own per-sample arithmetic runs either as one compiled loop
+(``backend="numba"``) or as numpy array operations (``backend="numpy"``);
+``fuzzy="exact"`` evaluates the exact inference every sample.
 The project's target: no controller above 50 ns per loop-step at batch 1000.
 
 Run: ``python benchmarks/bench_fuzzy_smith.py``
@@ -11,6 +19,7 @@ Run: ``python benchmarks/bench_fuzzy_smith.py``
 
 from __future__ import annotations
 
+import inspect
 import time
 from typing import Callable
 
@@ -21,16 +30,19 @@ import papercd as pc
 K, T, L = 1.14, 2.43, 8.0
 T_END, DT = 160.0, 0.01
 KP0, KI0, KD0 = 2.08, 0.55, 0.0  # Table 1
+# the per-sample engine for every row (older engines have no backend argument)
+ENGINE = {"backend": "numpy"} if "backend" in inspect.signature(pc.simulate).parameters else {}
 
 
 def controllers(batch: int) -> dict[str, Callable[[], pc.Controller]]:
     model = pc.FOPDT(K, T, L)
-    kp = np.full(batch, KP0) if batch > 1 else KP0  # batched parameters, as a sweep would have
+    kp = np.full(batch, KP0) if batch > 1 else KP0
     simc = pc.tuning.simc_params(model)
     return {
         "PI (SIMC, reference)": lambda: pc.PI(simc["kp"], simc["ki"], ts=DT),
         "FilteredSmithPI (tf = l/2)": lambda: pc.FilteredSmithPI(kp, KI0, model, ts=DT),
-        "FuzzyPIDSmith (table)": lambda: pc.FuzzyPIDSmith(kp, KI0, KD0, model, ts=DT),
+        "FuzzyPIDSmith (table, numba)": lambda: pc.FuzzyPIDSmith(kp, KI0, KD0, model, ts=DT, backend="numba"),
+        "FuzzyPIDSmith (table, numpy)": lambda: pc.FuzzyPIDSmith(kp, KI0, KD0, model, ts=DT, backend="numpy"),
         "FuzzyPIDSmith (exact)": lambda: pc.FuzzyPIDSmith(kp, KI0, KD0, model, ts=DT, fuzzy="exact"),
     }
 
@@ -50,20 +62,16 @@ def main() -> None:
     for batch in (1, 1000):
         plant = pc.FOPDT(np.full(batch, K) if batch > 1 else K, T, L)
         for name, make in controllers(batch).items():
-            if "exact" in name and batch > 1:
-                repeat = 1
-            else:
-                repeat = 3
             ctrl = make()
 
             def run() -> pc.SimResult:
-                return pc.simulate(plant, ctrl, T_END, DT, disturbance=pc.Step(80, -0.5))
+                return pc.simulate(plant, ctrl, T_END, DT, disturbance=pc.Step(80, -0.5), **ENGINE)
 
-            res = run()  # warm-up; also a sanity check that the loop is stable
+            res = run()  # warm-up (numba compilation); also checks the loop is stable
             if np.any(res.unstable):
                 raise RuntimeError(f"{name} went unstable in the benchmark loop")
-            sec = best_of(run, repeat)
-            print(f"{name:32s} {batch:6d} {sec:10.3f} {sec / (n_steps * batch) * 1e9:14.1f}")
+            sec = best_of(run, 1 if "exact" in name and batch > 1 else 3)
+            print(f"{name:32s} {batch:6d} {sec:10.3f} {sec / (n_steps * batch) * 1e9:14.1f}", flush=True)
 
 
 if __name__ == "__main__":

@@ -266,6 +266,34 @@ def test_frozen_gains_equal_a_pid_smith_recursion():
     np.testing.assert_array_equal(runs[0].u, runs[1].u)
 
 
+def test_compiled_and_numpy_backends_agree_bit_for_bit():
+    # batch with per-loop gains, models, limits, mismatch and a load step: every branch of the kernels
+    plants = pc.FOPDT([1.14, 1.3, 1.0], [2.43, 3.0, 2.0], [8.0, 8.8, 7.2])
+    models = pc.FOPDT(1.14, [2.43, 2.0, 3.0], [8.0, 7.0, 9.0])
+    runs, ctrls = [], []
+    for backend in ("numpy", "numba"):
+        c = pc.FuzzyPIDSmith([2.08, 1.5, 1.0], 0.55, 0.2, models, 0.1, backend=backend, u_min=-0.5, u_max=1.8)
+        runs.append(pc.simulate(plants, c, 100, 0.1, disturbance=pc.Step(50, -0.5)))
+        ctrls.append(c)
+    assert not ctrls[0]._compiled and ctrls[1]._compiled
+    np.testing.assert_array_equal(runs[0].u, runs[1].u)
+    s0, s1 = ctrls[0].state(), ctrls[1].state()
+    for key in ("_sim_p", "_sim_m"):
+        for kk in s0[key]:
+            np.testing.assert_array_equal(s0[key][kk], s1[key][kk])
+    np.testing.assert_array_equal(s0["integral"], s1["integral"])
+    # a state saved on one backend continues on the other
+    c = pc.FuzzyPIDSmith([2.08, 1.5, 1.0], 0.55, 0.2, models, 0.1, backend="numpy", u_min=-0.5, u_max=1.8)
+    c.load_state(s1)
+    d = pc.FuzzyPIDSmith([2.08, 1.5, 1.0], 0.55, 0.2, models, 0.1, backend="numba", u_min=-0.5, u_max=1.8)
+    d.load_state(s1)
+    for k in range(20):
+        y = np.array([0.9, 1.0, 1.1]) + 0.01 * k
+        np.testing.assert_array_equal(c.step(1.0, y), d.step(1.0, y))
+    with pytest.raises(ValueError, match="backend"):
+        pc.FuzzyPIDSmith(1.0, 0.5, 0.0, _model(), 0.1, backend="gpu")
+
+
 def test_table_and_exact_controllers_close():
     plant = _model()
     kw = dict(ts=0.1)

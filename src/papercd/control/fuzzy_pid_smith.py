@@ -30,10 +30,96 @@ from .base import Controller, LinearForm
 from .fuzzy import fuzzy_table, infer
 from .smith_pi import SmithModel, finish_init_with_model
 
-__all__ = ["FuzzyPIDSmith", "TABLE1_GAINS"]
+__all__ = ["FuzzyPIDSmith", "TABLE1_GAINS", "HAVE_NUMBA"]
 
 #: the paper's Table 1 initial gains of FuzzyPID-FSmith
 TABLE1_GAINS: dict[str, float] = {"kp": 2.08, "ki": 0.55, "kd": 0.0}
+
+try:  # numba is optional (papercd[fast]): it only speeds up the per-sample fuzzy/PID arithmetic
+    import numba as _numba
+
+    _njit = _numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")
+    HAVE_NUMBA = True
+except ImportError:  # pragma: no cover - exercised only without numba
+    HAVE_NUMBA = False
+
+    def _njit(f):  # type: ignore[no-redef]
+        return f
+
+
+@_njit
+def _control_kernel(r, y, ym, ym1, e_prev, d_prev, first, a, bcoef, ke, kec, kp0, ki0, kd0, sp, si, sd,
+                    integral, coef, per_unit, n1):  # pragma: no cover - compiled; checked against numpy in tests
+    """One sample of :meth:`FuzzyPIDSmith._control` with the table, fused over the batch.
+
+    Why by hand: the numpy version is about 40 array operations per sample,
+    each costing more in dispatch than in arithmetic at batch sizes of 1000.
+    This loop mirrors the numpy code operation by operation (same order, no
+    fused multiply-add: ``fastmath=False``), so both give the same bits.
+    Length-1 arrays broadcast over the batch.
+    """
+    nb = y.shape[0]
+    yfb = np.empty(nb)
+    e_out = np.empty(nb)
+    d_out = np.empty(nb)
+    kp_out = np.empty(nb)
+    ki_out = np.empty(nb)
+    kd_out = np.empty(nb)
+    u_raw = np.empty(nb)
+    for b in range(nb):
+        rb = r[b if r.shape[0] > 1 else 0]
+        v = ym[b] + (y[b] - ym1[b])
+        e = rb - v
+        ep = e if first else e_prev[b]
+        d = a[b if a.shape[0] > 1 else 0] * d_prev[b] + bcoef[b if bcoef.shape[0] > 1 else 0] * (e - ep)
+        # FuzzyTable.lookup
+        x = min(max((ke[b if ke.shape[0] > 1 else 0] * e - -3.0) * per_unit, 0.0), n1)
+        z = min(max((kec[b if kec.shape[0] > 1 else 0] * d - -3.0) * per_unit, 0.0), n1)
+        i = min(int(x), n1 - 1)
+        j = min(int(z), n1 - 1)
+        tx = x - i
+        tz = z - j
+        row = i * n1 + j
+        dkp = coef[row, 0] + coef[row, 1] * tx + (coef[row, 2] + coef[row, 3] * tx) * tz
+        dki = coef[row, 4] + coef[row, 5] * tx + (coef[row, 6] + coef[row, 7] * tx) * tz
+        dkd = coef[row, 8] + coef[row, 9] * tx + (coef[row, 10] + coef[row, 11] * tx) * tz
+        kp = max(kp0[b if kp0.shape[0] > 1 else 0] + sp[b if sp.shape[0] > 1 else 0] * dkp, 0.0)
+        ki = max(ki0[b if ki0.shape[0] > 1 else 0] + si[b if si.shape[0] > 1 else 0] * dki, 0.0)
+        kd = max(kd0[b if kd0.shape[0] > 1 else 0] + sd[b if sd.shape[0] > 1 else 0] * dkd, 0.0)
+        yfb[b] = v
+        e_out[b] = e
+        d_out[b] = d
+        kp_out[b] = kp
+        ki_out[b] = ki
+        kd_out[b] = kd
+        u_raw[b] = kp * e + integral[b] + kd * d
+    return yfb, e_out, d_out, kp_out, ki_out, kd_out, u_raw
+
+
+@_njit
+def _commit_kernel(u, e, d, kp, ki, kd, ts, x_p, phi_p, c_p, n_p, buf_p, k_p, x_m, phi_m, c_m, n_m, buf_m,
+                   k_m):  # pragma: no cover - compiled; checked against numpy in tests
+    """:meth:`FuzzyPIDSmith._commit` fused: the tracking integrator and both model simulators.
+
+    The two model steps are :meth:`DiscreteFOPDT.advance` for a constant
+    speed and a whole-sample delay (what :class:`SmithModel` builds), done in
+    place on the simulators' own state arrays, operation for operation.
+    """
+    nb = u.shape[0]
+    integral = np.empty(nb)
+    size_p = buf_p.shape[0]
+    size_m = buf_m.shape[0]
+    row_p = k_p % size_p
+    row_m = k_m % size_m
+    for b in range(nb):
+        ub = u[b]
+        g = b if kp.shape[0] > 1 else 0  # gains are (B,) after a sample, (1,) right after reset
+        integral[b] = ub + (ki[g] * ts - kp[g]) * e[b] - kd[g] * d[b]
+        buf_p[row_p, b] = ub
+        x_p[b] = phi_p[b] * x_p[b] + c_p[b] * buf_p[(k_p - n_p[b]) % size_p, b]
+        buf_m[row_m, b] = ub
+        x_m[b] = phi_m[b] * x_m[b] + c_m[b] * buf_m[(k_m - n_m[b]) % size_m, b]
+    return integral
 
 
 class FuzzyPIDSmith(Controller):
@@ -90,6 +176,11 @@ class FuzzyPIDSmith(Controller):
         ``T_m / 10``: ten times faster than the process lag, so it hardly
         changes the loop, yet it cuts a setpoint step's rate spike by
         ``ts / tdf``.
+    backend : {"auto", "numpy", "numba"}
+        How the per-sample arithmetic runs with ``fuzzy="table"``: ``"numba"``
+        is one compiled loop over the batch (needs numba), ``"numpy"`` array
+        operations, ``"auto"`` (default) numba when it is installed. Both give
+        the same numbers (tested); ``fuzzy="exact"`` always runs on numpy.
     fuzzy : {"table", "exact"}
         Inference used per sample. ``"table"`` (default) reads the cached
         fuzzy control table (:class:`~papercd.control.fuzzy.FuzzyTable`,
@@ -119,19 +210,25 @@ class FuzzyPIDSmith(Controller):
     """
 
     param_names = ("kp", "ki", "kd", "ke", "kec", "sp", "si", "sd", "tdf")
-    state_names = ("integral", "_e_prev", "_d", "_e", "_first", "_yfb", "_gains")
+    state_names = ("integral", "_d", "_e", "_first", "_yfb", "_gains")
 
     def __init__(self, kp: Any, ki: Any, kd: Any, model: FOPDT, ts: float, *, ke: Any = 3.0, kec: Any = None,
                  sp: Any = None, si: Any = None, sd: Any = None, tdf: Any = None, fuzzy: str = "table",
-                 u_min: Any = None, u_max: Any = None, rate_limit: Any = None, u0: Any = 0.0,
-                 **kwargs: Any) -> None:
+                 backend: str = "auto", u_min: Any = None, u_max: Any = None, rate_limit: Any = None,
+                 u0: Any = 0.0, **kwargs: Any) -> None:
         check_no_kwargs("FuzzyPIDSmith()", kwargs,
                         ("kp", "ki", "kd", "model", "ts", "ke", "kec", "sp", "si", "sd", "tdf", "fuzzy",
-                         "u_min", "u_max", "rate_limit", "u0"))
+                         "backend", "u_min", "u_max", "rate_limit", "u0"))
         super().__init__(ts, u_min=u_min, u_max=u_max, rate_limit=rate_limit, u0=u0)
         if fuzzy not in ("table", "exact"):
             raise ValueError(f"fuzzy must be 'table' or 'exact', got {fuzzy!r}")
+        if backend not in ("auto", "numpy", "numba"):
+            raise ValueError(f"backend must be 'auto', 'numpy' or 'numba', got {backend!r}")
+        if backend == "numba" and not HAVE_NUMBA:
+            raise ImportError("backend='numba' needs numba, which is not installed: pip install papercd[fast]")
         self.fuzzy = fuzzy
+        self.backend = backend
+        self._compiled = fuzzy == "table" and (backend == "numba" or (backend == "auto" and HAVE_NUMBA))
         self._smith = SmithModel(model, self.ts)
         self.model = model
         self.kp = as_param("kp", kp, lo=0.0)
@@ -178,7 +275,6 @@ class FuzzyPIDSmith(Controller):
                              f"{batch_size} loops")
         self._smith.reset(batch_size, self._u_last)
         self.integral = np.broadcast_to(self._u_last, (batch_size,)).astype(float).copy()
-        self._e_prev = np.zeros(batch_size)
         self._d = np.zeros(batch_size)
         self._e = np.zeros(batch_size)
         self._yfb = np.zeros(batch_size)
@@ -196,18 +292,35 @@ class FuzzyPIDSmith(Controller):
 
     def _control(self, r: np.ndarray, y: np.ndarray) -> np.ndarray:
         ym, ym1 = self._smith.outputs()
+        if self._compiled:
+            tab = self._table
+            yfb, e, d, kp, ki, kd, u_raw = _control_kernel(
+                np.atleast_1d(r), y, ym, ym1, self._e, self._d, self._first, self._a, self._b, self.ke, self.kec,
+                self.kp, self.ki, self.kd, self.sp, self.si, self.sd, self.integral, tab.coefficients,
+                float(tab.per_unit), tab.n - 1)
+            self._gains = (kp, ki, kd)
+            self._yfb, self._e, self._d, self._first = yfb, e, d, False
+            return u_raw
         yfb = ym + (y - ym1)  # this order: a bit-exact model gives y_fb = ym exactly
         e = r - yfb
-        if self._first:
-            self._e_prev = e
-            self._first = False
-        d = self._a * self._d + self._b * (e - self._e_prev)
+        e_prev = e if self._first else self._e  # the first sample takes the rate as zero
+        d = self._a * self._d + self._b * (e - e_prev)
         kp, ki, kd = self._gains = self._fuzzy(e, d)
-        self._yfb, self._e, self._d, self._e_prev = yfb, e, d, e
+        self._yfb, self._e, self._d, self._first = yfb, e, d, False
         return kp * e + self.integral + kd * d
 
     def _commit(self, u: np.ndarray) -> None:
         kp, ki, kd = self._gains
+        if self._compiled:
+            p, m = self._smith.free, self._smith.delayed
+            # the kernel updates the simulators' x and delay lines in place (fresh arrays
+            # after reset/load_state, never shared with a saved state)
+            self.integral = _commit_kernel(u, self._e, self._d, kp, ki, kd, self.ts,
+                                           p.x, p._lag.phi, p._lag.c_new, p.n, p.buffer, p.k,
+                                           m.x, m._lag.phi, m._lag.c_new, m.n, m.buffer, m.k)
+            p.k += 1
+            m.k += 1
+            return
         # Tracking anti-windup: the integrator follows the applied command
         # (equal to integral + Ki ts e when unsaturated), same form as pc.PI.
         self.integral = u + (ki * self.ts - kp) * self._e - kd * self._d
