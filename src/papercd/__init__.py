@@ -14,6 +14,10 @@ from .control import LADRC, MPADRC, PADRC, PI, Controller, DelayedInputADRC, Lin
 from .control import FilteredSmithPI, FuzzyPIDSmith
 from .plant import FOPDT, Constant, FilteredNoise, Ramp, Sine, Step, WhiteNoise
 from .sim import SimResult, simulate
+from .control.cd import ActuatorLimits, DecentralisedCD, SteadyStateCDMPC, ZoneMapper
+from .plant.cd import CDDisturbance, CDProcess, SpatialResponse
+from .plant.scanner import MDCDSeparator, ScanningGauge
+from .sim.cd_sim import CDResult, run_cd_config, simulate_cd
 from .tuning import tune
 
 __version__ = "0.1.0"
@@ -21,4 +25,6 @@ __version__ = "0.1.0"
 __all__ = ["FOPDT", "Step", "Ramp", "Sine", "Constant", "WhiteNoise", "FilteredNoise", "Controller",
            "LinearForm", "PI", "LADRC", "DelayedInputADRC", "PADRC", "MPADRC",
            "FuzzyPIDSmith", "FilteredSmithPI", "tuning", "analysis", "tune",
+           "CDProcess", "CDDisturbance", "SpatialResponse", "ScanningGauge", "MDCDSeparator", "ActuatorLimits",
+           "ZoneMapper", "DecentralisedCD", "SteadyStateCDMPC", "simulate_cd", "CDResult", "run_cd_config",
            "simulate", "SimResult", "control", "plant", "sim", "__version__"]
