@@ -478,6 +478,24 @@ def measurement_delay(dynamics: FOPDT, zone_map: ZoneMap, scan_time: float, *, s
     (``"per_zone"``, forward scans, ``phi_i = c_i / M``), or half a scan for
     every zone (``"uniform"``; the right choice for a bidirectional gauge).
     The separation filter is not included.
+
+    Parameters
+    ----------
+    dynamics : FOPDT
+        The shared zone dynamics (its delay ``l`` at nominal speed).
+    zone_map : ZoneMap
+        The controller's map (zone centres).
+    scan_time : float
+        Scan time, seconds.
+    scan_delay : {"per_zone", "uniform"}
+        Scan-path model.
+    speed : float
+        Relative machine speed (the transport delay is ``l / v``).
+
+    Returns
+    -------
+    numpy.ndarray (N,)
+        Delay per zone, seconds.
     """
     s = check_scalar_positive("scan_time", scan_time)
     v = check_scalar_positive("speed", speed)
@@ -503,6 +521,19 @@ def whole_scan_delay(delay: Any, time_constant: float, ts: float, *, filter_fact
     when ``T`` is short against ``ts``: a zone with ``delay = 17 s`` at 20 s
     scans has 71 % of its step in the first sample (no extra delay), not
     one whole scan.
+
+    Parameters
+    ----------
+    delay : float or array_like
+        Continuous delay of each zone (measurement delay), seconds.
+    time_constant : float
+        Zone time constant ``T``.
+    ts : float
+        Sample time (scan time).
+    filter_factor : float
+        Exponential filter of the separation (part of the sampled zone).
+    n_samples : int
+        Length of the compared step responses.
 
     Returns
     -------
@@ -578,6 +609,21 @@ def scan_loop_response(controller: Controller, plant: FOPDT, ts: float, n_scans:
     samples at rest before the step, so that a controller which initialises
     its observer from the first measurement (bumpless start) has started at
     zero and the response is the linear loop's step response.
+
+    Parameters
+    ----------
+    controller : Controller
+        Zone controller(s), ``ts`` = the scan time; it is reset.
+    plant : FOPDT
+        Sampled zones (a batch).
+    ts : float
+        Sample time.
+    n_scans : int
+        Samples recorded after the step.
+    filter_factor : float
+        Exponential filter factor.
+    n_pre : int
+        Samples at rest before the step.
 
     Returns
     -------
@@ -757,6 +803,27 @@ def design_zone_mpadrc(dynamics: FOPDT, mapper: ZoneMapper, zone_map: ZoneMap, s
        decentralised design must hold for every spatial mode).
     3. Each group gets the grid's best setting with worst-case ``Ms <= ms_max``,
        scaled to each zone's gain (``b0`` and the model gain are per zone).
+
+    Parameters
+    ----------
+    dynamics : FOPDT
+        The shared zone dynamics.
+    mapper : ZoneMapper
+        Bins to zones (zone gains, modal gain range).
+    zone_map : ZoneMap
+        The controller's map.
+    scan_time : float
+        Scan time (the controllers' ``ts``).
+    filter_factor : float
+        Exponential filter of the separation.
+    scan_delay : {"per_zone", "uniform"}
+        Scan-path model (:func:`measurement_delay`).
+    ms_max : float
+        Robustness bound of the tuning.
+    feedback : {"filtered", "weighted"}
+        M-PADRC reading.
+    grid : dict, optional
+        Tuning grid override (:func:`tune_zone_mpadrc`).
 
     Returns
     -------

@@ -366,6 +366,19 @@ def padding_matrix(n: int, n_pad: int, mode: str) -> np.ndarray:
     * ``"linear"``: ``x_{-m} = x_0 + m (x_0 - x_1)`` (linear extrapolation);
     * ``"reflection"``: ``x_{-m} = 2 x_0 - x_m`` (point reflection about the
       edge element; it keeps the slope and the curvature's sign).
+
+    Parameters
+    ----------
+    n : int
+        Number of real elements.
+    n_pad : int
+        Virtual elements at each end.
+    mode : {"none", "mean", "linear", "reflection"}
+        Padding mode.
+
+    Returns
+    -------
+    numpy.ndarray, shape (n + 2 n_pad, n)
     """
     _check_padding("padding", mode)
     n = _check_int("n", n, 1, 10_000_000)

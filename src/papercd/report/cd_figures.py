@@ -106,6 +106,13 @@ def plot_actuator_profile(result: Any):
 def plot_two_sigma_trend(open_loop: Any, closed_loop: Any, *, basis_weight: float = 66.0):
     """CD 2-sigma per scan of both runs (true profile solid, measured dashed); right axis in % of the grade.
 
+    Parameters
+    ----------
+    open_loop, closed_loop : CDResult
+        Runs of the same disturbance.
+    basis_weight : float
+        Grade (g/m^2) for the right axis.
+
     Returns
     -------
     matplotlib.figure.Figure
@@ -135,6 +142,13 @@ def plot_profile_spectra(open_loop: Any, closed_loop: Any, *, window_start: int 
 
     The controllable band (wavelengths longer than two actuator spacings)
     is shaded.
+
+    Parameters
+    ----------
+    open_loop, closed_loop : CDResult
+        Runs of the same disturbance.
+    window_start : int, optional
+        First scan of the window (default: the second half).
 
     Returns
     -------

@@ -300,6 +300,15 @@ def profile_spectrum(profiles: Any, bin_width_mm: float, *, window: str = "hann"
     power into every frequency. ``window="boxcar"`` gives the raw
     periodogram.
 
+    Parameters
+    ----------
+    profiles : array_like (K, M) or (M,)
+        Profiles, one per row.
+    bin_width_mm : float
+        Bin width.
+    window : str
+        scipy window name.
+
     Returns
     -------
     freq : numpy.ndarray
@@ -340,6 +349,22 @@ def cd_metrics(open_loop: CDResult, closed_loop: CDResult, *, window_start: int 
     * ``picketing_before`` / ``picketing_after``: pooled 2-sigma of the
       actuator profile's second difference; ``actuator_two_sigma``; and the
       largest limit violation when ``limits`` is given.
+
+    Parameters
+    ----------
+    open_loop, closed_loop : CDResult
+        Runs of the same disturbance, gauge and separation.
+    window_start : int, optional
+        First scan of the window (default ``K // 2``).
+    basis_weight : float
+        Grade (g/m^2) for the percentages.
+    limits : ActuatorLimits, optional
+        Checked on every closed-loop profile (``max_limit_violation``).
+
+    Returns
+    -------
+    dict
+        Metric name to value.
     """
     k = closed_loop.n_scans
     if open_loop.n_scans != k or open_loop.profile.shape != closed_loop.profile.shape:
