@@ -8,6 +8,7 @@ column says which figure or table shows it.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -37,7 +38,7 @@ class _Data:
 
     def stable(self, set_name: str, ctrl: str, case: str) -> bool:
         sel = self.g[(self.g["set"] == set_name) & (self.g.controller == ctrl) & (self.g.case == case)]
-        return bool(sel["stable"].iloc[0]) if len(sel) else False
+        return bool(sel["stable"].iloc[0] and sel["settled"].iloc[0]) if len(sel) else False
 
     def margin(self, set_name: str, ctrl: str, case: str, col: str) -> float:
         sel = self.g[(self.g["set"] == set_name) & (self.g.controller == ctrl) & (self.g.case == case)]
@@ -97,7 +98,7 @@ def step_delay(spec: ControllerSpec, fraction: float = 0.5) -> tuple[float, floa
     return t_m, t_free
 
 
-def _tf_sweep(tuned: ControllerSpec) -> pd.DataFrame:
+def _tf_sweep(tuned: ControllerSpec, dt: float) -> pd.DataFrame:
     """The tuned M-PADRC with its filter coefficient varied, on the mismatch plant (section 3.3)."""
     from ..analysis.margins import margins
     from ..plant.disturbances import Step
@@ -106,11 +107,11 @@ def _tf_sweep(tuned: ControllerSpec) -> pd.DataFrame:
     plant = PAPER_PLANT.scaled(1.2, 1.3, 0.9)
     rows = []
     for tf in (0.0, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0):
-        spec = ControllerSpec(f"tf={tf:g}", tuned.kind, dict(tuned.params, tf=tf), tuned.source)
-        res = simulate(plant, spec.build(TS), 160.0, 0.01, setpoint=1.0, disturbance=Step(80.0, -0.5))
+        spec = replace(tuned, label=f"tf={tf:g}", params=dict(tuned.params, tf=tf))
+        res = simulate(plant, spec.build(), 160.0, dt, setpoint=1.0, disturbance=Step(80.0, -0.5))
         m = res.metrics()
         trk = m[m.window == "tracking"].iloc[0]
-        mg = margins(plant, spec.build(TS))
+        mg = margins(plant, spec.build())
         rows.append(dict(tf=tf, overshoot_pct=float(trk.overshoot_pct), settling_time=float(trk.settling_time),
                          iae_tracking=float(trk.iae), ms=float(mg.ms), stable=bool(mg.stable)))
     return pd.DataFrame(rows)
@@ -135,7 +136,8 @@ def _fig_tf_sweep(df: pd.DataFrame, path: Path) -> None:
 
 
 def evaluate_claims(*, specs: dict[str, dict[str, ControllerSpec]], metrics: pd.DataFrame, margins: pd.DataFrame,
-                    results: dict[str, Any], figures_dir: Path, quick: bool) -> tuple[list[dict[str, Any]], dict]:
+                    results: dict[str, Any], figures_dir: Path, quick: bool,
+                    dt: float = 0.01) -> tuple[list[dict[str, Any]], dict]:
     """Evaluate every claim; return the table rows and extra tables (tf sweep, pole check).
 
     Parameters
@@ -146,6 +148,8 @@ def evaluate_claims(*, specs: dict[str, dict[str, ControllerSpec]], metrics: pd.
         Where extra figures go.
     quick : bool
         Smoke-test size (same rules, fewer plants).
+    dt : float
+        Simulation step of the extra runs.
     """
     from ..control.registry import make_controller
 
@@ -179,7 +183,7 @@ def evaluate_claims(*, specs: dict[str, dict[str, ControllerSpec]], metrics: pd.
         "it is the p_m -> inf limit of C1")
 
     # --- 3.1: the filter on y_d improves robustness / 3.3: tf too small overshoots, too large is slow
-    sweep = _tf_sweep(tuned_m)
+    sweep = _tf_sweep(tuned_m, dt)
     extras["tf_sweep"] = sweep
     _fig_tf_sweep(sweep, figures_dir / "tf_sweep.png")
     st = sweep[sweep.stable]

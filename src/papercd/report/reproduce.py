@@ -41,7 +41,7 @@ from ..sim.scenarios import (NOMINAL_SPEED_M_MIN, PAPER_FIGURE, PAPER_PLANT, PLA
 from .document import Document
 from .specs import PAPER_LABELS, ControllerSpec, table1_specs
 
-__all__ = ["run_reproduce", "Reproduction", "DEFAULT_UNCERTAINTY"]
+__all__ = ["run_reproduce", "Reproduction", "DEFAULT_UNCERTAINTY", "settled"]
 
 TS = 0.01
 DT = 0.01
@@ -118,7 +118,7 @@ def _run_cases(spec: ControllerSpec, cases: dict[str, Any], dt: float) -> dict[s
     """Simulate one controller on every plant case (one run each)."""
     out = {}
     for case, sc in cases.items():
-        ctrl = spec.build(TS)
+        ctrl = spec.build()
         out[case] = simulate(sc.plant, ctrl, **dict(sc.simulate_kwargs(), dt=dt))
     return out
 
@@ -134,13 +134,45 @@ def _metrics_rows(set_name: str, label: str, results: dict[str, Any]) -> pd.Data
     return pd.concat(frames, ignore_index=True)
 
 
-def _margin_rows(set_name: str, spec: ControllerSpec, cases: dict[str, Any]) -> list[dict[str, Any]]:
+def settled(y: np.ndarray, dt: float) -> np.ndarray:
+    """Whether simulated runs stayed bounded and came to rest (per column of ``y``).
+
+    Rest: the peak-to-peak of ``y`` over the last 10 s is below 1e-3 or at most
+    0.9 times its value over the 10 s starting 30 s earlier. A slow but
+    converging loop passes, and so does a steady offset; a growing or
+    sustained oscillation does not.
+    """
+    y = np.asarray(y, float)
+    y = y[:, None] if y.ndim == 1 else y
+    n = int(round(10.0 / dt))
+    with np.errstate(invalid="ignore"):
+        last = np.ptp(y[-n:], axis=0)
+        before = np.ptp(y[-4 * n:-3 * n], axis=0)
+        ok = np.all(np.isfinite(y), axis=0) & (np.max(np.abs(y), axis=0) < 1e3) & ((last < 1e-3) | (last <= 0.9 * before))
+    return ok
+
+
+def _settled(res: Any) -> bool:
+    """:func:`settled` for one run."""
+    return bool(settled(res.y, res.dt)[0])
+
+
+def _margin_rows(set_name: str, spec: ControllerSpec, cases: dict[str, Any],
+                 results: dict[str, Any]) -> list[dict[str, Any]]:
+    """Margins with the exact delay, and whether the simulation of the same loop settled.
+
+    ``stable`` is the frequency-domain verdict of the linear loop (for
+    FuzzyPID-FSmith: at its initial, frozen gains); ``settled`` is the
+    simulated, possibly nonlinear loop. The report counts a loop as stable
+    only when both say so.
+    """
     from ..analysis.margins import margins
 
     rows = []
     for case, sc in cases.items():
-        m = margins(sc.plant, spec.build(TS))
+        m = margins(sc.plant, spec.build())
         rows.append(dict(set=set_name, controller=spec.label, case=case, stable=bool(m.stable),
+                         settled=_settled(results[case]),
                          gm=float(m.gm), pm=float(m.pm), dm=float(m.dm), ms=float(m.ms), mt=float(m.mt),
                          w_gc=float(np.ravel(m.w_gc)[0]) if np.size(m.w_gc) else float("nan"),
                          n_unstable=int(m.n_unstable)))
@@ -148,34 +180,73 @@ def _margin_rows(set_name: str, spec: ControllerSpec, cases: dict[str, Any]) -> 
 
 
 # ------------------------------------------------------------------ fair tuning
-def _fair_specs(quick: bool, log: Callable[[str], None]) -> tuple[dict[str, ControllerSpec], pd.DataFrame]:
-    """Every kind tuned by the same :func:`papercd.tune` call (same set, Ms bound, budget, seed)."""
-    from ..tuning import simc_params, tune
+FAIR_KINDS = {"M-PADRC": "mpadrc", "PADRC": "padrc", "FuzzyPID-FSmith": "fuzzy_pid_smith", "ADRC": "ladrc",
+              "PI (tuned)": "pi", "Filtered Smith PI": "filtered_smith_pi"}
+#: tuner budget (simulated candidates per kind), the same for every kind
+BUDGET = {"quick": 40, "full": 240}
 
-    kinds = {"M-PADRC": "mpadrc", "PADRC": "padrc", "FuzzyPID-FSmith": "fuzzy_pid_smith", "ADRC": "ladrc",
-             "PI (tuned)": "pi", "Filtered Smith PI": "filtered_smith_pi"}
-    budget = "quick" if quick else "default"
+
+def _tune_one(label: str, kind: str, budget: int) -> tuple[str, dict[str, Any]]:
+    """Tune one kind (module-level so a process pool can run it)."""
+    from ..tuning.robust import tune
+
+    t0 = time.perf_counter()
+    res = tune(kind, PAPER_PLANT, uncertainty=DEFAULT_UNCERTAINTY, ms_max=MS_MAX, seed=0, budget=budget)
+    rep = res.report
+    return label, dict(kind=kind, feasible=bool(res.feasible), message=str(res.message),
+                       params={k: (float(v) if isinstance(v, (int, float, np.floating)) else v)
+                               for k, v in res.params.items()},
+                       ts=float(res.settings.get("ts", 0.05)),
+                       worst_iae=float(rep.worst_iae), mean_iae=float(rep.mean_iae), max_ms=float(np.max(rep.ms)),
+                       max_tv=float(np.max(rep.tv)), evaluations=int(rep.evaluations),
+                       seconds=time.perf_counter() - t0)
+
+
+def _fair_specs(quick: bool, log: Callable[[str], None]) -> tuple[dict[str, ControllerSpec], pd.DataFrame]:
+    """Every kind tuned by the same :func:`papercd.tune` call (same set, Ms bound, budget, seed).
+
+    The kinds are tuned in parallel processes (one per core); each tuning is
+    deterministic, so the result does not depend on the number of processes.
+    """
+    from concurrent.futures import ProcessPoolExecutor
+
+    from ..tuning import simc_params
+
+    budget = BUDGET["quick" if quick else "full"]
+    workers = 1 if quick else max(1, min(len(FAIR_KINDS), os.cpu_count() or 1))
+    done: dict[str, dict[str, Any]] = {}
+    if workers > 1:
+        import multiprocessing as mp
+
+        # fork where the platform has it: the workers inherit the imported, compiled package
+        method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context(method)) as pool:
+            futs = [pool.submit(_tune_one, label, kind, budget) for label, kind in FAIR_KINDS.items()]
+            for f in futs:
+                label, out = f.result()
+                done[label] = out
+                log(f"tuned {label}")
+    else:
+        for label, kind in FAIR_KINDS.items():
+            done[label] = _tune_one(label, kind, budget)[1]
+            log(f"tuned {label}")
+    m = {k: float(v) for k, v in PAPER_PLANT.to_dict().items()}
     specs: dict[str, ControllerSpec] = {}
-    report_rows = []
-    for label, kind in kinds.items():
-        t0 = time.perf_counter()
-        res = tune(kind, PAPER_PLANT, uncertainty=DEFAULT_UNCERTAINTY, ms_max=MS_MAX, seed=0, ts=TS,
-                   budget=budget)
-        params = {k: (v.to_dict() if isinstance(v, FOPDT) else v) for k, v in res.params.items()}
-        if isinstance(params.get("model"), dict):
-            params["model"] = {k: float(v) for k, v in params["model"].items()}
-        specs[label] = ControllerSpec(label, kind, params, f"pc.tune (Ms <= {MS_MAX}, budget {budget}, seed 0)",
-                                      "" if res.feasible else "INFEASIBLE: " + str(res.message))
-        report_rows.append(dict(controller=label, kind=kind, feasible=bool(res.feasible),
-                                worst_iae=float(res.report.get("worst_iae", np.nan)),
-                                max_ms=float(res.report.get("max_ms", np.nan)),
-                                evaluations=int(res.report.get("evaluations", 0)),
-                                seconds=time.perf_counter() - t0))
-        log(f"tuned {label}")
+    rows = []
+    for label, out in done.items():
+        params = dict(out["params"])
+        if out["kind"] in ("mpadrc", "padrc", "fuzzy_pid_smith", "filtered_smith_pi"):
+            params["model"] = dict(m)
+        src = f"pc.tune (Ms <= {MS_MAX}, budget {budget}, seed 0, ts {out['ts']:g} s)"
+        specs[label] = ControllerSpec(label, out["kind"], params, src,
+                                      "" if out["feasible"] else "INFEASIBLE: " + out["message"], ts=out["ts"])
+        rows.append({k: out[k] for k in ("kind", "feasible", "worst_iae", "mean_iae", "max_ms", "max_tv",
+                                         "evaluations", "seconds")} | {"controller": label})
     simc = simc_params(PAPER_PLANT)
     specs["SIMC PI"] = ControllerSpec("SIMC PI", "pi", {"kp": float(simc["kp"]), "ki": float(simc["ki"])},
-                                      "SIMC rule, tau_c = l (Skogestad 2003)")
-    return specs, pd.DataFrame(report_rows)
+                                      "SIMC rule, tau_c = l (Skogestad 2003)", ts=0.05)
+    table = pd.DataFrame(rows)
+    return specs, table[["controller"] + [c for c in table.columns if c != "controller"]]
 
 
 # ------------------------------------------------------------------ Monte Carlo
@@ -194,13 +265,12 @@ def _monte_carlo(specs: dict[str, ControllerSpec], n: int, dt: float) -> pd.Data
     plants = _draw_plants(n)
     frames = []
     for label, spec in specs.items():
-        res = simulate(plants, spec.build(TS), 160.0, dt, setpoint=1.0, disturbance=Step(80.0, -0.5))
+        res = simulate(plants, spec.build(), 160.0, dt, setpoint=1.0, disturbance=Step(80.0, -0.5))
         y, u, r = (a if a.ndim == 2 else a[:, None] for a in (res.y, res.u, res.r))
         m = compute_metrics(res.t, r, y, u, windows=((0.0, 160.0),), names=("all",))
-        # "Stable" here also requires the error to have died out: a slowly growing
+        # "Stable" here also requires the run to come to rest: a slowly growing
         # oscillation can stay inside the divergence bound for 160 s.
-        tail = np.max(np.abs(y[-1000:] - r[-1000:]), axis=0)
-        m["settled"] = tail < 0.05
+        m["settled"] = settled(y, dt)
         m["controller"] = label
         m["gain"], m["time_constant"], m["delay"] = plants.gain, plants.time_constant, plants.delay
         frames.append(m)
@@ -213,13 +283,13 @@ def _speed_runs(tuned: ControllerSpec, dt: float) -> tuple[dict[str, dict[str, A
 
     runs: dict[str, dict[str, Any]] = {}
     rows = []
-    sched = ControllerSpec(tuned.label + " + speed schedule", tuned.kind,
-                           dict(tuned.params, speed_scheduled=True), tuned.source + "; model delay l_m / v(t)")
+    sched = replace(tuned, label=tuned.label + " + speed schedule", params=dict(tuned.params, speed_scheduled=True),
+                    source=tuned.source + "; model delay l_m / v(t)")
     for name, (times, speeds, _) in SPEED_SCENARIOS.items():
         f = speed_profile(times, speeds)
         runs[name] = {}
         for spec in (tuned, sched):
-            res = simulate(PAPER_PLANT, spec.build(TS), 160.0, dt, setpoint=1.0, disturbance=Step(80.0, -0.5),
+            res = simulate(PAPER_PLANT, spec.build(), 160.0, dt, setpoint=1.0, disturbance=Step(80.0, -0.5),
                            speed=f)
             runs[name][spec.label] = res
             m = res.metrics()
@@ -289,7 +359,7 @@ def _fig_bode_nyquist(spec: ControllerSpec, path: Path) -> None:
     from ..analysis.loop import loop_response
 
     w = np.logspace(-3, 2, 4000)
-    resp = np.asarray(loop_response(PAPER_PLANT, spec.build(TS), omega=w).L).reshape(-1)
+    resp = np.asarray(loop_response(PAPER_PLANT, spec.build(), omega=w).L).reshape(-1)
     fig, ax = plt.subplots(1, 2, figsize=(11, 4.5))
     ax[0].loglog(w, np.abs(resp))
     ax[0].axhline(1.0, color="k", lw=0.7)
@@ -313,7 +383,7 @@ def _fig_bode_nyquist(spec: ControllerSpec, path: Path) -> None:
 
 # ------------------------------------------------------------------ the run
 def run_reproduce(out: str | Path = "reproduction", quick: bool = False, progress: bool = True,
-                  dt: float = DT) -> Reproduction:
+                  dt: float | None = None) -> Reproduction:
     """Run the reproduction and write the report into the directory ``out``.
 
     Parameters
@@ -323,11 +393,13 @@ def run_reproduce(out: str | Path = "reproduction", quick: bool = False, progres
         fresh temporary directory and renames it into place only on success,
         so the command line never leaves a half-written report.
     quick : bool
-        Smoke-test size: a small tuning budget, 100 Monte Carlo plants, coarse maps.
+        Smoke-test size: dt = ts = 0.05 s, a small tuning budget, 100 Monte
+        Carlo plants, coarse maps. Its numbers are not for quoting.
     progress : bool
         Show a progress bar.
-    dt : float
-        Simulation step (the spec's 0.01 s).
+    dt : float, optional
+        Simulation step (default: the spec's 0.01 s; 0.05 s with ``quick``).
+        The paper's controllers run at ``ts = dt``.
 
     Returns
     -------
@@ -335,6 +407,7 @@ def run_reproduce(out: str | Path = "reproduction", quick: bool = False, progres
     """
     import matplotlib
 
+    dt = (0.05 if quick else DT) if dt is None else float(dt)
     matplotlib.use("Agg")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -367,6 +440,8 @@ def _run(tmp: Path, quick: bool, dt: float, bar: _Progress, timings: dict[str, f
     figs.mkdir(exist_ok=True)
     cases = paper_scenarios(dt)
     printed = table1_specs()
+    for s in printed.values():
+        s.ts = dt  # the paper's controllers sample at the simulation step
     specs: dict[str, dict[str, ControllerSpec]] = {}
     results: dict[str, dict[str, dict[str, Any]]] = {}
     metric_frames: list[pd.DataFrame] = []
@@ -389,11 +464,9 @@ def _run(tmp: Path, quick: bool, dt: float, bar: _Progress, timings: dict[str, f
                 "weighted (Table 1)": replace(printed["M-PADRC (weighted)"],
                                               params=dict(printed["M-PADRC (weighted)"].params))}
     tuned_m = fair["M-PADRC"]
-    readings["filtered (tuned)"] = ControllerSpec("filtered (tuned)", "mpadrc", dict(tuned_m.params),
-                                                  tuned_m.source)
-    readings["weighted (tuned)"] = ControllerSpec("weighted (tuned)", "mpadrc",
-                                                  dict(tuned_m.params, feedback="weighted"),
-                                                  tuned_m.source + "; feedback switched to weighted")
+    readings["filtered (tuned)"] = replace(tuned_m, params=dict(tuned_m.params, feedback="filtered"))
+    readings["weighted (tuned)"] = replace(tuned_m, params=dict(tuned_m.params, feedback="weighted"),
+                                           source=tuned_m.source + "; feedback switched to weighted")
     for k, s in readings.items():
         s.label = k
     specs["M-PADRC readings"] = readings
@@ -407,8 +480,8 @@ def _run(tmp: Path, quick: bool, dt: float, bar: _Progress, timings: dict[str, f
     metrics = pd.concat(metric_frames, ignore_index=True)
     with _timed(timings, "margins"):
         for set_name, per in specs.items():
-            for spec in per.values():
-                margin_rows += _margin_rows(set_name, spec, cases)
+            for label, spec in per.items():
+                margin_rows += _margin_rows(set_name, spec, cases, results[set_name][label])
     margins_df = pd.DataFrame(margin_rows)
     bar.step("margins computed")
 
@@ -448,7 +521,7 @@ def _run(tmp: Path, quick: bool, dt: float, bar: _Progress, timings: dict[str, f
 
     with _timed(timings, "claims"):
         claims, claim_extras = evaluate_claims(specs=specs, metrics=metrics, margins=margins_df, results=results,
-                                               figures_dir=figs, quick=quick)
+                                               figures_dir=figs, quick=quick, dt=dt)
     bar.step("claims evaluated")
 
     rep = Reproduction(out_dir=tmp, metrics=metrics, margins=margins_df, claims=claims, specs=specs,
@@ -474,7 +547,7 @@ def _robustness_maps(specs: dict[str, ControllerSpec], path: Path, n: int) -> pd
     rows = []
     fig, ax = plt.subplots(1, len(specs), figsize=(3.2 * len(specs), 3.4), squeeze=False)
     for j, (label, spec) in enumerate(specs.items()):
-        rm = robustness_map(PAPER_PLANT, spec.build(TS), gain=gains, time_constant=np.array([1.0]),
+        rm = robustness_map(PAPER_PLANT, spec.build(), gain=gains, time_constant=np.array([1.0]),
                             delay=delays)
         stable = np.asarray(rm.stable).reshape(gains.size, 1, delays.size)[:, 0, :]
         dm = np.asarray(rm.dm).reshape(gains.size, 1, delays.size)[:, 0, :]
@@ -502,7 +575,7 @@ def _robustness_maps(specs: dict[str, ControllerSpec], path: Path, n: int) -> pd
 def _params_toml(rep: Reproduction, dt: float, quick: bool) -> dict[str, Any]:
     doc: dict[str, Any] = {
         "papercd_version": __version__, "quick": quick,
-        "simulation": {"dt": dt, "ts": TS, "t_end": 160.0, "setpoint": "unit step at t = 0",
+        "simulation": {"dt": dt, "ts_table1": dt, "t_end": 160.0, "setpoint": "unit step at t = 0",
                        "disturbance": "step -0.5 at t = 80 s at the process input"},
         "plant_cases": {c: dict(zip(("gain", "time_constant", "delay"),
                                     (float(PAPER_PLANT.gain[0]) * f[0], float(PAPER_PLANT.time_constant[0]) * f[1],

@@ -35,12 +35,14 @@ class ControllerSpec:
     params: dict[str, Any]
     source: str
     notes: str = ""
+    ts: float | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
-    def build(self, ts: float):
-        """A fresh controller with sample time ``ts``."""
+    def build(self, ts: float | None = None):
+        """A fresh controller; sample time ``ts``, else the spec's own, else 0.01 s."""
         from ..control.registry import make_controller
 
+        ts = ts if ts is not None else (self.ts if self.ts is not None else 0.01)
         p = dict(self.params)
         if isinstance(p.get("model"), dict):
             p["model"] = FOPDT(**p["model"])
@@ -48,7 +50,7 @@ class ControllerSpec:
 
     def to_toml_dict(self) -> dict[str, Any]:
         """Plain dict for the exact-parameters TOML file."""
-        d: dict[str, Any] = {"kind": self.kind, "source": self.source}
+        d: dict[str, Any] = {"kind": self.kind, "source": self.source, "ts": self.ts if self.ts is not None else 0.01}
         d.update({k: v for k, v in self.params.items()})
         if self.notes:
             d["notes"] = self.notes
