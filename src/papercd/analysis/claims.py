@@ -29,8 +29,8 @@ import numpy as np
 from ..plant.fopdt import FOPDT
 from ._core import ControllerEval, PlantSet, frequency_grid, plant_response, winding
 
-__all__ = ["EffectiveDelay", "effective_delay", "Eq22Check", "eq22_check", "eq21_coefficients", "PoleShift",
-           "pole_shift"]
+__all__ = ["EffectiveDelay", "effective_delay", "feedback_transfer", "Eq22Check", "eq22_check", "eq22_loop",
+           "eq21_coefficients", "PoleShift", "pole_shift"]
 
 
 def _ladrc(b0: float, wc: float, wo: float, ts: float):
@@ -186,7 +186,22 @@ class Eq22Check:
 
 
 def eq22_loop(s: np.ndarray, b0: float, wc: float, wo: float, plant: FOPDT) -> np.ndarray:
-    """Eq. (22), ``[(2 wc wo + wo^2) s + wc wo^2] / (b0 [s^2 + (2 wo + wc) s]) G_p(s)``, at ``s``."""
+    """Eq. (22), ``[(2 wc wo + wo^2) s + wc wo^2] / (b0 [s^2 + (2 wo + wc) s]) G_p(s)``, at ``s``.
+
+    Parameters
+    ----------
+    s : array_like
+        Complex frequencies.
+    b0, wc, wo : float
+        LADRC parameters.
+    plant : FOPDT
+        Process ``G_p`` (exact dead time).
+
+    Returns
+    -------
+    numpy.ndarray
+        The loop at ``s``.
+    """
     s = np.asarray(s, dtype=complex)
     num = (2 * wc * wo + wo**2) * s + wc * wo**2
     return num / (b0 * (s**2 + (2 * wo + wc) * s)) * plant_response(PlantSet.from_fopdt(_single(plant)), s)[0]

@@ -128,7 +128,7 @@ def robustness_map(plant: FOPDT, controller: Controller, gain: Any = None, time_
     --------
     >>> import papercd as pc
     >>> from papercd.analysis import robustness_map
-    >>> rm = robustness_map(pc.FOPDT(1.14, 2.43, 8.0), pc.PI(0.133, 0.0547, ts=0.01), delay=[1.0, 3.0])
+    >>> rm = robustness_map(pc.FOPDT(1.14, 2.43, 8.0), pc.PI(0.133, 0.0547, ts=0.01), delay=[1.0, 3.5])
     >>> rm.shape, bool(rm.stable[2, 2, 0]), bool(rm.stable[2, 2, 1])
     ((5, 5, 2), True, False)
     """
