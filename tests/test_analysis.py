@@ -187,6 +187,22 @@ def test_table1_verdicts_agree_with_simulation(name):
     assert list(st.stable) == list(~(res.unstable | grows))
 
 
+@pytest.mark.parametrize("make", [
+    lambda: pc.FilteredSmithPI(kp=3.0, ki=2.0, model=NOMINAL, ts=0.01, tf=0.0),
+    lambda: pc.FuzzyPIDSmith(kp=2.08, ki=0.55, kd=0.0, model=NOMINAL, ts=0.01, sp=0.0, si=0.0, sd=0.0),
+])
+def test_smith_type_pi_and_frozen_fuzzy_verdicts_agree_with_pade_and_simulation(make):
+    plants = pc.FOPDT([K, 1.368, K], [T, 3.159, T], [L, 7.2, 9.6])
+    st = stability(plants, make())
+    for i in range(3):
+        poles = pade_loop(plants[i], make(), 120, check="raise").poles()
+        assert st.n_unstable[i] == int(np.sum(poles.real > 0))
+    res = pc.simulate(plants, make(), t_end=300, dt=0.01)
+    e = np.abs(res.y - 1.0)
+    grows = e[-3000:].max(axis=0) > e[-9000:-6000].max(axis=0)
+    assert list(st.stable) == list(~(res.unstable | grows))
+
+
 def test_closed_loop_stable_batch_equals_single_plants():
     c = pc.PI(0.3, 0.08, ts=0.01)
     plants = pc.FOPDT([1.0, 1.3, 0.8, 1.14], [2.0, 2.43, 4.0, 1.0], [4.0, 8.0, 12.0, 20.0])

@@ -33,6 +33,9 @@ Problem (the same for every kind in the registry)::
   which scipy's penalty interface cannot express. Population methods beat a
   sequential Nelder-Mead here because the engine's per-step cost hardly
   grows with the batch: 270 loops cost about as much as 9.
+* **FuzzyPID-FSmith** is nonlinear: its frequency-domain checks use the
+  frozen-gain linear form (its initial gains, as ``linear_form`` gives it);
+  the online gain adaptation acts only in the simulation (IAE, TV, bounded).
 * **Deterministic** for a given ``seed`` (numpy ``default_rng``); the budget
   counts simulated candidates and is the same for every kind.
 * **Infeasible** (no candidate meets every constraint on every plant): the
