@@ -25,10 +25,12 @@ Three ways to evaluate the same inference:
   dominant ``PB`` set gives the centroid a slope of about 15. The bounds
   :data:`TABLE_MAX_ERROR` are checked by the tests on every cell centre.
 
-Why not scikit-fuzzy: its ``ControlSystemSimulation`` builds and walks the
-rule graph in Python for every single evaluation (milliseconds per sample),
-which is far too slow for a per-sample loop over a batch of 1000 loops and
-160 s at 10 ms; and it does not vectorise over a batch.
+Why not scikit-fuzzy: its ``ControlSystemSimulation`` walks the rule graph in
+Python for every single evaluation. For these 3 x 49 rules on a 6001-point
+universe it took about 0.4 s per (e, ec) sample here (scikit-fuzzy 0.5.0),
+against the 16 001 samples x 1000 loops of one 160 s batch run at 10 ms;
+it does not vectorise over a batch either. (Its centroids agree with
+:func:`infer` to 5e-7, the error of its grid, in a one-off cross-check.)
 """
 
 from __future__ import annotations

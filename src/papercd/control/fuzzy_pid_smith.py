@@ -196,8 +196,13 @@ class FuzzyPIDSmith(Controller):
     -----
     None of ``ke, kec, sp, si, sd, tdf`` is given by the paper; they are this
     project's documented choices, in :attr:`param_names` so that sweeps and
-    :meth:`set_params` can change them. :meth:`linear_form` is the
-    frozen-gain PID-Smith at the initial gains ``kp, ki, kd``.
+    :meth:`set_params` can change them. The defaults are evaluated once, at
+    construction: ``set_params(kp=...)`` does not rescale ``sp`` or ``kec``.
+    :meth:`linear_form` is the frozen-gain PID-Smith at the initial gains
+    ``kp, ki, kd``; it matches :meth:`step` exactly for ``sp = si = sd = 0``
+    except on the very first sample, where the controller takes the error
+    rate as zero (no derivative kick on start-up) while the linear form's
+    zero state has ``e_prev = 0``.
 
     Examples
     --------
@@ -205,7 +210,7 @@ class FuzzyPIDSmith(Controller):
     >>> plant = pc.FOPDT(1.14, 2.43, 8.0)
     >>> c = pc.FuzzyPIDSmith(kp=1.0, ki=0.41, kd=0.0, model=plant, ts=0.1)
     >>> res = pc.simulate(plant, c, t_end=80, dt=0.1)
-    >>> abs(res.y[-1] - 1.0) < 1e-3
+    >>> bool(abs(res.y[-1] - 1.0) < 1e-3)
     True
     """
 

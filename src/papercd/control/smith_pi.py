@@ -155,7 +155,7 @@ class FilteredSmithPI(PI):
     >>> plant = pc.FOPDT(1.14, 2.43, 8.0)
     >>> c = pc.FilteredSmithPI(kp=1.0, ki=0.41, model=plant, ts=0.1, tf=0.0)
     >>> res = pc.simulate(plant, c, t_end=60, dt=0.1)
-    >>> abs(res.y[-1] - 1.0) < 1e-3
+    >>> bool(abs(res.y[-1] - 1.0) < 1e-3)
     True
     """
 
