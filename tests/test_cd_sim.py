@@ -212,6 +212,7 @@ def test_run_cd_config_open_loop_has_ratio_one(tmp_path):
     ({"scanner": {"filter_factor": 1.5}}, "filter_factor"),
     ({"limits": {"u_min": 1.0, "u_max": 0.5}}, "u_min"),
     ({"dynamics": {"speed": {"times": [0, 10], "values": [1.0, 0.0]}}}, "speed"),
+    ({"scanner": {"bidirectional": True}}, "uniform"),
 ])
 def test_run_cd_config_rejects_bad_configs_naming_the_field(tmp_path, patch, match):
     cfg = _small_config()

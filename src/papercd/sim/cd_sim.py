@@ -590,6 +590,9 @@ class CDConfig(_Section):
             raise ValueError(f"control.start_scan={self.control.start_scan} must be < run.n_scans={self.run.n_scans}")
         if self.run.eval_start_scan is not None and self.run.eval_start_scan >= self.run.n_scans:
             raise ValueError(f"run.eval_start_scan={self.run.eval_start_scan} must be < run.n_scans")
+        if self.scanner.bidirectional and self.control.scan_delay == "per_zone" and self.control.kind != "none":
+            raise ValueError("control.scan_delay='per_zone' assumes forward scans; with scanner.bidirectional = "
+                             "true a zone's path delay alternates, use control.scan_delay = 'uniform'")
         return self
 
 
