@@ -85,13 +85,16 @@ def plot_comparison(results: dict[str, Any], title: str = "", ylim: Sequence[flo
     plt = _mpl()
     fig, ax = plt.subplots(2, 1, sharex=True, figsize=(8, 6))
     first = next(iter(results.values()))
-    ax[0].plot(first.t, first.r if first.r.ndim == 1 else first.r[:, 0], "k--", lw=0.8, label="setpoint")
+    # Every k-th sample: a few thousand points per line look the same and draw several times faster.
+    k = max(1, first.t.size // 4000)
+    ax[0].plot(first.t[::k], (first.r if first.r.ndim == 1 else first.r[:, 0])[::k], "k--", lw=0.8,
+               label="setpoint")
     for name, res in results.items():
         y, u = np.asarray(res.y, float), np.asarray(res.u, float)
         bad = bool(np.any(is_unstable(np.atleast_2d(y.T).T, np.atleast_2d(u.T).T, np.atleast_2d(res.r.T).T)))
         lab = f"{name} (unstable)" if bad else name
-        ax[0].plot(res.t, y, lw=1.2, label=lab)
-        ax[1].plot(res.t, u, lw=1.0, label=lab)
+        ax[0].plot(res.t[::k], np.clip(y[::k], -1e3, 1e3), lw=1.2, label=lab)
+        ax[1].plot(res.t[::k], np.clip(u[::k], -1e3, 1e3), lw=1.0, label=lab)
     ax[0].set_ylim(*(ylim or (-0.5, 2.0)))
     if ulim is None:
         # Scale the command axis to the bounded runs so a diverging one does not flatten them.

@@ -141,6 +141,18 @@ def settled(y: np.ndarray, dt: float) -> np.ndarray:
     0.9 times its value over the 10 s starting 30 s earlier. A slow but
     converging loop passes, and so does a steady offset; a growing or
     sustained oscillation does not.
+
+    Parameters
+    ----------
+    y : numpy.ndarray
+        Outputs, shape ``(N,)`` or ``(N, B)``, at least 40 s long.
+    dt : float
+        Sample spacing in seconds.
+
+    Returns
+    -------
+    numpy.ndarray
+        Boolean per column.
     """
     y = np.asarray(y, float)
     y = y[:, None] if y.ndim == 1 else y
@@ -279,21 +291,25 @@ def _monte_carlo(specs: dict[str, ControllerSpec], n: int, dt: float) -> pd.Data
 
 # ------------------------------------------------------------------ speed scenarios
 def _speed_runs(tuned: ControllerSpec, dt: float) -> tuple[dict[str, dict[str, Any]], pd.DataFrame]:
+    """The tuned M-PADRC with and without a speed-scheduled model delay, both speed scenarios in one batch."""
     from ..plant.disturbances import Step
+    from ..sim.engine import time_grid
 
-    runs: dict[str, dict[str, Any]] = {}
-    rows = []
     sched = replace(tuned, label=tuned.label + " + speed schedule", params=dict(tuned.params, speed_scheduled=True),
                     source=tuned.source + "; model delay l_m / v(t)")
-    for name, (times, speeds, _) in SPEED_SCENARIOS.items():
-        f = speed_profile(times, speeds)
-        runs[name] = {}
-        for spec in (tuned, sched):
-            res = simulate(PAPER_PLANT, spec.build(), 160.0, dt, setpoint=1.0, disturbance=Step(80.0, -0.5),
-                           speed=f)
-            runs[name][spec.label] = res
-            m = res.metrics()
-            for _, row in m.iterrows():
+    names = list(SPEED_SCENARIOS)
+    t = time_grid(160.0, dt)
+    # one column of relative speed per scenario: the scenarios run as one batch of loops
+    speed = np.column_stack([speed_profile(*SPEED_SCENARIOS[n][:2])(t) for n in names])
+    runs: dict[str, dict[str, Any]] = {n: {} for n in names}
+    rows = []
+    for spec in (tuned, sched):
+        res = simulate(PAPER_PLANT, spec.build(), 160.0, dt, setpoint=1.0, disturbance=Step(80.0, -0.5),
+                       speed=speed)
+        m = res.metrics()
+        for i, name in enumerate(names):
+            runs[name][spec.label] = res.loop(i)
+            for _, row in m[m.loop == i].iterrows():
                 rows.append(dict(scenario=name, controller=spec.label, window=row["window"], iae=row["iae"],
                                  peak_dev=row["peak_dev"], overshoot_pct=row["overshoot_pct"],
                                  recovery_time=row["recovery_time"], tv_u=row["tv_u"], unstable=row["unstable"]))
@@ -499,7 +515,7 @@ def _run(tmp: Path, quick: bool, dt: float, bar: _Progress, timings: dict[str, f
     with _timed(timings, "robustness maps"):
         maps = _robustness_maps({"M-PADRC (Table 1)": printed["M-PADRC"], **{
             f"{k} (tuned)": fair[k] for k in ("M-PADRC", "PADRC", "ADRC", "Filtered Smith PI")}},
-            figs / "robustness_maps.png", n=9 if quick else 21)
+            figs / "robustness_maps.png", n=9 if quick else 15)
     bar.step("robustness maps")
 
     # Monte Carlo
