@@ -288,49 +288,82 @@ class TransportDelay:
         if not np.all(np.isfinite(v)) or np.any(v <= 0):
             raise ValueError("speed must be finite and in (0, inf) at every step (relative to nominal)")
         self.dt = dt
-        v0 = np.broadcast_to(v[0], (b,))
         self.min_speed = float(v.min())
         # Ring sized for the slowest web: the oldest material still in transit.
         self._size = int(np.ceil(self.length.max() / (self.min_speed * dt))) + 4
         size = self._size
         u0 = np.broadcast_to(np.asarray(u0, dtype=float), (b,))
+        self.cols = np.arange(b)
+        self.k = 0  # X_k is at slot k % size
+        # Shared web: one path length and one speed for every loop (a single loop, or the
+        # zones of a CD beam). Then positions and the read pointer are scalars, which is
+        # several times cheaper per step than tracking them per loop.
+        self.shared = bool(v.shape[1] == 1 and np.all(self.length == self.length[0]))
+        v0 = float(v[0, 0]) if self.shared else np.broadcast_to(v[0], (b,))
         # Virtual past at the initial speed and input, so t < 0 behaves like steady running.
         j = np.arange(-size + 1, 1)  # absolute indices of the ring's initial contents, ending at 0
-        self.X = np.zeros((size, b))
+        pos = (j * v0 * dt) if self.shared else j[:, None] * v0 * dt
+        self.X = np.zeros(size) if self.shared else np.zeros((size, b))
+        self.X[j % size] = pos
         self.C = np.zeros((size, b))
+        self.C[j % size] = u0 * (pos[:, None] if self.shared else pos)
         self.U = np.tile(u0, (size, 1))
-        self.X[j % size] = j[:, None] * v0 * dt
-        self.C[j % size] = u0 * self.X[j % size]
-        self.k = 0  # X_k is at slot k % size
-        self.cols = np.arange(b)
         target = -self.length
-        self.ptr = np.floor(target / (v0 * dt) + 1e-12).astype(np.int64)
+        if self.shared:
+            self.ptr = int(np.floor(float(target[0]) / (v0 * dt) + 1e-12))
+        else:
+            self.ptr = np.floor(target / (v0 * dt) + 1e-12).astype(np.int64)
         self.U_prev = u0 * target
+
+    def _to_per_loop(self) -> None:
+        """Leave the shared mode (a per-loop speed arrived): positions and pointers per loop."""
+        b = self.cols.size
+        self.X = np.repeat(self.X[:, None], b, axis=1)
+        self.ptr = np.full(b, self.ptr, dtype=np.int64)
+        self.shared = False
 
     def push(self, u: np.ndarray, speed: Any) -> np.ndarray:
         """Append ``u[k]``, move the web at ``speed`` for one step, return the mean arriving input."""
-        size, k, cols = self._size, self.k, self.cols
+        size, k = self._size, self.k
         s0, s1 = k % size, (k + 1) % size
         v = np.asarray(speed, dtype=float)
+        if v.ndim and self.shared:
+            if np.all(v == v.flat[0]):
+                v = np.asarray(v.flat[0])
+            else:
+                self._to_per_loop()
         if np.any(v < self.min_speed * (1 - 1e-12)):
             raise ValueError(f"speed {float(np.min(v)):g} is below the minimum {self.min_speed:g} "
                              "this delay line was sized for")
         vdt = v * self.dt
         self.U[s0] = u
-        self.X[s1] = self.X[s0] + vdt
         self.C[s1] = self.C[s0] + u * vdt
-        target = self.X[s1] - self.length
-        ptr = self.ptr
-        # Advance each pointer to the interval [X_j, X_{j+1}) that holds the target position.
-        while True:
-            ahead = self.X[(ptr + 1) % size, cols] <= target
-            ahead &= ptr + 1 <= k
-            if not ahead.any():
-                break
-            ptr = ptr + ahead
-        self.ptr = ptr
-        slot = ptr % size
-        U_new = self.C[slot, cols] + self.U[slot, cols] * (target - self.X[slot, cols])
+        if self.shared:
+            X = self.X
+            vdt = float(vdt)
+            X[s1] = X[s0] + vdt
+            target = X[s1] - float(self.length[0])
+            ptr = self.ptr
+            # Advance the pointer to the interval [X_j, X_{j+1}) that holds the target position.
+            while ptr + 1 <= k and X[(ptr + 1) % size] <= target:
+                ptr += 1
+            self.ptr = ptr
+            slot = ptr % size
+            U_new = self.C[slot] + self.U[slot] * (target - X[slot])
+        else:
+            cols = self.cols
+            self.X[s1] = self.X[s0] + vdt
+            target = self.X[s1] - self.length
+            ptr = self.ptr
+            while True:
+                ahead = self.X[(ptr + 1) % size, cols] <= target
+                ahead &= ptr + 1 <= k
+                if not ahead.any():
+                    break
+                ptr = ptr + ahead
+            self.ptr = ptr
+            slot = ptr % size
+            U_new = self.C[slot, cols] + self.U[slot, cols] * (target - self.X[slot, cols])
         mean = (U_new - self.U_prev) / vdt
         self.U_prev = U_new
         self.k = k + 1
@@ -340,12 +373,14 @@ class TransportDelay:
         """Deep copy of the delay line."""
         return {k: (v.copy() if isinstance(v, np.ndarray) else v)
                 for k, v in {"X": self.X, "C": self.C, "U": self.U, "k": self.k, "ptr": self.ptr,
-                             "U_prev": self.U_prev}.items()}
+                             "U_prev": self.U_prev, "shared": self.shared}.items()}
 
     def load_state(self, state: dict[str, Any]) -> None:
         """Restore :meth:`state`."""
-        if state["X"].shape != self.X.shape:
+        if state["C"].shape != self.C.shape:
             raise ValueError("state does not match this delay line (ring size differs)")
-        for name in ("X", "C", "U", "ptr", "U_prev"):
+        for name in ("X", "C", "U", "U_prev"):
             setattr(self, name, np.array(state[name]))
+        self.shared = bool(state["shared"])
+        self.ptr = int(state["ptr"]) if self.shared else np.array(state["ptr"])
         self.k = int(state["k"])
