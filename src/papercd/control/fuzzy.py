@@ -208,6 +208,18 @@ def infer_grid(e_q: Any, ec_q: Any, n: int = 6001) -> tuple[np.ndarray, np.ndarr
     the grid and aggregated with ``max``, and the centroid is the ratio of
     two trapezoidal integrals, so its error is ``O((6 / n)^2)`` and it shares
     no code with :func:`infer` beyond :func:`memberships`.
+
+    Parameters
+    ----------
+    e_q, ec_q : float or array_like
+        Quantised error and error rate (clipped to ``[-3, 3]``).
+    n : int
+        Number of output grid points.
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        ``(dkp, dki, dkd)``, shaped like the inputs.
     """
     e, ec, shape = _as_batch(e_q, ec_q)
     y = np.linspace(_LO, _HI, int(n))
