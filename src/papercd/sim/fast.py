@@ -129,18 +129,19 @@ def _u(i):
 
 
 @_njit
-def _gather(G, gi, buf, size, B, row, I, ii, lag, b0, nb, uniform):
-    # G[gi] = ring[(row - delay - lag) mod size, b0 + j] for the block's loops. With one
-    # delay for the whole block (`uniform` >= 0) this is a contiguous copy (SIMD), else
-    # a scalar gather.
+def _gather(G, gi, ring, size, pos, I, ib, ii, lag, bi, nb, uniform):
+    # G[gi] = the delay-line read of block bi's loops at ring position (pos - delay - lag) mod
+    # size. Rings are blocked: block bi's ring is ring[bi * size * BLK:(bi + 1) * size * BLK],
+    # position-major, so a step's write is one contiguous row of BLK values (SIMD, in the main
+    # loop) and, with one delay for the whole block (`uniform` >= 0), so is the read; other
+    # blocks take a scalar gather within their own ring.
     if uniform >= 0:
-        o = _u(_wrap(row - uniform - lag, size) * B + b0)
+        o = _u((bi * size + _wrap(pos - uniform - lag, size)) * BLK)
         for j in range(nb):
-            G[gi * BLK + j] = buf[o + _u(j)]
+            G[gi * BLK + j] = ring[o + _u(j)]
         return
     for j in range(nb):
-        rj = _wrap(row - I[ii * BLK + j] - lag, size)
-        G[gi * BLK + j] = buf[_u(rj * B + b0 + j)]
+        G[gi * BLK + j] = ring[_u((bi * size + _wrap(pos - I[ib + ii * BLK + j] - lag, size)) * BLK + j)]
 
 
 @_njit
@@ -168,61 +169,65 @@ _PI_NS, _PI_NP = 8, 8
 
 @_njit
 def _pi_kernel(n_run, m, phase0, S_all, P_all, I_all, U_all, buf, k0, r, d_in, d_out, nz, yf, uf, B):
-    size = buf.size // B
+    nblk = (B + BLK - 1) // BLK
+    size = buf.size // (nblk * BLK)
     G = np.zeros(2 * BLK)
     W = np.zeros(4 * BLK)
-    ticks = 0
-    for bi in range((B + BLK - 1) // BLK):
+    # u[k-n-1] of step k is u[k-1-n] of step k-1: carried in XO, read from the ring once
+    for bi in range(nblk):
         b0 = bi * BLK
         nb = min(BLK, B - b0)
-        S = S_all[bi * _PI_NS * BLK:(bi + 1) * _PI_NS * BLK]
-        P = P_all[bi * _PI_NP * BLK:(bi + 1) * _PI_NP * BLK]
-        I = I_all[bi * BLK:(bi + 1) * BLK]
-        uni = U_all[bi]
-        # u[k-n-1] of step k is u[k-1-n] of step k-1: carried in XO, read from the ring once
-        _gather(G, 1, buf, size, B, k0 % size, I, 0, 1, b0, nb, uni)
+        _gather(G, 1, buf, size, k0 % size, I_all, bi * BLK, 0, 1, bi, nb, U_all[bi])
         for j in range(nb):
-            S[_PI_XO * BLK + j] = G[BLK + j]
-        ticks = 0
-        for k in range(n_run):
-            row = (k0 + k) % size
-            _gather(G, 0, buf, size, B, row, I, 0, 0, b0, nb, uni)
+            S_all[bi * _PI_NS * BLK + _PI_XO * BLK + j] = G[BLK + j]
+    ticks = 0
+    for k in range(n_run):
+        row = (k0 + k) % size
+        tick = (k + phase0) % m == 0
+        for bi in range(nblk):
+            b0 = bi * BLK
+            nb = min(BLK, B - b0)
+            sb, pb, ib = bi * _PI_NS * BLK, bi * _PI_NP * BLK, bi * BLK
+            _gather(G, 0, buf, size, row, I_all, ib, 0, 0, bi, nb, U_all[bi])
             _signal_fill(d_in, k, W, 0, b0, nb)
             _signal_fill(d_out, k, W, 1, b0, nb)
             _signal_fill(nz, k, W, 2, b0, nb)
             _signal_fill(r, k, W, 3, b0, nb)
-            tick = (k + phase0) % m == 0
+            obufM = _u((bi * sizeM + rowM) * BLK)
+            obufU = _u((bi * sizeU + rowU) * BLK)
             orec = _u(k * B + b0)
-            obuf = _u(row * B + b0)
+            obuf = _u((bi * size + row) * BLK)
             for j in range(nb):
                 # measure: y = x + d_out + noise (engine order)
-                y = S[_PI_X * BLK + j] + W[BLK + j] + W[2 * BLK + j]
+                y = S_all[sb + _PI_X * BLK + j] + W[BLK + j] + W[2 * BLK + j]
                 yf[orec + _u(j)] = y
-                ub = S[_PI_UH * BLK + j]
+                ub = S_all[sb + _PI_UH * BLK + j]
                 if tick:
                     # hold a non-finite y, counted; PI._control, Controller._limit, PI._commit
                     bad = not _finite(y)
-                    S[_PI_NC * BLK + j] += 1.0 if bad else 0.0
-                    yc = S[_PI_YL * BLK + j] if bad else y
+                    S_all[sb + _PI_NC * BLK + j] += 1.0 if bad else 0.0
+                    yc = S_all[sb + _PI_YL * BLK + j] if bad else y
                     e = W[3 * BLK + j] - yc
-                    u_raw = P[_PI_KP * BLK + j] * e + S[_PI_I * BLK + j]
-                    ub = _limit(u_raw, S[_PI_U * BLK + j], P[_PI_DU * BLK + j], P[_PI_LO * BLK + j],
-                                P[_PI_HI * BLK + j])
-                    S[_PI_I * BLK + j] = ub + P[_PI_CT * BLK + j] * e  # integral = u + (ki ts - kp) e
-                    S[_PI_E * BLK + j] = e
-                    S[_PI_U * BLK + j] = ub
-                    S[_PI_UH * BLK + j] = ub
-                    S[_PI_YL * BLK + j] = yc
+                    u_raw = P_all[pb + _PI_KP * BLK + j] * e + S_all[sb + _PI_I * BLK + j]
+                    ub = _limit(u_raw, S_all[sb + _PI_U * BLK + j], P_all[pb + _PI_DU * BLK + j],
+                                P_all[pb + _PI_LO * BLK + j], P_all[pb + _PI_HI * BLK + j])
+                    # integral = u + (ki ts - kp) e
+                    S_all[sb + _PI_I * BLK + j] = ub + P_all[pb + _PI_CT * BLK + j] * e
+                    S_all[sb + _PI_E * BLK + j] = e
+                    S_all[sb + _PI_U * BLK + j] = ub
+                    S_all[sb + _PI_UH * BLK + j] = ub
+                    S_all[sb + _PI_YL * BLK + j] = yc
                 uf[orec + _u(j)] = ub
                 # plant: DiscreteFOPDT.advance at constant speed
                 ui = ub + W[j]
                 buf[obuf + _u(j)] = ui
-                new = ui if I[j] == 0 else G[j]
-                S[_PI_X * BLK + j] = (P[_PI_PHI * BLK + j] * S[_PI_X * BLK + j] + P[_PI_CN * BLK + j] * new
-                                      + P[_PI_CO * BLK + j] * S[_PI_XO * BLK + j])
-                S[_PI_XO * BLK + j] = new
-            if tick:
-                ticks += 1
+                new = ui if I_all[ib + j] == 0 else G[j]
+                S_all[sb + _PI_X * BLK + j] = (P_all[pb + _PI_PHI * BLK + j] * S_all[sb + _PI_X * BLK + j]
+                                               + P_all[pb + _PI_CN * BLK + j] * new
+                                               + P_all[pb + _PI_CO * BLK + j] * S_all[sb + _PI_XO * BLK + j])
+                S_all[sb + _PI_XO * BLK + j] = new
+        if tick:
+            ticks += 1
     return ticks
 
 
@@ -240,17 +245,32 @@ def _blocked(rows: int, batch: int, values: tuple, dtype: Any = float) -> np.nda
     return np.ascontiguousarray(out.reshape(nblk, BLK, rows).transpose(0, 2, 1)).reshape(-1)
 
 
+def _ring_blocks(ring: np.ndarray) -> np.ndarray:
+    """A ``DiscreteFOPDT`` ring ``(size, B)`` in the kernels' blocked layout (see :func:`_gather`)."""
+    size, batch = ring.shape
+    nblk = -(-batch // BLK)
+    pad = np.zeros((size, nblk * BLK))
+    pad[:, :batch] = ring
+    return np.ascontiguousarray(pad.reshape(size, nblk, BLK).transpose(1, 0, 2)).reshape(-1)
+
+
+def _ring_rows(flat: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Inverse of :func:`_ring_blocks`."""
+    size, batch = shape
+    nblk = -(-batch // BLK)
+    full = flat.reshape(nblk, size, BLK).transpose(1, 0, 2).reshape(size, nblk * BLK)
+    return np.ascontiguousarray(full[:, :batch])
+
+
 def _uniform_rows(flat: np.ndarray, rows: int, batch: int) -> np.ndarray:
     """Per block and integer row of a :func:`_blocked` array: the common value, or -1 if they differ."""
     nblk = -(-batch // BLK)
-    out = np.full((nblk, rows), -1, dtype=np.int64)
     v = flat.reshape(nblk, rows, BLK)
+    out = np.full((nblk, rows), -1, dtype=np.int64)
     for bi in range(nblk):
-        nb = min(BLK, batch - bi * BLK)
-        for i in range(rows):
-            col = v[bi, i, :nb]
-            if np.all(col == col[0]):
-                out[bi, i] = col[0]
+        col = v[bi, :, :min(BLK, batch - bi * BLK)]
+        same = np.all(col == col[:, :1], axis=1)
+        out[bi, same] = col[same, 0]
     return out.reshape(-1)
 
 
@@ -269,8 +289,10 @@ def _pi_run(ctrl: Any, common: dict[str, Any]) -> int:
                              (_PI_KP, ctrl.kp), (_PI_CT, ctrl._c_track), (_PI_DU, common["du"]),
                              (_PI_LO, common["lo"]), (_PI_HI, common["hi"])))
     I = _blocked(1, b, ((0, pl["n"]),), dtype=np.int64)
-    ticks = _pi_kernel(*common["head"], S, P, I, _uniform_rows(I, 1, b), pl["buffer"].reshape(-1), pl["k"], *common["signals"],
+    ring = _ring_blocks(pl["buffer"])
+    ticks = _pi_kernel(*common["head"], S, P, I, _uniform_rows(I, 1, b), ring, pl["k"], *common["signals"],
                        *common["flat_rec"], b)
+    pl["buffer"][...] = _ring_rows(ring, pl["buffer"].shape)
     row = lambda i: _unblocked(S, _PI_NS, i, b)  # noqa: E731
     pl["x"], common["u"] = row(_PI_X), row(_PI_UH)
     ctrl.integral, ctrl._e = row(_PI_I), row(_PI_E)
@@ -301,76 +323,80 @@ _G_NEW, _G_OLD, _G_MNEW, _G_MOLD, _G_U = range(5)
 
 @_njit
 def _adrc_kernel(n_run, m, phase0, mode, first_tick, ts, S_all, P_all, I_all, U_all, buf, k0, bufM, kM0, ubuf,
-                 ku0,
-                 r, d_in, d_out, nz, yf, uf, B):
-    size, sizeM, sizeU = buf.size // B, bufM.size // B, ubuf.size // B
+                 ku0, r, d_in, d_out, nz, yf, uf, B):
+    nblk = (B + BLK - 1) // BLK
+    nbb = nblk * BLK
+    size, sizeM, sizeU = buf.size // nbb, bufM.size // nbb, ubuf.size // nbb
     filtered = mode == _MPADRC_FILTERED
     weighted = mode == _MPADRC_WEIGHTED
     padrc = mode == _PADRC
     use_m = filtered or padrc
     G = np.zeros(5 * BLK)
     W = np.zeros(4 * BLK)
-    ticks = 0
-    for bi in range((B + BLK - 1) // BLK):
+    # u[k-n-1] of step k is u[k-1-n] of step k-1 (the same for the delayed model, per
+    # sample): carried in XO / XMO, read from the rings once
+    for bi in range(nblk):
         b0 = bi * BLK
         nb = min(BLK, B - b0)
-        S = S_all[bi * _NS * BLK:(bi + 1) * _NS * BLK]
-        P = P_all[bi * _NP * BLK:(bi + 1) * _NP * BLK]
-        I = I_all[bi * 3 * BLK:(bi + 1) * 3 * BLK]
-        uni, uniM, uniU = U_all[3 * bi], U_all[3 * bi + 1], U_all[3 * bi + 2]
-        # u[k-n-1] of step k is u[k-1-n] of step k-1 (the same for the delayed model, per
-        # sample): carried in XO / XMO, read from the rings once
-        _gather(G, _G_OLD, buf, size, B, k0 % size, I, _ND, 1, b0, nb, uni)
-        _gather(G, _G_MOLD, bufM, sizeM, B, kM0 % sizeM, I, _NM, 1, b0, nb, uniM)
+        sb, ib = bi * _NS * BLK, bi * 3 * BLK
+        _gather(G, _G_OLD, buf, size, k0 % size, I_all, ib, _ND, 1, bi, nb, U_all[3 * bi])
+        _gather(G, _G_MOLD, bufM, sizeM, kM0 % sizeM, I_all, ib, _NM, 1, bi, nb, U_all[3 * bi + 1])
         for j in range(nb):
-            S[_XO * BLK + j] = G[_G_OLD * BLK + j]
-            S[_XMO * BLK + j] = G[_G_MOLD * BLK + j]
-        ticks = 0
-        for k in range(n_run):
-            row = (k0 + k) % size
-            _gather(G, _G_NEW, buf, size, B, row, I, _ND, 0, b0, nb, uni)
+            S_all[sb + _XO * BLK + j] = G[_G_OLD * BLK + j]
+            S_all[sb + _XMO * BLK + j] = G[_G_MOLD * BLK + j]
+    ticks = 0
+    # time outside, blocks inside: each step writes whole rows of the records and rings
+    # (contiguous streams); a block's states stay in L1/L2 between steps
+    for k in range(n_run):
+        row = (k0 + k) % size
+        rowM = (kM0 + ticks) % sizeM
+        rowU = (ku0 + ticks) % sizeU
+        tick = (k + phase0) % m == 0
+        for bi in range(nblk):
+            b0 = bi * BLK
+            nb = min(BLK, B - b0)
+            sb, pb, ib = bi * _NS * BLK, bi * _NP * BLK, bi * 3 * BLK
+            _gather(G, _G_NEW, buf, size, row, I_all, ib, _ND, 0, bi, nb, U_all[3 * bi])
             _signal_fill(d_in, k, W, 0, b0, nb)
             _signal_fill(d_out, k, W, 1, b0, nb)
             _signal_fill(nz, k, W, 2, b0, nb)
             orec = _u(k * B + b0)
-            obuf = _u(row * B + b0)
-            if (k + phase0) % m != 0:
+            obuf = _u((bi * size + row) * BLK)
+            if not tick:
                 # between samples: the command is held, only the plant moves
                 for j in range(nb):
-                    y = S[_X * BLK + j] + W[BLK + j] + W[2 * BLK + j]
+                    y = S_all[sb + _X * BLK + j] + W[BLK + j] + W[2 * BLK + j]
                     yf[orec + _u(j)] = y
-                    ub = S[_UH * BLK + j]
+                    ub = S_all[sb + _UH * BLK + j]
                     uf[orec + _u(j)] = ub
                     ui = ub + W[j]
                     buf[obuf + _u(j)] = ui
-                    new = ui if I[_ND * BLK + j] == 0 else G[_G_NEW * BLK + j]
-                    S[_X * BLK + j] = (P[_PHI * BLK + j] * S[_X * BLK + j] + P[_CN * BLK + j] * new
-                                       + P[_CO * BLK + j] * S[_XO * BLK + j])
-                    S[_XO * BLK + j] = new
+                    new = ui if I_all[ib + _ND * BLK + j] == 0 else G[_G_NEW * BLK + j]
+                    S_all[sb + _X * BLK + j] = (P_all[pb + _PHI * BLK + j] * S_all[sb + _X * BLK + j] + P_all[pb + _CN * BLK + j] * new
+                                       + P_all[pb + _CO * BLK + j] * S_all[sb + _XO * BLK + j])
+                    S_all[sb + _XO * BLK + j] = new
                 continue
-            rowM = (kM0 + ticks) % sizeM
-            rowU = (ku0 + ticks) % sizeU
             if use_m:
-                _gather(G, _G_MNEW, bufM, sizeM, B, rowM, I, _NM, 0, b0, nb, uniM)
+                _gather(G, _G_MNEW, bufM, sizeM, rowM, I_all, ib, _NM, 0, bi, nb, U_all[3 * bi + 1])
             if mode == _DELAYED:
-                _gather(G, _G_U, ubuf, sizeU, B, rowU, I, _NU, 0, b0, nb, uniU)
+                _gather(G, _G_U, ubuf, sizeU, rowU, I_all, ib, _NU, 0, bi, nb, U_all[3 * bi + 2])
             _signal_fill(r, k, W, 3, b0, nb)
-            obufM = _u(rowM * B + b0)
-            obufU = _u(rowU * B + b0)
+            obufM = _u((bi * sizeM + rowM) * BLK)
+            obufU = _u((bi * sizeU + rowU) * BLK)
             if k == first_tick:
                 # _ADRCCore._start (and M-PADRC's filter start) on the first sample: set the
                 # states so that the general update below reproduces it (e = 0, filters at
                 # the steady state of their first input)
                 for j in range(nb):
-                    y = S[_X * BLK + j] + W[BLK + j] + W[2 * BLK + j]
-                    yc = S[_YL * BLK + j] if not _finite(y) else y
-                    xpv, xmv = S[_XP * BLK + j], S[_XM * BLK + j]
+                    y = S_all[sb + _X * BLK + j] + W[BLK + j] + W[2 * BLK + j]
+                    yc = S_all[sb + _YL * BLK + j] if not _finite(y) else y
+                    xpv, xmv = S_all[sb + _XP * BLK + j], S_all[sb + _XM * BLK + j]
                     dw = xpv - xmv if filtered else xpv - yc
                     dd = yc - xmv
-                    S[_XW * BLK + j] = P[_GW * BLK + j] * dw
-                    S[_XD * BLK + j] = dd
-                    xwv = P[_PHW * BLK + j] * S[_XW * BLK + j] + P[_CW * BLK + j] * dw
-                    xdv = P[_PHD * BLK + j] * S[_XD * BLK + j] + P[_CD * BLK + j] * dd
+                    S_all[sb + _XW * BLK + j] = P_all[pb + _GW * BLK + j] * dw
+                    S_all[sb + _XD * BLK + j] = dd
+                    xwv = P_all[pb + _PHW * BLK + j] * S_all[sb + _XW * BLK + j] + P_all[pb + _CW * BLK + j] * dw
+                    xdv = P_all[pb + _PHD * BLK + j] * S_all[sb + _XD * BLK + j] + P_all[pb + _CD * BLK + j] * dd
                     if filtered:
                         yfb = xmv + xwv + xdv
                     elif weighted:
@@ -379,58 +405,59 @@ def _adrc_kernel(n_run, m, phase0, mode, first_tick, ts, S_all, P_all, I_all, U_
                         yfb = xpv + (yc - xmv)
                     else:
                         yfb = yc
-                    S[_XP1 * BLK + j] = yfb
-                    S[_XP2 * BLK + j] = -P[_B0 * BLK + j] * S[_U * BLK + j]
+                    S_all[sb + _XP1 * BLK + j] = yfb
+                    S_all[sb + _XP2 * BLK + j] = -P_all[pb + _B0 * BLK + j] * S_all[sb + _U * BLK + j]
             for j in range(nb):
                 # measure: y = x + d_out + noise (engine order); hold a non-finite y, counted
-                y = S[_X * BLK + j] + W[BLK + j] + W[2 * BLK + j]
+                y = S_all[sb + _X * BLK + j] + W[BLK + j] + W[2 * BLK + j]
                 yf[orec + _u(j)] = y
                 bad = not _finite(y)
-                S[_NC * BLK + j] += 1.0 if bad else 0.0
-                yc = S[_YL * BLK + j] if bad else y
+                S_all[sb + _NC * BLK + j] += 1.0 if bad else 0.0
+                yc = S_all[sb + _YL * BLK + j] if bad else y
                 # _feedback(y): the ESO's measurement of each variant
-                xpv, xmv = S[_XP * BLK + j], S[_XM * BLK + j]
+                xpv, xmv = S_all[sb + _XP * BLK + j], S_all[sb + _XM * BLK + j]
                 dw = xpv - xmv if filtered else xpv - yc
                 dd = yc - xmv
-                xwv = P[_PHW * BLK + j] * S[_XW * BLK + j] + P[_CW * BLK + j] * dw
-                xdv = P[_PHD * BLK + j] * S[_XD * BLK + j] + P[_CD * BLK + j] * dd
+                xwv = P_all[pb + _PHW * BLK + j] * S_all[sb + _XW * BLK + j] + P_all[pb + _CW * BLK + j] * dw
+                xdv = P_all[pb + _PHD * BLK + j] * S_all[sb + _XD * BLK + j] + P_all[pb + _CD * BLK + j] * dd
                 yfb_f = xmv + xwv + xdv
                 yfb_w = yc + xwv
                 yfb_p = xpv + (yc - xmv)
                 yfb = yfb_f if filtered else (yfb_w if weighted else (yfb_p if padrc else yc))
                 # _control: current observer correction, control law
-                xp1 = S[_XP1 * BLK + j]
+                xp1 = S_all[sb + _XP1 * BLK + j]
                 e = yfb - xp1
-                z1v = xp1 + P[_L1 * BLK + j] * e
-                z2v = S[_XP2 * BLK + j] + P[_L2 * BLK + j] * e
-                u_raw = P[_KR * BLK + j] * (W[3 * BLK + j] - z1v) - P[_K2 * BLK + j] * z2v
-                ub = _limit(u_raw, S[_U * BLK + j], P[_DU * BLK + j], P[_LO * BLK + j], P[_HI * BLK + j])
+                z1v = xp1 + P_all[pb + _L1 * BLK + j] * e
+                z2v = S_all[sb + _XP2 * BLK + j] + P_all[pb + _L2 * BLK + j] * e
+                u_raw = P_all[pb + _KR * BLK + j] * (W[3 * BLK + j] - z1v) - P_all[pb + _K2 * BLK + j] * z2v
+                ub = _limit(u_raw, S_all[sb + _U * BLK + j], P_all[pb + _DU * BLK + j], P_all[pb + _LO * BLK + j], P_all[pb + _HI * BLK + j])
                 # _commit: the internal models and the ESO prediction follow the applied command
-                S[_XP * BLK + j] = P[_PHIP * BLK + j] * xpv + P[_CNP * BLK + j] * ub
+                S_all[sb + _XP * BLK + j] = P_all[pb + _PHIP * BLK + j] * xpv + P_all[pb + _CNP * BLK + j] * ub
                 bufM[obufM + _u(j)] = ub
-                newm = ub if I[_NM * BLK + j] == 0 else G[_G_MNEW * BLK + j]
-                S[_XM * BLK + j] = (P[_PHIM * BLK + j] * xmv + P[_CNM * BLK + j] * newm
-                                    + P[_COM * BLK + j] * S[_XMO * BLK + j])
-                S[_XMO * BLK + j] = newm
                 ubuf[obufU + _u(j)] = ub
-                ue = ub if I[_NU * BLK + j] == 0 else G[_G_U * BLK + j]
-                S[_XP1 * BLK + j] = z1v + ts * z2v + P[_B0TS * BLK + j] * ue
-                S[_XP2 * BLK + j] = z2v
-                S[_Z1 * BLK + j] = z1v
-                S[_Z2 * BLK + j] = z2v
-                S[_XW * BLK + j] = xwv
-                S[_XD * BLK + j] = xdv
-                S[_U * BLK + j] = ub
-                S[_UH * BLK + j] = ub
-                S[_YL * BLK + j] = yc
+                newm = ub if I_all[ib + _NM * BLK + j] == 0 else G[_G_MNEW * BLK + j]
+                S_all[sb + _XM * BLK + j] = (P_all[pb + _PHIM * BLK + j] * xmv + P_all[pb + _CNM * BLK + j] * newm
+                                    + P_all[pb + _COM * BLK + j] * S_all[sb + _XMO * BLK + j])
+                S_all[sb + _XMO * BLK + j] = newm
+                ue = ub if I_all[ib + _NU * BLK + j] == 0 else G[_G_U * BLK + j]
+                S_all[sb + _XP1 * BLK + j] = z1v + ts * z2v + P_all[pb + _B0TS * BLK + j] * ue
+                S_all[sb + _XP2 * BLK + j] = z2v
+                S_all[sb + _Z1 * BLK + j] = z1v
+                S_all[sb + _Z2 * BLK + j] = z2v
+                S_all[sb + _XW * BLK + j] = xwv
+                S_all[sb + _XD * BLK + j] = xdv
+                S_all[sb + _U * BLK + j] = ub
+                S_all[sb + _UH * BLK + j] = ub
+                S_all[sb + _YL * BLK + j] = yc
                 uf[orec + _u(j)] = ub
                 # plant: DiscreteFOPDT.advance at constant speed
                 ui = ub + W[j]
                 buf[obuf + _u(j)] = ui
-                new = ui if I[_ND * BLK + j] == 0 else G[_G_NEW * BLK + j]
-                S[_X * BLK + j] = (P[_PHI * BLK + j] * S[_X * BLK + j] + P[_CN * BLK + j] * new
-                                   + P[_CO * BLK + j] * S[_XO * BLK + j])
-                S[_XO * BLK + j] = new
+                new = ui if I_all[ib + _ND * BLK + j] == 0 else G[_G_NEW * BLK + j]
+                S_all[sb + _X * BLK + j] = (P_all[pb + _PHI * BLK + j] * S_all[sb + _X * BLK + j] + P_all[pb + _CN * BLK + j] * new
+                                   + P_all[pb + _CO * BLK + j] * S_all[sb + _XO * BLK + j])
+                S_all[sb + _XO * BLK + j] = new
+        if tick:
             ticks += 1
     return ticks
 
@@ -489,10 +516,12 @@ def _adrc_run(ctrl: Any, common: dict[str, Any]) -> int:
                  (_PHD, ctrl._phd if mp else zero), (_CD, ctrl._cd if mp else zero), (_DU, common["du"]),
                  (_LO, common["lo"]), (_HI, common["hi"])))
     I = _blocked(3, b, ((_ND, pl["n"]), (_NM, nM), (_NU, nu)), dtype=np.int64)
-    ticks = _adrc_kernel(n_run, m, phase0, mode, first_tick, float(ctrl.ts), S, P, I, _uniform_rows(I, 3, b),
-                         pl["buffer"].reshape(-1),
-                         pl["k"], bufM.reshape(-1), kM0, ubuf.reshape(-1), ku0, *common["signals"],
-                         *common["flat_rec"], b)
+    ring, ringM, ringU = _ring_blocks(pl["buffer"]), _ring_blocks(bufM), _ring_blocks(ubuf)
+    ticks = _adrc_kernel(n_run, m, phase0, mode, first_tick, float(ctrl.ts), S, P, I, _uniform_rows(I, 3, b), ring,
+                         pl["k"], ringM, kM0, ringU, ku0, *common["signals"], *common["flat_rec"], b)
+    pl["buffer"][...] = _ring_rows(ring, pl["buffer"].shape)
+    bufM = _ring_rows(ringM, bufM.shape)
+    ubuf = _ring_rows(ringU, ubuf.shape)
     row = lambda i: _unblocked(S, _NS, i, b)  # noqa: E731
     # write everything back where the numpy objects keep it
     pl["x"] = row(_X)

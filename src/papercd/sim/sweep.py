@@ -281,6 +281,24 @@ def _metric_frame(res: Any, mk: dict[str, Any]) -> Any:
     return cols
 
 
+def _unstable(res: Any, mk: dict[str, Any], cols: dict[str, Any]) -> np.ndarray:
+    """Whole-record instability flag with the configuration's ``bound``.
+
+    When the metric windows cover every sample, it is the OR of the windows'
+    flags (the same test on the same samples), which saves a pass over the records.
+    """
+    from .metrics import is_unstable
+
+    t = res.t
+    tol = 1e-6 * res.dt  # the metrics module's edge tolerance
+    covered = np.zeros(t.size, dtype=bool)
+    for t0, t1 in mk["windows"]:
+        covered |= (t >= t0 - tol) & ((t < t1 - tol) | (t1 >= t[-1] - tol))
+    if covered.all():
+        return np.logical_or.reduce([np.asarray(cols[f"{w}.unstable"], dtype=bool) for w in mk["names"]])
+    return is_unstable(res.y, res.u, res.r, bound=mk.get("bound", 1e3)).reshape(-1)
+
+
 def _simulate_chunk(base: dict[str, Any], run_ids: np.ndarray, values: dict[str, np.ndarray]) -> Any:
     """Simulate one chunk (a batch per ``_SIM_BATCH`` runs) and return its table (pandas)."""
     import pandas as pd
@@ -309,7 +327,7 @@ def _simulate_chunk(base: dict[str, Any], run_ids: np.ndarray, values: dict[str,
         cols: dict[str, Any] = {"run_id": run_ids[sl].astype(np.int64)}
         cols.update({p: np.asarray(v, dtype=float) for p, v in part.items()})
         cols.update(_metric_frame(res, mk))
-        cols["unstable"] = np.asarray(res.unstable, dtype=bool).reshape(-1)
+        cols["unstable"] = _unstable(res, mk, cols)
         frames.append(pd.DataFrame(cols))
     return pd.concat(frames, ignore_index=True)
 
