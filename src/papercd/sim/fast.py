@@ -193,8 +193,6 @@ def _pi_kernel(n_run, m, phase0, S_all, P_all, I_all, U_all, buf, k0, r, d_in, d
             _signal_fill(d_out, k, W, 1, b0, nb)
             _signal_fill(nz, k, W, 2, b0, nb)
             _signal_fill(r, k, W, 3, b0, nb)
-            obufM = _u((bi * sizeM + rowM) * BLK)
-            obufU = _u((bi * sizeU + rowU) * BLK)
             orec = _u(k * B + b0)
             obuf = _u((bi * size + row) * BLK)
             for j in range(nb):
