@@ -488,3 +488,26 @@ def test_registry_knows_the_fuzzy_controller():
     c = make_controller("fuzzy_pid_smith", kp=2.08, ki=0.55, kd=0.0, model=_model(), ts=0.1)
     assert isinstance(c, pc.FuzzyPIDSmith)
     assert fuzzy.__all__  # module exports its API
+
+
+def test_table_lookup_saturates_non_finite_inputs():
+    """A diverged loop can hand the table NaN or inf: the lookup stays finite and in range."""
+    from papercd.control.fuzzy import fuzzy_table
+
+    tab = fuzzy_table()
+    e = np.array([np.nan, np.inf, -np.inf, 0.0])
+    for out in tab.lookup(e, e[::-1].copy()):
+        assert np.all(np.isfinite(out))
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_fuzzy_pid_smith_command_finite_when_the_loop_diverges(backend):
+    """Huge alternating measurements (a diverged loop) make e - e_prev = inf - inf = NaN inside the
+    controller; the table lookup must not turn that into an invalid index, and the command stays finite."""
+    if backend == "numba":
+        pytest.importorskip("numba")
+    ctrl = pc.FuzzyPIDSmith(2.08, 0.55, 0.0, pc.FOPDT(1.14, 2.43, 8.0), ts=0.05, backend=backend,
+                            u_min=-10, u_max=10)
+    for k in range(200):
+        u = ctrl.step(1.0, 1e308 if k % 2 else -1e308)
+        assert np.isfinite(u) and -10 <= u <= 10

@@ -283,9 +283,10 @@ class FuzzyTable:
     def lookup(self, e_q: np.ndarray, ec_q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Bilinear interpolation of ``(dkp, dki, dkd)`` for 1-D inputs of shape ``(B,)``."""
         n1 = self.n - 1
-        # position in grid units; clipping to [0, n-1] is the input saturation
-        x = np.minimum(np.maximum((e_q - _LO) * self.per_unit, 0.0), n1)
-        z = np.minimum(np.maximum((ec_q - _LO) * self.per_unit, 0.0), n1)
+        # position in grid units; clipping to [0, n-1] is the input saturation (fmax/fmin: a NaN
+        # from a diverged loop saturates at the low edge instead of becoming an invalid index)
+        x = np.fmin(np.fmax((e_q - _LO) * self.per_unit, 0.0), n1)
+        z = np.fmin(np.fmax((ec_q - _LO) * self.per_unit, 0.0), n1)
         i = np.minimum(x.astype(np.intp), n1 - 1)  # x >= 0, so truncation is floor
         j = np.minimum(z.astype(np.intp), n1 - 1)
         tx = x - i

@@ -73,8 +73,14 @@ def _control_kernel(r, y, ym, ym1, e_prev, d_prev, first, a, bcoef, ke, kec, kp0
         ep = e if first else e_prev[b]
         d = a[b if a.shape[0] > 1 else 0] * d_prev[b] + bcoef[b if bcoef.shape[0] > 1 else 0] * (e - ep)
         # FuzzyTable.lookup
-        x = min(max((ke[b if ke.shape[0] > 1 else 0] * e - -3.0) * per_unit, 0.0), n1)
-        z = min(max((kec[b if kec.shape[0] > 1 else 0] * d - -3.0) * per_unit, 0.0), n1)
+        x = (ke[b if ke.shape[0] > 1 else 0] * e - -3.0) * per_unit
+        z = (kec[b if kec.shape[0] > 1 else 0] * d - -3.0) * per_unit
+        # saturate; written so that a NaN (a diverged loop) lands on the low edge instead of
+        # becoming an out-of-range table index (numba does not bounds-check)
+        x = x if x > 0.0 else 0.0
+        z = z if z > 0.0 else 0.0
+        x = x if x < n1 else float(n1)
+        z = z if z < n1 else float(n1)
         i = min(int(x), n1 - 1)
         j = min(int(z), n1 - 1)
         tx = x - i
