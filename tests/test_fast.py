@@ -15,9 +15,11 @@ import pytest
 
 import papercd as pc
 from papercd.control.delayed_adrc import DelayedInputADRC
+from papercd.control.fuzzy_pid_smith import FuzzyPIDSmith
 from papercd.control.ladrc import LADRC
 from papercd.control.mpadrc import MPADRC
 from papercd.control.padrc import PADRC
+from papercd.control.smith_pi import FilteredSmithPI
 from papercd.sim import fast
 
 K, T, L = 1.14, 2.43, 8.0
@@ -43,6 +45,11 @@ def _controllers(ts: float, batch: int = 1) -> dict[str, pc.Controller]:
                                   feedback="weighted"),
         # Table 1 as printed: unstable (spec section 7); must diverge identically
         "mpadrc_table1": MPADRC(b0=B0, wc=1.96, wo=3.2 * 1.96, model=MODEL, pm=6.58, tf=8.0, ts=ts),
+        "smith_pi": FilteredSmithPI(kp=1.0 if batch == 1 else np.linspace(0.5, 1.5, batch), ki=0.41, model=MODEL,
+                                    ts=ts, tf=4.0, u_min=-3.0, u_max=3.0),
+        # the reference runs the controller's pure-numpy arithmetic (its own per-sample kernels off)
+        "fuzzy_pid_smith": FuzzyPIDSmith(kp=2.08, ki=0.55, kd=0.0, model=MODEL, ts=ts, u_max=2.5,
+                                         backend="numpy"),
     }
 
 
@@ -93,7 +100,8 @@ def test_batch_signals_limits_and_sample_time(kind):
     assert np.atleast_1d(a.nan_count).sum() > 0
 
 
-@pytest.mark.parametrize("kind", ["pi", "ladrc", "delayed", "padrc", "mpadrc", "mpadrc_weighted"])
+@pytest.mark.parametrize("kind", ["pi", "ladrc", "delayed", "padrc", "mpadrc", "mpadrc_weighted", "smith_pi",
+                                  "fuzzy_pid_smith"])
 def test_state_continues_across_backends(kind):
     # one run of 30 s equals 12 s compiled + 18 s numpy, and 12 s numpy + 18 s compiled
     plant = PLANTS["mismatch"]
@@ -201,6 +209,11 @@ def test_backend_errors(monkeypatch):
     # auto without numba: the numpy path
     res = pc.simulate(plant, pc.PI(0.1, 0.05, ts=0.1), 1.0, 0.1)
     assert np.all(np.isfinite(res.y))
+
+
+def test_fuzzy_exact_inference_falls_back():
+    c = FuzzyPIDSmith(kp=1.0, ki=0.4, kd=0.0, model=MODEL, ts=0.1, fuzzy="exact")
+    assert "exact" in fast.unsupported_reason(PLANTS["nominal"].discretize(0.1), c)
 
 
 def test_subclass_is_not_compiled():

@@ -548,11 +548,215 @@ def _adrc_run(ctrl: Any, common: dict[str, Any]) -> int:
 
 
 # ---------------------------------------------------------------------------
+# Smith-predictor PI / PID: FilteredSmithPI (control/smith_pi.py) and FuzzyPIDSmith with
+# its fuzzy table (control/fuzzy_pid_smith.py, mirroring its _control_kernel/_commit_kernel)
+# ---------------------------------------------------------------------------
+_SM_X, _SM_XO, _SM_XP, _SM_XM, _SM_XMO, _SM_I, _SM_E, _SM_XF, _SM_YH, _SM_U, _SM_UH, _SM_YL, _SM_NC, _SM_D, \
+    _SM_KP, _SM_KI, _SM_KD = range(17)
+_SM_NS = 17
+(_SM_PHI, _SM_CN, _SM_CO, _SM_PHIP, _SM_CNP, _SM_PHIM, _SM_CNM, _SM_COM, _SM_KP0, _SM_CT, _SM_PHF, _SM_OMF,
+ _SM_DU, _SM_LO, _SM_HI, _SM_KI0, _SM_KD0, _SM_A, _SM_BC, _SM_KE, _SM_KEC, _SM_SP, _SM_SI, _SM_SD) = range(24)
+_SM_NP = 24
+
+
+@_njit
+def _smith_kernel(n_run, m, phase0, fuzzy, first_tick, ts, S_all, P_all, I_all, U_all, buf, k0, bufM, kM0,
+                  coef, per_unit, n1, r, d_in, d_out, nz, yf, uf, B):
+    nblk = (B + BLK - 1) // BLK
+    nbb = nblk * BLK
+    size, sizeM = buf.size // nbb, bufM.size // nbb
+    G = np.zeros(4 * BLK)
+    W = np.zeros(4 * BLK)
+    for bi in range(nblk):
+        b0 = bi * BLK
+        nb = min(BLK, B - b0)
+        sb, ib = bi * _SM_NS * BLK, bi * 2 * BLK
+        _gather(G, 1, buf, size, k0 % size, I_all, ib, 0, 1, bi, nb, U_all[2 * bi])
+        _gather(G, 3, bufM, sizeM, kM0 % sizeM, I_all, ib, 1, 1, bi, nb, U_all[2 * bi + 1])
+        for j in range(nb):
+            S_all[sb + _SM_XO * BLK + j] = G[BLK + j]
+            S_all[sb + _SM_XMO * BLK + j] = G[3 * BLK + j]
+    ticks = 0
+    for k in range(n_run):
+        row = (k0 + k) % size
+        rowM = (kM0 + ticks) % sizeM
+        tick = (k + phase0) % m == 0
+        first = k == first_tick
+        for bi in range(nblk):
+            b0 = bi * BLK
+            nb = min(BLK, B - b0)
+            sb, pb, ib = bi * _SM_NS * BLK, bi * _SM_NP * BLK, bi * 2 * BLK
+            _gather(G, 0, buf, size, row, I_all, ib, 0, 0, bi, nb, U_all[2 * bi])
+            _signal_fill(d_in, k, W, 0, b0, nb)
+            _signal_fill(d_out, k, W, 1, b0, nb)
+            _signal_fill(nz, k, W, 2, b0, nb)
+            orec = _u(k * B + b0)
+            obuf = _u((bi * size + row) * BLK)
+            if tick:
+                _gather(G, 2, bufM, sizeM, rowM, I_all, ib, 1, 0, bi, nb, U_all[2 * bi + 1])
+                _signal_fill(r, k, W, 3, b0, nb)
+                obufM = _u((bi * sizeM + rowM) * BLK)
+            for j in range(nb):
+                # measure: y = x + d_out + noise (engine order)
+                y = S_all[sb + _SM_X * BLK + j] + W[BLK + j] + W[2 * BLK + j]
+                yf[orec + _u(j)] = y
+                ub = S_all[sb + _SM_UH * BLK + j]
+                if tick:
+                    bad = not _finite(y)
+                    S_all[sb + _SM_NC * BLK + j] += 1.0 if bad else 0.0
+                    yc = S_all[sb + _SM_YL * BLK + j] if bad else y
+                    rc = W[3 * BLK + j]
+                    ym, ym1 = S_all[sb + _SM_XP * BLK + j], S_all[sb + _SM_XM * BLK + j]
+                    if fuzzy:
+                        # FuzzyPIDSmith: _control_kernel, then Controller._limit, then _commit_kernel
+                        v = ym + (yc - ym1)
+                        e = rc - v
+                        ep = e if first else S_all[sb + _SM_E * BLK + j]
+                        d = P_all[pb + _SM_A * BLK + j] * S_all[sb + _SM_D * BLK + j] + \
+                            P_all[pb + _SM_BC * BLK + j] * (e - ep)
+                        x = min(max((P_all[pb + _SM_KE * BLK + j] * e - -3.0) * per_unit, 0.0), n1)
+                        z = min(max((P_all[pb + _SM_KEC * BLK + j] * d - -3.0) * per_unit, 0.0), n1)
+                        ii = min(int(x), n1 - 1)
+                        jj = min(int(z), n1 - 1)
+                        tx = x - ii
+                        tz = z - jj
+                        cr = ii * n1 + jj
+                        dkp = coef[cr, 0] + coef[cr, 1] * tx + (coef[cr, 2] + coef[cr, 3] * tx) * tz
+                        dki = coef[cr, 4] + coef[cr, 5] * tx + (coef[cr, 6] + coef[cr, 7] * tx) * tz
+                        dkd = coef[cr, 8] + coef[cr, 9] * tx + (coef[cr, 10] + coef[cr, 11] * tx) * tz
+                        kp = max(P_all[pb + _SM_KP0 * BLK + j] + P_all[pb + _SM_SP * BLK + j] * dkp, 0.0)
+                        ki = max(P_all[pb + _SM_KI0 * BLK + j] + P_all[pb + _SM_SI * BLK + j] * dki, 0.0)
+                        kd = max(P_all[pb + _SM_KD0 * BLK + j] + P_all[pb + _SM_SD * BLK + j] * dkd, 0.0)
+                        u_raw = kp * e + S_all[sb + _SM_I * BLK + j] + kd * d
+                        ub = _limit(u_raw, S_all[sb + _SM_U * BLK + j], P_all[pb + _SM_DU * BLK + j],
+                                    P_all[pb + _SM_LO * BLK + j], P_all[pb + _SM_HI * BLK + j])
+                        S_all[sb + _SM_I * BLK + j] = ub + (ki * ts - kp) * e - kd * d
+                        S_all[sb + _SM_YH * BLK + j] = v
+                        S_all[sb + _SM_E * BLK + j] = e
+                        S_all[sb + _SM_D * BLK + j] = d
+                        S_all[sb + _SM_KP * BLK + j] = kp
+                        S_all[sb + _SM_KI * BLK + j] = ki
+                        S_all[sb + _SM_KD * BLK + j] = kd
+                    else:
+                        # FilteredSmithPI._control (filter, prediction), PI._control, _limit, PI._commit
+                        mis = yc - ym1
+                        xf = mis if first else (P_all[pb + _SM_PHF * BLK + j] * S_all[sb + _SM_XF * BLK + j]
+                                                + P_all[pb + _SM_OMF * BLK + j] * mis)
+                        yh = ym + xf
+                        e = rc - yh
+                        u_raw = P_all[pb + _SM_KP0 * BLK + j] * e + S_all[sb + _SM_I * BLK + j]
+                        ub = _limit(u_raw, S_all[sb + _SM_U * BLK + j], P_all[pb + _SM_DU * BLK + j],
+                                    P_all[pb + _SM_LO * BLK + j], P_all[pb + _SM_HI * BLK + j])
+                        S_all[sb + _SM_I * BLK + j] = ub + P_all[pb + _SM_CT * BLK + j] * e
+                        S_all[sb + _SM_XF * BLK + j] = xf
+                        S_all[sb + _SM_YH * BLK + j] = yh
+                        S_all[sb + _SM_E * BLK + j] = e
+                    # SmithModel.advance(u): both model simulators with the applied command
+                    S_all[sb + _SM_XP * BLK + j] = P_all[pb + _SM_PHIP * BLK + j] * ym + P_all[pb + _SM_CNP * BLK + j] * ub
+                    bufM[obufM + _u(j)] = ub
+                    newm = ub if I_all[ib + BLK + j] == 0 else G[2 * BLK + j]
+                    S_all[sb + _SM_XM * BLK + j] = (P_all[pb + _SM_PHIM * BLK + j] * ym1
+                                                    + P_all[pb + _SM_CNM * BLK + j] * newm
+                                                    + P_all[pb + _SM_COM * BLK + j] * S_all[sb + _SM_XMO * BLK + j])
+                    S_all[sb + _SM_XMO * BLK + j] = newm
+                    S_all[sb + _SM_U * BLK + j] = ub
+                    S_all[sb + _SM_UH * BLK + j] = ub
+                    S_all[sb + _SM_YL * BLK + j] = yc
+                uf[orec + _u(j)] = ub
+                # plant: DiscreteFOPDT.advance at constant speed
+                ui = ub + W[j]
+                buf[obuf + _u(j)] = ui
+                new = ui if I_all[ib + j] == 0 else G[j]
+                S_all[sb + _SM_X * BLK + j] = (P_all[pb + _SM_PHI * BLK + j] * S_all[sb + _SM_X * BLK + j]
+                                               + P_all[pb + _SM_CN * BLK + j] * new
+                                               + P_all[pb + _SM_CO * BLK + j] * S_all[sb + _SM_XO * BLK + j])
+                S_all[sb + _SM_XO * BLK + j] = new
+        if tick:
+            ticks += 1
+    return ticks
+
+
+def _smith_run(ctrl: Any, common: dict[str, Any]) -> int:
+    from ..control.fuzzy_pid_smith import FuzzyPIDSmith
+
+    b = common["batch"]
+    n_run, m, phase0 = common["head"]
+    fuzzy = isinstance(ctrl, FuzzyPIDSmith)
+    first_tick = (-phase0) % m if ctrl._first else -1
+    sim_p, sim_m = ctrl._smith.free, ctrl._smith.delayed
+    if np.any(sim_p.n != 0) or sim_p._fractional:
+        raise ValueError("internal delay-free model has a delay")  # cannot happen: built with delay 0
+    xP, phiP, cnP, _, _, _, kP0 = _sim_rows(sim_p, b)
+    xM, phiM, cnM, coM, nM, bufM, kM0 = _sim_rows(sim_m, b)
+    if fuzzy:
+        coM = np.zeros(1)  # FuzzyPIDSmith's _commit_kernel has no fractional term (whole-sample model)
+    pl = common["plant"]
+    zero = np.zeros(1)
+    if fuzzy:
+        gk = [np.broadcast_to(g, (b,)) for g in ctrl._gains]
+        extra_s = ((_SM_E, ctrl._e), (_SM_D, ctrl._d), (_SM_YH, ctrl._yfb), (_SM_XF, zero),
+                   (_SM_KP, gk[0]), (_SM_KI, gk[1]), (_SM_KD, gk[2]))
+        tab = ctrl._table
+        coef, per_unit, n1 = tab.coefficients, float(tab.per_unit), tab.n - 1
+        extra_p = ((_SM_KP0, ctrl.kp), (_SM_KI0, ctrl.ki), (_SM_KD0, ctrl.kd), (_SM_A, ctrl._a), (_SM_BC, ctrl._b),
+                   (_SM_KE, ctrl.ke), (_SM_KEC, ctrl.kec), (_SM_SP, ctrl.sp), (_SM_SI, ctrl.si), (_SM_SD, ctrl.sd),
+                   (_SM_CT, zero), (_SM_PHF, zero), (_SM_OMF, zero))
+    else:
+        extra_s = ((_SM_E, ctrl._e), (_SM_D, zero), (_SM_YH, ctrl._yhat), (_SM_XF, ctrl._xf), (_SM_KP, zero),
+                   (_SM_KI, zero), (_SM_KD, zero))
+        coef, per_unit, n1 = np.zeros((1, 12)), 1.0, 1
+        extra_p = ((_SM_KP0, ctrl.kp), (_SM_CT, ctrl._c_track), (_SM_PHF, ctrl._phi), (_SM_OMF, ctrl._one_minus_phi),
+                   (_SM_KI0, zero), (_SM_KD0, zero), (_SM_A, zero), (_SM_BC, zero), (_SM_KE, zero), (_SM_KEC, zero),
+                   (_SM_SP, zero), (_SM_SI, zero), (_SM_SD, zero))
+    S = _blocked(_SM_NS, b, ((_SM_X, pl["x"]), (_SM_XO, zero), (_SM_XP, xP), (_SM_XM, xM), (_SM_XMO, zero),
+                             (_SM_I, ctrl.integral), (_SM_U, ctrl._u_last), (_SM_UH, common["u"]),
+                             (_SM_YL, ctrl._y_last), (_SM_NC, zero), *extra_s))
+    P = _blocked(_SM_NP, b, ((_SM_PHI, pl["phi"]), (_SM_CN, pl["c_new"]), (_SM_CO, pl["c_old"]), (_SM_PHIP, phiP),
+                             (_SM_CNP, cnP), (_SM_PHIM, phiM), (_SM_CNM, cnM), (_SM_COM, coM), (_SM_DU, common["du"]),
+                             (_SM_LO, common["lo"]), (_SM_HI, common["hi"]), *extra_p))
+    I = _blocked(2, b, ((0, pl["n"]), (1, nM)), dtype=np.int64)
+    ring, ringM = _ring_blocks(pl["buffer"]), _ring_blocks(bufM)
+    ticks = _smith_kernel(n_run, m, phase0, fuzzy, first_tick, float(ctrl.ts), S, P, I, _uniform_rows(I, 2, b),
+                          ring, pl["k"], ringM, kM0, np.ascontiguousarray(coef, dtype=float), per_unit, int(n1),
+                          *common["signals"], *common["flat_rec"], b)
+    pl["buffer"][...] = _ring_rows(ring, pl["buffer"].shape)
+    row = lambda i: _unblocked(S, _SM_NS, i, b)  # noqa: E731
+    pl["x"], common["u"] = row(_SM_X), row(_SM_UH)
+    ctrl.integral, ctrl._e = row(_SM_I), row(_SM_E)
+    if ticks:
+        ctrl._u_last, ctrl._y_last = row(_SM_U), row(_SM_YL)
+        if first_tick >= 0:
+            ctrl._first = False
+        if fuzzy:
+            ctrl._d, ctrl._yfb = row(_SM_D), row(_SM_YH)
+            ctrl._gains = (row(_SM_KP), row(_SM_KI), row(_SM_KD))
+        else:
+            ctrl._xf, ctrl._yhat = row(_SM_XF), row(_SM_YH)
+    ctrl.nan_count = ctrl.nan_count + row(_SM_NC).astype(np.int64)
+    # the delay-free model's 2-slot ring holds the last two applied commands
+    bufP = np.array(sim_p.buffer)
+    ur = common["rec"][1]
+    tick_steps = [k for k in range(n_run - 1, -1, -1) if (k + phase0) % m == 0][:bufP.shape[0]]
+    for j, k in enumerate(tick_steps):
+        bufP[(kP0 + ticks - 1 - j) % bufP.shape[0]] = ur[k]
+    sim_p.x, sim_p.buffer, sim_p.k = row(_SM_XP), bufP, kP0 + ticks
+    sim_m.x, sim_m.buffer, sim_m.k = row(_SM_XM), _ring_rows(ringM, bufM.shape), kM0 + ticks
+    return ticks
+
+
+def _smith_unsupported(ctrl: Any) -> str | None:
+    if type(ctrl).__name__ == "FuzzyPIDSmith" and ctrl._table is None:
+        return "FuzzyPIDSmith with fuzzy='exact' runs on numpy"
+    return None
+
+
+# ---------------------------------------------------------------------------
 # registry and driver
 # ---------------------------------------------------------------------------
 #: Compiled controller families: exact class name -> runner(controller, common arrays).
 KERNELS: dict[str, Callable[[Any, dict[str, Any]], int]] = {
-    "PI": _pi_run, "LADRC": _adrc_run, "DelayedInputADRC": _adrc_run, "PADRC": _adrc_run, "MPADRC": _adrc_run}
+    "PI": _pi_run, "LADRC": _adrc_run, "DelayedInputADRC": _adrc_run, "PADRC": _adrc_run, "MPADRC": _adrc_run,
+    "FilteredSmithPI": _smith_run, "FuzzyPIDSmith": _smith_run}
 
 
 def _kernel_for(controller: Any) -> Callable | None:
@@ -589,7 +793,7 @@ def unsupported_reason(sim: Any, controller: Any) -> str | None:
         return f"{type(controller).__name__} reads the machine speed"
     if controller.manual:
         return "controller is in manual mode"
-    return None
+    return _smith_unsupported(controller)
 
 
 def _signal_2d(a: np.ndarray | None) -> np.ndarray:
