@@ -57,6 +57,22 @@ the first ``[table]`` header, as TOML requires::
     windows = [[0.0, 80.0], [80.0, 160.0]]   # split at the first step disturbance (else one
     names = ["tracking", "disturbance"]      # window "all"); band, bound, ss_span as compute_metrics
 
+    [analysis]                         # optional, `papercd analyze`: robustness-map grid
+    gain = [0.5, 1.0, 1.5, 2.0]        # factors of the plant gain (> 0, increasing)
+    delay = [0.5, 1.0, 1.5, 2.0]       # factors of the plant delay (>= 0, increasing)
+    time_constant = 1.0                # the time-constant factor of the map's slice (> 0)
+
+    [tuning]                           # optional, `papercd tune` (papercd.tune's arguments)
+    ms_max = 1.6                       # > 1
+    objective = "worst"                # "worst" or "mean" IAE over the set
+    budget = 1000                      # candidates to simulate, >= 8
+    seed = 0                           # >= 0
+    # tv_max = 6.0                     # > 0; default: tune()'s
+    [tuning.uncertainty]               # relative half-ranges of the plant set (corners + centre)
+    gain = 0.2                         # in [0, 1)
+    time_constant = 0.3                # in [0, 1)
+    delay = 0.2                        # in [0, 1]
+
 Signal tables have a ``type`` (``constant``, ``step``, ``ramp``, ``sine``,
 ``filtered_noise``, ``white_noise``) and the arguments of the classes in
 :mod:`papercd.plant.disturbances`.
@@ -454,6 +470,74 @@ class MetricsTable(_Table):
         return self
 
 
+def _increasing(name: str, values: list[float] | None) -> None:
+    if values is None:
+        return
+    if not values:
+        raise _field_error(name, "must list at least one factor (got [])")
+    if any(b <= a for a, b in zip(values, values[1:])):
+        raise _field_error(name, f"must be strictly increasing (got {_show(values)})")
+
+
+class AnalysisTable(_Table):
+    """``[analysis]``: grid of the robustness map of ``papercd analyze`` (factors of the plant's values)."""
+
+    gain: list[PosReal] | None = None
+    delay: list[NonNegReal] | None = None
+    time_constant: PosReal = 1.0
+
+    @model_validator(mode="after")
+    def _grid(self) -> "AnalysisTable":
+        _increasing("gain", self.gain)
+        _increasing("delay", self.delay)
+        return self
+
+
+def _in_range(lo: float, hi: float, hi_closed: bool) -> Callable[[Any], float]:
+    """A number in ``[lo, hi]`` or ``[lo, hi)``."""
+    text = f"[{lo:g}, {hi:g}{']' if hi_closed else ')'}"
+
+    def check(v: Any) -> float:
+        x = _real(v, None, False, False)
+        if x < lo or x > hi or (x == hi and not hi_closed):
+            raise ValueError(f"must be in {text} (got {_show(v)})")
+        return x
+
+    return check
+
+
+def _choice(*options: str) -> Callable[[Any], str]:
+    def check(v: Any) -> str:
+        if v not in options:
+            raise ValueError(f"must be {' or '.join(repr(o) for o in options)} (got {_show(v)})")
+        return v
+
+    return check
+
+
+class UncertaintyTable(_Table):
+    """``[tuning.uncertainty]``: relative half-ranges of the plant set (the 8 corners and the centre).
+
+    The defaults are :data:`papercd.tuning.robust.DEFAULT_UNCERTAINTY` (a test keeps them equal);
+    a half-range of 1 or more would give a non-physical gain or time constant, above 1 a negative delay.
+    """
+
+    gain: Annotated[float, BeforeValidator(_in_range(0.0, 1.0, False))] = 0.2
+    time_constant: Annotated[float, BeforeValidator(_in_range(0.0, 1.0, False))] = 0.3
+    delay: Annotated[float, BeforeValidator(_in_range(0.0, 1.0, True))] = 0.2
+
+
+class TuningTable(_Table):
+    """``[tuning]``: arguments of :func:`papercd.tune` for ``papercd tune`` (defaults are tune()'s)."""
+
+    ms_max: Annotated[float, BeforeValidator(_scalar(1.0, True))] = 1.6
+    objective: Annotated[str, BeforeValidator(_choice("worst", "mean"))] = "worst"
+    tv_max: PosReal | None = None
+    budget: Annotated[int, BeforeValidator(_integer(8))] = 1000
+    seed: Seed = 0
+    uncertainty: UncertaintyTable = Field(default_factory=UncertaintyTable)
+
+
 # --------------------------------------------------------------- controller kinds
 # Arguments every controller takes through the base class, given their own keys.
 _COMMON = ("ts", "u_min", "u_max", "rate_limit", "model")
@@ -595,6 +679,8 @@ class SimulationConfig(_Table):
     speed: Annotated[Union[Annotated[float, Tag("value")], Annotated[SpeedProfile, Tag("profile")]],
                      Discriminator(_speed_kind), BeforeValidator(_speed_in)] | None = None
     metrics: MetricsTable | None = None
+    analysis: AnalysisTable | None = None
+    tuning: TuningTable | None = None
 
     @model_validator(mode="after")
     def _cross(self) -> "SimulationConfig":
