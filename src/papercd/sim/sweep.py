@@ -308,6 +308,12 @@ def _simulate_chunk(base: dict[str, Any], run_ids: np.ndarray, values: dict[str,
     from ..plant.fopdt import FOPDT
     from .engine import simulate
 
+    # Runs sorted by their plant dead time: loops with equal delays share a compiled block's
+    # delay-line reads (benchmarks/bench_fast.py); each run's result does not depend on its
+    # neighbours, and rows are put back in run order below.
+    order = np.argsort(_effective_delay(base, values, run_ids.size), kind="stable")
+    run_ids = run_ids[order]
+    values = {p: np.asarray(v)[order] for p, v in values.items()}
     frames = []
     for s in range(0, run_ids.size, _SIM_BATCH):
         sl = slice(s, s + _SIM_BATCH)
@@ -329,7 +335,17 @@ def _simulate_chunk(base: dict[str, Any], run_ids: np.ndarray, values: dict[str,
         cols.update(_metric_frame(res, mk))
         cols["unstable"] = _unstable(res, mk, cols)
         frames.append(pd.DataFrame(cols))
-    return pd.concat(frames, ignore_index=True)
+    return pd.concat(frames, ignore_index=True).sort_values("run_id", ignore_index=True)
+
+
+def _effective_delay(base: dict[str, Any], values: dict[str, np.ndarray], n: int) -> np.ndarray:
+    """Each run's plant dead time ``l / speed`` (for ordering only)."""
+    delay = values.get("plant.delay")
+    if delay is None:
+        d = np.asarray(base.get("plant", {}).get("delay", 0.0), dtype=float).reshape(-1)
+        delay = np.broadcast_to(d, (n,)) if d.size in (1, n) else np.zeros(n)
+    speed = values.get("speed")
+    return np.asarray(delay, dtype=float) / (1.0 if speed is None else np.asarray(speed, dtype=float))
 
 
 # ---------------------------------------------------------------------------- the dataset
