@@ -6,21 +6,11 @@ from typing import Any
 
 import numpy as np
 
+from .._plotting import pyplot
+
 __all__ = ["bode_plot", "nyquist_plot", "robustness_heatmap"]
 
 
-def _plt():
-    # a non-interactive backend unless one is already chosen (these functions only draw)
-    import matplotlib
-
-    if matplotlib.get_backend().lower() not in ("agg", "module://matplotlib_inline.backend_inline"):
-        try:
-            matplotlib.use("Agg")
-        except Exception:  # pragma: no cover - an interactive backend already in use
-            pass
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def bode_plot(response: Any, ax: Any = None, *, which: str = "L", labels: Any = None):
@@ -43,7 +33,7 @@ def bode_plot(response: Any, ax: Any = None, *, which: str = "L", labels: Any = 
     """
     if which not in ("L", "S", "T", "setpoint", "control"):
         raise ValueError(f"which must be one of 'L', 'S', 'T', 'setpoint', 'control', got {which!r}")
-    plt = _plt()
+    plt = pyplot()
     if ax is None:
         fig, ax = plt.subplots(2, 1, sharex=True, figsize=(6, 5))
     else:
@@ -80,7 +70,7 @@ def nyquist_plot(response: Any, ax: Any = None, *, labels: Any = None, ms_circle
     -------
     (Figure, Axes)
     """
-    plt = _plt()
+    plt = pyplot()
     if ax is None:
         fig, ax = plt.subplots(figsize=(5, 5))
     else:
@@ -128,7 +118,7 @@ def robustness_heatmap(rmap: Any, quantity: str = "dm", *, fix: str = "time_cons
         raise ValueError(f"fix must be one of {names}, got {fix!r}")
     if quantity not in ("dm", "ms", "stable"):
         raise ValueError(f"quantity must be 'dm', 'ms' or 'stable', got {quantity!r}")
-    plt = _plt()
+    plt = pyplot()
     axis = names.index(fix)
     grid = getattr(rmap, fix)
     j = int(np.argmin(np.abs(grid - at)))

@@ -16,25 +16,16 @@ from typing import Any
 
 import numpy as np
 
+from .._plotting import pyplot
+
 __all__ = ["plot_profile_heatmaps", "plot_actuator_profile", "plot_two_sigma_trend", "plot_profile_spectra", "close"]
 
 
-def _plt():
-    import matplotlib
-
-    if matplotlib.get_backend().lower() not in ("agg", "module://matplotlib_inline.backend_inline"):
-        try:
-            matplotlib.use("Agg")
-        except Exception:  # pragma: no cover - an interactive backend already in use
-            pass
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def close(fig: Any) -> None:
     """Release a figure made here."""
-    _plt().close(fig)
+    pyplot().close(fig)
 
 
 def _deviation(profile: np.ndarray) -> np.ndarray:
@@ -57,7 +48,7 @@ def plot_profile_heatmaps(open_loop: Any, closed_loop: Any, *, kind: str = "true
     """
     if kind not in ("true", "measured"):
         raise ValueError(f"kind must be 'true' or 'measured', got {kind!r}")
-    plt = _plt()
+    plt = pyplot()
     get = (lambda r: _deviation(r.profile)) if kind == "true" else (lambda r: r.cd_raw)  # noqa: E731
     a, b = get(open_loop), get(closed_loop)
     lim = float(np.nanpercentile(np.abs(a), 99.5)) or 1.0
@@ -83,7 +74,7 @@ def plot_actuator_profile(result: Any):
     -------
     matplotlib.figure.Figure
     """
-    plt = _plt()
+    plt = pyplot()
     u = result.u
     n = u.shape[1]
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(9, 6), constrained_layout=True,
@@ -117,7 +108,7 @@ def plot_two_sigma_trend(open_loop: Any, closed_loop: Any, *, basis_weight: floa
     -------
     matplotlib.figure.Figure
     """
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(9, 4), constrained_layout=True)
     t = closed_loop.t / 60.0
     ax.plot(t, open_loop.two_sigma("true"), color="C3", label="open loop (true)")
@@ -156,7 +147,7 @@ def plot_profile_spectra(open_loop: Any, closed_loop: Any, *, window_start: int 
     """
     from ..sim.cd_sim import profile_spectrum
 
-    plt = _plt()
+    plt = pyplot()
     k = closed_loop.n_scans
     w0 = k // 2 if window_start is None else int(window_start)
     f, so = profile_spectrum(open_loop.profile[w0:], open_loop.bin_width_mm)

@@ -6,20 +6,11 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from .._plotting import pyplot
+
 __all__ = ["plot_response", "plot_comparison"]
 
 
-def _mpl():
-    import matplotlib
-
-    if matplotlib.get_backend().lower() not in ("agg", "module://matplotlib_inline.backend_inline"):
-        try:
-            matplotlib.use("Agg")
-        except Exception:  # pragma: no cover - an interactive backend already in use
-            pass
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def plot_response(result: Any, ax: Any = None, label: str | None = None, show_setpoint: bool = True):
@@ -40,7 +31,7 @@ def plot_response(result: Any, ax: Any = None, label: str | None = None, show_se
     -------
     matplotlib.figure.Figure
     """
-    plt = _mpl()
+    plt = pyplot()
     if ax is None:
         fig, ax = plt.subplots(2, 1, sharex=True, figsize=(8, 5.5))
     else:
@@ -82,7 +73,7 @@ def plot_comparison(results: dict[str, Any], title: str = "", ylim: Sequence[flo
     """
     from ..sim.metrics import is_unstable
 
-    plt = _mpl()
+    plt = pyplot()
     fig, ax = plt.subplots(2, 1, sharex=True, figsize=(8, 6))
     first = next(iter(results.values()))
     # Every k-th sample: a few thousand points per line look the same and draw several times faster.
