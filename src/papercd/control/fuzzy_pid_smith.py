@@ -28,7 +28,7 @@ from .._validation import as_param, check_no_kwargs
 from ..plant.fopdt import FOPDT
 from .base import Controller, LinearForm
 from .fuzzy import fuzzy_table, infer
-from .smith_pi import SmithModel, finish_init_with_model
+from .smith_pi import SmithModel, SmithStateMixin, finish_init_with_model
 
 __all__ = ["FuzzyPIDSmith", "TABLE1_GAINS", "HAVE_NUMBA"]
 
@@ -128,7 +128,7 @@ def _commit_kernel(u, e, d, kp, ki, kd, ts, x_p, phi_p, c_p, n_p, buf_p, k_p, x_
     return integral
 
 
-class FuzzyPIDSmith(Controller):
+class FuzzyPIDSmith(SmithStateMixin, Controller):
     """Fuzzy self-tuning PID inside a Smith predictor.
 
     Discrete law at sample ``k`` (parallel PID)::
@@ -348,20 +348,6 @@ class FuzzyPIDSmith(Controller):
     def gains(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The gains ``(Kp, Ki, Kd)`` used at the last sample, each ``(B,)``."""
         return tuple(np.broadcast_to(g, (self.batch_size,)).copy() for g in self._gains)  # type: ignore
-
-    # --------------------------------------------------------------- state
-    def state(self) -> dict[str, Any]:
-        """Controller state including both internal model simulators and the last gains."""
-        st = super().state()
-        st.update(self._smith.state())
-        return st
-
-    def load_state(self, state: dict[str, Any]) -> None:
-        """Restore :meth:`state` (including the internal model simulators)."""
-        st = dict(state)
-        sims = {k: st.pop(k, None) for k in SmithModel.state_keys}
-        super().load_state(st)
-        self._smith.load_state(sims)
 
     # -------------------------------------------------------------- linear
     def linear_form(self, index: int = 0) -> LinearForm:

@@ -27,7 +27,7 @@ from ..plant.fopdt import FOPDT
 from .base import Controller, LinearForm
 from .pi import PI
 
-__all__ = ["FilteredSmithPI", "SmithModel"]
+__all__ = ["FilteredSmithPI", "SmithModel", "SmithStateMixin"]
 
 
 class SmithModel:
@@ -115,7 +115,28 @@ def finish_init_with_model(ctrl: Controller, model: FOPDT) -> None:
     ctrl.reset()
 
 
-class FilteredSmithPI(PI):
+class SmithStateMixin:
+    """``state()`` / ``load_state()`` that also carry the internal :class:`SmithModel` (``self._smith``).
+
+    Put it before the :class:`~papercd.control.base.Controller` base in the
+    class list of a controller that owns a Smith model.
+    """
+
+    def state(self) -> dict[str, Any]:
+        """Controller state including both internal model simulators."""
+        st = super().state()  # type: ignore[misc]
+        st.update(self._smith.state())  # type: ignore[attr-defined]
+        return st
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state` (including the internal model simulators)."""
+        st = dict(state)
+        sims = {k: st.pop(k, None) for k in SmithModel.state_keys}
+        super().load_state(st)  # type: ignore[misc]
+        self._smith.load_state(sims)  # type: ignore[attr-defined]
+
+
+class FilteredSmithPI(SmithStateMixin, PI):
     """PI controller inside a filtered Smith predictor.
 
     ``u = kp e + ki * integral(e)`` with ``e = r - yhat`` and
@@ -219,20 +240,6 @@ class FilteredSmithPI(PI):
     def _bumpless(self, r: np.ndarray, y: np.ndarray, u: np.ndarray) -> None:
         # PI's rule, applied to the prediction the PI actually saw.
         super()._bumpless(r, self._yhat, u)
-
-    # --------------------------------------------------------------- state
-    def state(self) -> dict[str, Any]:
-        """Controller state including both internal model simulators."""
-        st = super().state()
-        st.update(self._smith.state())
-        return st
-
-    def load_state(self, state: dict[str, Any]) -> None:
-        """Restore :meth:`state` (including the internal model simulators)."""
-        st = dict(state)
-        sims = {k: st.pop(k, None) for k in SmithModel.state_keys}
-        super().load_state(st)
-        self._smith.load_state(sims)
 
     # -------------------------------------------------------------- linear
     def linear_form(self, index: int = 0) -> LinearForm:
