@@ -1,0 +1,264 @@
+"""``papercd tune``: robust tuning of the controller a simulation configuration names.
+
+:func:`run_tuning` reads a ``papercd simulate`` configuration
+(:func:`papercd.config.load_config`, :func:`papercd.config.validate_config`),
+tunes its controller kind for its plant with :func:`papercd.tune` and writes
+
+* ``report.csv``: one row per plant of the uncertainty set with IAE, Ms
+  (sampled loop, and the continuous-time equivalent), GM, PM, DM,
+  stability (frequency domain and simulation), TV, and the controller's
+  parameters (``param_<name>`` columns);
+* ``tuned.toml``: the configuration with the tuned parameters, a complete
+  simulation config that ``papercd simulate`` runs (written with
+  :func:`papercd.config.dump_toml`);
+* ``response.png``: the tuned controller, built from ``tuned.toml``, on every
+  plant of the set in one :func:`papercd.simulate` batch, in the tuner's
+  scenario (the one whose IAE and TV the report gives).
+
+How the configuration maps onto :func:`papercd.tune`:
+
+* the controller ``kind`` is tuned for the ``[plant]`` as nominal process
+  (the first plant of a batch), which is also the controller's internal
+  model (``tune`` does not take a model: a ``[controller.model]`` is
+  ignored, and so is ``delay`` of ``delayed_input_adrc``);
+* the kind's searched parameters (:data:`papercd.tuning.robust.PARAM_SPACES`;
+  ``ko = wo / wc`` stands for ``wo``) are what ``tune`` chooses, so their
+  values in the configuration are ignored; every other constructor argument
+  of the configuration (options such as ``feedback``, ``kd`` of the fuzzy
+  controller, ``u_min``, ``u_max``, ``rate_limit``) is held fixed through
+  ``tune(**fixed)``, as its docstring allows;
+* the sample time is ``controller.ts`` (default ``simulation.dt``), used by
+  ``tune`` as controller sample time and simulation step;
+* the optional ``[tuning]`` table gives ``ms_max``, ``objective``, ``tv_max``,
+  ``budget``, ``seed`` and ``[tuning.uncertainty]`` (relative half-ranges of
+  gain, time constant and delay); ``tune``'s defaults otherwise;
+* the tuner's scenario is its own (unit setpoint step at 0, input load step
+  -0.5 at 60 s, 120 s); the configuration's ``[simulation]``, setpoint and
+  disturbances are kept in ``tuned.toml`` and not used for tuning.
+
+When no candidate meets every constraint, ``report.csv`` (of the
+least-violating candidate) is still written and :class:`TuningInfeasibleError`
+is raised with ``tune``'s one-line explanation (``papercd tune`` then exits 1
+and, as for every failed command, leaves no output directory).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["run_tuning", "TuningInfeasibleError"]
+
+
+class TuningInfeasibleError(ValueError):
+    """No candidate met every constraint on every plant of the set; the message says which failed."""
+
+
+def _first(values: Any) -> float:
+    return float(np.ravel(values)[0])
+
+
+def _plain(v: Any) -> Any:
+    """numpy scalars as Python values (for TOML and CSV)."""
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    return v
+
+
+def _split_params(kind: str, cfg: Any, plant: Any) -> tuple[dict[str, Any], list[str], list[str]]:
+    """``(fixed, ignored_searched, ignored_model)`` of the configuration's controller parameters."""
+    from ..config import ConfigError
+    from .robust import _MODEL_ARGS, PARAM_SPACES
+
+    k, t, l = _first(plant.gain), _first(plant.time_constant), _first(plant.delay)
+    l_eff = l if l > 0 else 0.1 * t  # as tune() does for a delay-free model
+    searched = {name for name, _, _ in PARAM_SPACES[kind](k, t, l_eff, t + l, k / t)}
+    if "ko" in searched:
+        searched.add("wo")  # ko = wo / wc is searched: wo is tuned
+    fixed: dict[str, Any] = {}
+    ign_searched, ign_model = [], []
+    for name, v in cfg.controller.params.items():
+        if name in searched:
+            ign_searched.append(name)
+        elif name in _MODEL_ARGS.get(kind, ()):
+            ign_model.append(name)
+        else:
+            fixed[name] = v
+    for name in ("u_min", "u_max", "rate_limit"):
+        v = getattr(cfg.controller, name)
+        if v is not None:
+            fixed[name] = v
+    for name, v in fixed.items():
+        if isinstance(v, list):
+            if len(set(v)) > 1:
+                raise ConfigError(f"controller.{name}", "must be one value for tuning (got a per-loop list "
+                                                        f"{v[:5]}): the tuner designs one controller")
+            fixed[name] = v[0]
+    return fixed, ign_searched, ign_model
+
+
+def run_tuning(config_path: str | Path, out: str | Path):
+    """Tune the configured controller robustly and write the report, the tuned config and a figure.
+
+    Parameters
+    ----------
+    config_path : str or pathlib.Path
+        A ``papercd simulate`` configuration (TOML) with an optional ``[tuning]`` table.
+    out : str or pathlib.Path
+        Existing directory to write into: ``report.csv``, ``tuned.toml``, ``response.png``.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Summary: one row per plant of the uncertainty set (plant, IAE, Ms, GM, PM, DM, TV, stable).
+
+    Raises
+    ------
+    papercd.config.ConfigError
+        Invalid configuration, or a controller kind the tuner does not know.
+    TuningInfeasibleError
+        No candidate met every constraint (``report.csv`` is written first).
+    """
+    from ..config import ConfigError, TuningTable, build_simulation, load_config, validate_config
+    from ..plant.fopdt import FOPDT
+    from .robust import PARAM_SPACES, tune
+
+    out = Path(out)
+    cfg = validate_config(load_config(config_path))
+    build_simulation(cfg)  # the configuration as given must build, with simulate's errors
+    kind = cfg.controller.kind
+    if kind not in PARAM_SPACES:
+        raise ConfigError("controller.kind", f"kind {kind!r} cannot be tuned (tunable: {', '.join(sorted(PARAM_SPACES))})")
+    tt = cfg.tuning or TuningTable()
+    batch = cfg.plant.build()
+    plant = FOPDT(_first(batch.gain), _first(batch.time_constant), _first(batch.delay))
+    if _first(plant.gain) <= 0:
+        raise ConfigError("plant.gain", f"must be > 0 for tuning (got {_first(plant.gain)!r}): the tuner's "
+                                        "search box and uncertainty set assume a positive process gain")
+    ts = cfg.controller.ts if cfg.controller.ts is not None else cfg.simulation.dt
+    fixed, ign_searched, ign_model = _split_params(kind, cfg, plant)
+
+    notes = [f"tuning {kind!r} for K = {_first(plant.gain):g}, T = {_first(plant.time_constant):g} s, "
+             f"l = {_first(plant.delay):g} s at ts = {ts:g} s: ms_max {tt.ms_max:g}, objective {tt.objective}, "
+             f"budget {tt.budget}, seed {tt.seed}, uncertainty {tt.uncertainty.model_dump()}"]
+    if batch.batch_size > 1:
+        notes.append(f"[plant] is a batch of {batch.batch_size}: the first plant is the nominal process")
+    if ign_searched:
+        notes.append(f"ignored: controller {', '.join(ign_searched)} from the config (tune() searches them)")
+    if ign_model or cfg.controller.model is not None:
+        what = ", ".join(ign_model + (["[controller.model]"] if cfg.controller.model is not None else []))
+        notes.append(f"ignored: {what} (tune() uses the nominal plant as the controller's model)")
+    if fixed:
+        notes.append(f"held fixed: {', '.join(f'{k} = {v!r}' for k, v in fixed.items())}")
+    notes.append("tuning scenario: tune()'s own (unit setpoint step at 0 s, load step -0.5 at 60 s, 120 s); the "
+                 "config's [simulation] and signals are kept in tuned.toml only")
+    for n in notes:
+        print(n)
+
+    result = tune(kind, plant, uncertainty=tt.uncertainty.model_dump(), ms_max=tt.ms_max, objective=tt.objective,
+                  tv_max=tt.tv_max, budget=tt.budget, seed=tt.seed, ts=ts, progress=True, **fixed)
+    report = _report_frame(result)
+    report.to_csv(out / "report.csv", index=False)
+    print(result.message)
+    if not result.feasible:
+        raise TuningInfeasibleError(result.message)
+
+    tuned = _tuned_config(cfg, result, plant)
+    _write_tuned(tuned, result, out / "tuned.toml")
+    _write_response(tuned, result, plant, out / "response.png")
+    return report[["plant", "gain", "time_constant", "delay", "iae", "ms", "gm", "pm_deg", "dm_s", "tv", "stable"]]
+
+
+def _report_frame(result: Any):
+    import pandas as pd
+
+    rep, ps = result.report, result.plants
+    n = ps.batch_size
+    b = lambda a: np.broadcast_to(np.asarray(a, float), (n,))  # noqa: E731
+    df = pd.DataFrame({"plant": np.arange(n), "gain": b(ps.gain), "time_constant": b(ps.time_constant),
+                       "delay": b(ps.delay), "iae": rep.iae, "ms": rep.ms, "ms_continuous": rep.ms_continuous,
+                       "gm": rep.gm, "pm_deg": rep.pm, "dm_s": rep.dm, "stable": rep.stable,
+                       "sim_stable": rep.sim_stable, "tv": rep.tv, "feasible": result.feasible})
+    for k, v in result.params.items():
+        df[f"param_{k}"] = _plain(v)
+    return df
+
+
+def _tuned_config(cfg: Any, result: Any, plant: Any) -> dict[str, Any]:
+    """The configuration with the tuned controller, as a plain dict (validated)."""
+    from ..config import TuningTable, build_simulation, normalised_config, validate_config
+    from .robust import _MODEL_ARGS
+
+    data = normalised_config(cfg)
+    ctl = dict(data["controller"])
+    ctl.update({k: _plain(v) for k, v in result.params.items()})
+    nominal = {"gain": _first(plant.gain), "time_constant": _first(plant.time_constant), "delay": _first(plant.delay)}
+    for arg in _MODEL_ARGS.get(result.kind, ()):
+        if arg == "model":
+            ctl["model"] = nominal  # explicit: the tuned controller's model is the nominal plant
+        elif arg == "delay":
+            ctl["delay"] = nominal["delay"]
+    data["controller"] = ctl
+    desc = cfg.description + "; " if cfg.description else ""
+    data = {"description": f"{desc}controller tuned by papercd tune ({result.kind}, seed {result.settings['seed']})",
+            **{k: v for k, v in data.items() if k != "description"}}
+    if cfg.analysis is not None:
+        data["analysis"] = cfg.analysis.model_dump(exclude_none=True)
+    data["tuning"] = (cfg.tuning or TuningTable()).model_dump(exclude_none=True)
+    build_simulation(validate_config(data))  # runnable by papercd simulate, or fail here
+    return data
+
+
+def _write_tuned(data: dict[str, Any], result: Any, path: Path) -> None:
+    from ..config import dump_toml
+
+    s = result.settings
+    head = [f"# Tuned by papercd tune: {result.message}",
+            f"# scenario: unit setpoint step at 0 s, load step {s['load']:g} at {s['t_load']:g} s, horizon "
+            f"{s['t_end']:g} s, dt = ts = {s['ts']:g} s; effective tv_max = {s['tv_max']:.6g}",
+            "# Run it:  papercd simulate tuned.toml --out DIR", ""]
+    path.write_text("\n".join(head) + dump_toml(data), encoding="utf-8")
+
+
+def _write_response(data: dict[str, Any], result: Any, plant: Any, path: Path) -> None:
+    from .._plotting import pyplot
+    from ..config import build_simulation
+    from ..plant.disturbances import Step
+    from ..sim.engine import simulate
+
+    ctrl = build_simulation(data)["controller"]
+    s, ps = result.settings, result.plants
+    res = simulate(ps, ctrl, t_end=s["t_end"], dt=s["dt"], setpoint=1.0, disturbance=Step(s["t_load"], s["load"]))
+    n = ps.batch_size
+    y = res.y.reshape(res.t.size, n)
+    u = res.u.reshape(res.t.size, n)
+    g, t, l = (np.broadcast_to(np.asarray(a, float), (n,)) for a in (ps.gain, ps.time_constant, ps.delay))
+    nominal = (np.isclose(g, _first(plant.gain)) & np.isclose(t, _first(plant.time_constant))
+               & np.isclose(l, _first(plant.delay)))
+    plt = pyplot()
+    fig, ax = plt.subplots(2, 1, sharex=True, figsize=(8, 6))
+    try:
+        for i in range(n):
+            style = dict(color="k", lw=1.8, zorder=3) if nominal[i] else dict(lw=0.9, alpha=0.8)
+            lab = f"K {g[i]:.3g}, T {t[i]:.3g}, l {l[i]:.3g}" + (" (nominal)" if nominal[i] else "")
+            ax[0].plot(res.t, y[:, i], **style)
+            ax[1].plot(res.t, u[:, i], label=lab, **style)
+        ax[0].axhline(1.0, color="k", ls="--", lw=0.7)
+        ax[0].set_ylabel("output y")
+        ax[1].set_ylabel("command u")
+        ax[1].set_xlabel("time [s]")
+        for a in ax:
+            a.grid(True, alpha=0.3)
+        ax[1].legend(fontsize=7, ncol=3, loc="lower right")
+        rep = result.report
+        shown = ", ".join(f"{k} {v:.4g}" for k, v in result.params.items() if isinstance(v, (float, np.floating)))
+        ax[0].set_title(f"tuned {result.kind} ({shown}) on the {n} plants of the set\nworst IAE {rep.worst_iae:.4g}, "
+                        f"max Ms {np.max(rep.ms):.3f} <= {result.settings['ms_max']:g}", fontsize=9)
+        fig.tight_layout()
+        fig.savefig(path, dpi=110)
+    finally:
+        plt.close(fig)
