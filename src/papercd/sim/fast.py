@@ -121,6 +121,8 @@ def _wrap(j, size):
 # with unsigned offsets (numba adds negative-index handling to signed ones, which
 # also stops SIMD); the variants are selected per element, not branched on.
 BLK = 64
+#: Steps per time tile (see the kernels).
+TT = 16
 
 
 @_inline
@@ -180,54 +182,58 @@ def _pi_kernel(n_run, m, phase0, S_all, P_all, I_all, U_all, buf, k0, r, d_in, d
         _gather(G, 1, buf, size, k0 % size, I_all, bi * BLK, 0, 1, bi, nb, U_all[bi])
         for j in range(nb):
             S_all[bi * _PI_NS * BLK + _PI_XO * BLK + j] = G[BLK + j]
-    ticks = 0
+    # tb[k]: samples taken before step k (the internal models' step counters)
+    tb = np.zeros(n_run + 1, dtype=np.int64)
     for k in range(n_run):
-        row = (k0 + k) % size
-        tick = (k + phase0) % m == 0
+        tb[k + 1] = tb[k] + (1 if (k + phase0) % m == 0 else 0)
+    # time tiles of TT steps, blocks inside, steps of the tile inside that: a block's states
+    # stay in L1 for TT steps, and the TT rows of the records the tile writes stay in L2
+    # until every block has written its part (blocks are independent loops)
+    for kt in range(0, n_run, TT):
         for bi in range(nblk):
-            b0 = bi * BLK
-            nb = min(BLK, B - b0)
-            sb, pb, ib = bi * _PI_NS * BLK, bi * _PI_NP * BLK, bi * BLK
-            _gather(G, 0, buf, size, row, I_all, ib, 0, 0, bi, nb, U_all[bi])
-            _signal_fill(d_in, k, W, 0, b0, nb)
-            _signal_fill(d_out, k, W, 1, b0, nb)
-            _signal_fill(nz, k, W, 2, b0, nb)
-            _signal_fill(r, k, W, 3, b0, nb)
-            orec = _u(k * B + b0)
-            obuf = _u((bi * size + row) * BLK)
-            for j in range(nb):
-                # measure: y = x + d_out + noise (engine order)
-                y = S_all[sb + _PI_X * BLK + j] + W[BLK + j] + W[2 * BLK + j]
-                yf[orec + _u(j)] = y
-                ub = S_all[sb + _PI_UH * BLK + j]
-                if tick:
-                    # hold a non-finite y, counted; PI._control, Controller._limit, PI._commit
-                    bad = not _finite(y)
-                    S_all[sb + _PI_NC * BLK + j] += 1.0 if bad else 0.0
-                    yc = S_all[sb + _PI_YL * BLK + j] if bad else y
-                    e = W[3 * BLK + j] - yc
-                    u_raw = P_all[pb + _PI_KP * BLK + j] * e + S_all[sb + _PI_I * BLK + j]
-                    ub = _limit(u_raw, S_all[sb + _PI_U * BLK + j], P_all[pb + _PI_DU * BLK + j],
-                                P_all[pb + _PI_LO * BLK + j], P_all[pb + _PI_HI * BLK + j])
-                    # integral = u + (ki ts - kp) e
-                    S_all[sb + _PI_I * BLK + j] = ub + P_all[pb + _PI_CT * BLK + j] * e
-                    S_all[sb + _PI_E * BLK + j] = e
-                    S_all[sb + _PI_U * BLK + j] = ub
-                    S_all[sb + _PI_UH * BLK + j] = ub
-                    S_all[sb + _PI_YL * BLK + j] = yc
-                uf[orec + _u(j)] = ub
-                # plant: DiscreteFOPDT.advance at constant speed
-                ui = ub + W[j]
-                buf[obuf + _u(j)] = ui
-                new = ui if I_all[ib + j] == 0 else G[j]
-                S_all[sb + _PI_X * BLK + j] = (P_all[pb + _PI_PHI * BLK + j] * S_all[sb + _PI_X * BLK + j]
-                                               + P_all[pb + _PI_CN * BLK + j] * new
-                                               + P_all[pb + _PI_CO * BLK + j] * S_all[sb + _PI_XO * BLK + j])
-                S_all[sb + _PI_XO * BLK + j] = new
-        if tick:
-            ticks += 1
-    return ticks
-
+            for k in range(kt, min(kt + TT, n_run)):
+                row = (k0 + k) % size
+                tick = (k + phase0) % m == 0
+                b0 = bi * BLK
+                nb = min(BLK, B - b0)
+                sb, pb, ib = bi * _PI_NS * BLK, bi * _PI_NP * BLK, bi * BLK
+                _gather(G, 0, buf, size, row, I_all, ib, 0, 0, bi, nb, U_all[bi])
+                _signal_fill(d_in, k, W, 0, b0, nb)
+                _signal_fill(d_out, k, W, 1, b0, nb)
+                _signal_fill(nz, k, W, 2, b0, nb)
+                _signal_fill(r, k, W, 3, b0, nb)
+                orec = _u(k * B + b0)
+                obuf = _u((bi * size + row) * BLK)
+                for j in range(nb):
+                    # measure: y = x + d_out + noise (engine order)
+                    y = S_all[sb + _PI_X * BLK + j] + W[BLK + j] + W[2 * BLK + j]
+                    yf[orec + _u(j)] = y
+                    ub = S_all[sb + _PI_UH * BLK + j]
+                    if tick:
+                        # hold a non-finite y, counted; PI._control, Controller._limit, PI._commit
+                        bad = not _finite(y)
+                        S_all[sb + _PI_NC * BLK + j] += 1.0 if bad else 0.0
+                        yc = S_all[sb + _PI_YL * BLK + j] if bad else y
+                        e = W[3 * BLK + j] - yc
+                        u_raw = P_all[pb + _PI_KP * BLK + j] * e + S_all[sb + _PI_I * BLK + j]
+                        ub = _limit(u_raw, S_all[sb + _PI_U * BLK + j], P_all[pb + _PI_DU * BLK + j],
+                                    P_all[pb + _PI_LO * BLK + j], P_all[pb + _PI_HI * BLK + j])
+                        # integral = u + (ki ts - kp) e
+                        S_all[sb + _PI_I * BLK + j] = ub + P_all[pb + _PI_CT * BLK + j] * e
+                        S_all[sb + _PI_E * BLK + j] = e
+                        S_all[sb + _PI_U * BLK + j] = ub
+                        S_all[sb + _PI_UH * BLK + j] = ub
+                        S_all[sb + _PI_YL * BLK + j] = yc
+                    uf[orec + _u(j)] = ub
+                    # plant: DiscreteFOPDT.advance at constant speed
+                    ui = ub + W[j]
+                    buf[obuf + _u(j)] = ui
+                    new = ui if I_all[ib + j] == 0 else G[j]
+                    S_all[sb + _PI_X * BLK + j] = (P_all[pb + _PI_PHI * BLK + j] * S_all[sb + _PI_X * BLK + j]
+                                                   + P_all[pb + _PI_CN * BLK + j] * new
+                                                   + P_all[pb + _PI_CO * BLK + j] * S_all[sb + _PI_XO * BLK + j])
+                    S_all[sb + _PI_XO * BLK + j] = new
+    return tb[n_run]
 
 def _blocked(rows: int, batch: int, values: tuple, dtype: Any = float) -> np.ndarray:
     """Flat block layout: element (row i, loop b) at ``((b // BLK) * rows + i) * BLK + b % BLK``.
@@ -342,123 +348,125 @@ def _adrc_kernel(n_run, m, phase0, mode, first_tick, ts, S_all, P_all, I_all, U_
         for j in range(nb):
             S_all[sb + _XO * BLK + j] = G[_G_OLD * BLK + j]
             S_all[sb + _XMO * BLK + j] = G[_G_MOLD * BLK + j]
-    ticks = 0
-    # time outside, blocks inside: each step writes whole rows of the records and rings
-    # (contiguous streams); a block's states stay in L1/L2 between steps
+    # tb[k]: samples taken before step k (the internal models' step counters)
+    tb = np.zeros(n_run + 1, dtype=np.int64)
     for k in range(n_run):
-        row = (k0 + k) % size
-        rowM = (kM0 + ticks) % sizeM
-        rowU = (ku0 + ticks) % sizeU
-        tick = (k + phase0) % m == 0
+        tb[k + 1] = tb[k] + (1 if (k + phase0) % m == 0 else 0)
+    # time tiles of TT steps, blocks inside, steps of the tile inside that: a block's states
+    # stay in L1 for TT steps, and the TT rows of the records the tile writes stay in L2
+    # until every block has written its part (blocks are independent loops)
+    for kt in range(0, n_run, TT):
         for bi in range(nblk):
-            b0 = bi * BLK
-            nb = min(BLK, B - b0)
-            sb, pb, ib = bi * _NS * BLK, bi * _NP * BLK, bi * 3 * BLK
-            _gather(G, _G_NEW, buf, size, row, I_all, ib, _ND, 0, bi, nb, U_all[3 * bi])
-            _signal_fill(d_in, k, W, 0, b0, nb)
-            _signal_fill(d_out, k, W, 1, b0, nb)
-            _signal_fill(nz, k, W, 2, b0, nb)
-            orec = _u(k * B + b0)
-            obuf = _u((bi * size + row) * BLK)
-            if not tick:
-                # between samples: the command is held, only the plant moves
+            for k in range(kt, min(kt + TT, n_run)):
+                row = (k0 + k) % size
+                rowM = (kM0 + tb[k]) % sizeM
+                rowU = (ku0 + tb[k]) % sizeU
+                tick = (k + phase0) % m == 0
+                b0 = bi * BLK
+                nb = min(BLK, B - b0)
+                sb, pb, ib = bi * _NS * BLK, bi * _NP * BLK, bi * 3 * BLK
+                _gather(G, _G_NEW, buf, size, row, I_all, ib, _ND, 0, bi, nb, U_all[3 * bi])
+                _signal_fill(d_in, k, W, 0, b0, nb)
+                _signal_fill(d_out, k, W, 1, b0, nb)
+                _signal_fill(nz, k, W, 2, b0, nb)
+                orec = _u(k * B + b0)
+                obuf = _u((bi * size + row) * BLK)
+                if not tick:
+                    # between samples: the command is held, only the plant moves
+                    for j in range(nb):
+                        y = S_all[sb + _X * BLK + j] + W[BLK + j] + W[2 * BLK + j]
+                        yf[orec + _u(j)] = y
+                        ub = S_all[sb + _UH * BLK + j]
+                        uf[orec + _u(j)] = ub
+                        ui = ub + W[j]
+                        buf[obuf + _u(j)] = ui
+                        new = ui if I_all[ib + _ND * BLK + j] == 0 else G[_G_NEW * BLK + j]
+                        S_all[sb + _X * BLK + j] = (P_all[pb + _PHI * BLK + j] * S_all[sb + _X * BLK + j] + P_all[pb + _CN * BLK + j] * new
+                                           + P_all[pb + _CO * BLK + j] * S_all[sb + _XO * BLK + j])
+                        S_all[sb + _XO * BLK + j] = new
+                    continue
+                if use_m:
+                    _gather(G, _G_MNEW, bufM, sizeM, rowM, I_all, ib, _NM, 0, bi, nb, U_all[3 * bi + 1])
+                if mode == _DELAYED:
+                    _gather(G, _G_U, ubuf, sizeU, rowU, I_all, ib, _NU, 0, bi, nb, U_all[3 * bi + 2])
+                _signal_fill(r, k, W, 3, b0, nb)
+                obufM = _u((bi * sizeM + rowM) * BLK)
+                obufU = _u((bi * sizeU + rowU) * BLK)
+                if k == first_tick:
+                    # _ADRCCore._start (and M-PADRC's filter start) on the first sample: set the
+                    # states so that the general update below reproduces it (e = 0, filters at
+                    # the steady state of their first input)
+                    for j in range(nb):
+                        y = S_all[sb + _X * BLK + j] + W[BLK + j] + W[2 * BLK + j]
+                        yc = S_all[sb + _YL * BLK + j] if not _finite(y) else y
+                        xpv, xmv = S_all[sb + _XP * BLK + j], S_all[sb + _XM * BLK + j]
+                        dw = xpv - xmv if filtered else xpv - yc
+                        dd = yc - xmv
+                        S_all[sb + _XW * BLK + j] = P_all[pb + _GW * BLK + j] * dw
+                        S_all[sb + _XD * BLK + j] = dd
+                        xwv = P_all[pb + _PHW * BLK + j] * S_all[sb + _XW * BLK + j] + P_all[pb + _CW * BLK + j] * dw
+                        xdv = P_all[pb + _PHD * BLK + j] * S_all[sb + _XD * BLK + j] + P_all[pb + _CD * BLK + j] * dd
+                        if filtered:
+                            yfb = xmv + xwv + xdv
+                        elif weighted:
+                            yfb = yc + xwv
+                        elif padrc:
+                            yfb = xpv + (yc - xmv)
+                        else:
+                            yfb = yc
+                        S_all[sb + _XP1 * BLK + j] = yfb
+                        S_all[sb + _XP2 * BLK + j] = -P_all[pb + _B0 * BLK + j] * S_all[sb + _U * BLK + j]
                 for j in range(nb):
+                    # measure: y = x + d_out + noise (engine order); hold a non-finite y, counted
                     y = S_all[sb + _X * BLK + j] + W[BLK + j] + W[2 * BLK + j]
                     yf[orec + _u(j)] = y
-                    ub = S_all[sb + _UH * BLK + j]
+                    bad = not _finite(y)
+                    S_all[sb + _NC * BLK + j] += 1.0 if bad else 0.0
+                    yc = S_all[sb + _YL * BLK + j] if bad else y
+                    # _feedback(y): the ESO's measurement of each variant
+                    xpv, xmv = S_all[sb + _XP * BLK + j], S_all[sb + _XM * BLK + j]
+                    dw = xpv - xmv if filtered else xpv - yc
+                    dd = yc - xmv
+                    xwv = P_all[pb + _PHW * BLK + j] * S_all[sb + _XW * BLK + j] + P_all[pb + _CW * BLK + j] * dw
+                    xdv = P_all[pb + _PHD * BLK + j] * S_all[sb + _XD * BLK + j] + P_all[pb + _CD * BLK + j] * dd
+                    yfb_f = xmv + xwv + xdv
+                    yfb_w = yc + xwv
+                    yfb_p = xpv + (yc - xmv)
+                    yfb = yfb_f if filtered else (yfb_w if weighted else (yfb_p if padrc else yc))
+                    # _control: current observer correction, control law
+                    xp1 = S_all[sb + _XP1 * BLK + j]
+                    e = yfb - xp1
+                    z1v = xp1 + P_all[pb + _L1 * BLK + j] * e
+                    z2v = S_all[sb + _XP2 * BLK + j] + P_all[pb + _L2 * BLK + j] * e
+                    u_raw = P_all[pb + _KR * BLK + j] * (W[3 * BLK + j] - z1v) - P_all[pb + _K2 * BLK + j] * z2v
+                    ub = _limit(u_raw, S_all[sb + _U * BLK + j], P_all[pb + _DU * BLK + j], P_all[pb + _LO * BLK + j], P_all[pb + _HI * BLK + j])
+                    # _commit: the internal models and the ESO prediction follow the applied command
+                    S_all[sb + _XP * BLK + j] = P_all[pb + _PHIP * BLK + j] * xpv + P_all[pb + _CNP * BLK + j] * ub
+                    bufM[obufM + _u(j)] = ub
+                    ubuf[obufU + _u(j)] = ub
+                    newm = ub if I_all[ib + _NM * BLK + j] == 0 else G[_G_MNEW * BLK + j]
+                    S_all[sb + _XM * BLK + j] = (P_all[pb + _PHIM * BLK + j] * xmv + P_all[pb + _CNM * BLK + j] * newm
+                                        + P_all[pb + _COM * BLK + j] * S_all[sb + _XMO * BLK + j])
+                    S_all[sb + _XMO * BLK + j] = newm
+                    ue = ub if I_all[ib + _NU * BLK + j] == 0 else G[_G_U * BLK + j]
+                    S_all[sb + _XP1 * BLK + j] = z1v + ts * z2v + P_all[pb + _B0TS * BLK + j] * ue
+                    S_all[sb + _XP2 * BLK + j] = z2v
+                    S_all[sb + _Z1 * BLK + j] = z1v
+                    S_all[sb + _Z2 * BLK + j] = z2v
+                    S_all[sb + _XW * BLK + j] = xwv
+                    S_all[sb + _XD * BLK + j] = xdv
+                    S_all[sb + _U * BLK + j] = ub
+                    S_all[sb + _UH * BLK + j] = ub
+                    S_all[sb + _YL * BLK + j] = yc
                     uf[orec + _u(j)] = ub
+                    # plant: DiscreteFOPDT.advance at constant speed
                     ui = ub + W[j]
                     buf[obuf + _u(j)] = ui
                     new = ui if I_all[ib + _ND * BLK + j] == 0 else G[_G_NEW * BLK + j]
                     S_all[sb + _X * BLK + j] = (P_all[pb + _PHI * BLK + j] * S_all[sb + _X * BLK + j] + P_all[pb + _CN * BLK + j] * new
                                        + P_all[pb + _CO * BLK + j] * S_all[sb + _XO * BLK + j])
                     S_all[sb + _XO * BLK + j] = new
-                continue
-            if use_m:
-                _gather(G, _G_MNEW, bufM, sizeM, rowM, I_all, ib, _NM, 0, bi, nb, U_all[3 * bi + 1])
-            if mode == _DELAYED:
-                _gather(G, _G_U, ubuf, sizeU, rowU, I_all, ib, _NU, 0, bi, nb, U_all[3 * bi + 2])
-            _signal_fill(r, k, W, 3, b0, nb)
-            obufM = _u((bi * sizeM + rowM) * BLK)
-            obufU = _u((bi * sizeU + rowU) * BLK)
-            if k == first_tick:
-                # _ADRCCore._start (and M-PADRC's filter start) on the first sample: set the
-                # states so that the general update below reproduces it (e = 0, filters at
-                # the steady state of their first input)
-                for j in range(nb):
-                    y = S_all[sb + _X * BLK + j] + W[BLK + j] + W[2 * BLK + j]
-                    yc = S_all[sb + _YL * BLK + j] if not _finite(y) else y
-                    xpv, xmv = S_all[sb + _XP * BLK + j], S_all[sb + _XM * BLK + j]
-                    dw = xpv - xmv if filtered else xpv - yc
-                    dd = yc - xmv
-                    S_all[sb + _XW * BLK + j] = P_all[pb + _GW * BLK + j] * dw
-                    S_all[sb + _XD * BLK + j] = dd
-                    xwv = P_all[pb + _PHW * BLK + j] * S_all[sb + _XW * BLK + j] + P_all[pb + _CW * BLK + j] * dw
-                    xdv = P_all[pb + _PHD * BLK + j] * S_all[sb + _XD * BLK + j] + P_all[pb + _CD * BLK + j] * dd
-                    if filtered:
-                        yfb = xmv + xwv + xdv
-                    elif weighted:
-                        yfb = yc + xwv
-                    elif padrc:
-                        yfb = xpv + (yc - xmv)
-                    else:
-                        yfb = yc
-                    S_all[sb + _XP1 * BLK + j] = yfb
-                    S_all[sb + _XP2 * BLK + j] = -P_all[pb + _B0 * BLK + j] * S_all[sb + _U * BLK + j]
-            for j in range(nb):
-                # measure: y = x + d_out + noise (engine order); hold a non-finite y, counted
-                y = S_all[sb + _X * BLK + j] + W[BLK + j] + W[2 * BLK + j]
-                yf[orec + _u(j)] = y
-                bad = not _finite(y)
-                S_all[sb + _NC * BLK + j] += 1.0 if bad else 0.0
-                yc = S_all[sb + _YL * BLK + j] if bad else y
-                # _feedback(y): the ESO's measurement of each variant
-                xpv, xmv = S_all[sb + _XP * BLK + j], S_all[sb + _XM * BLK + j]
-                dw = xpv - xmv if filtered else xpv - yc
-                dd = yc - xmv
-                xwv = P_all[pb + _PHW * BLK + j] * S_all[sb + _XW * BLK + j] + P_all[pb + _CW * BLK + j] * dw
-                xdv = P_all[pb + _PHD * BLK + j] * S_all[sb + _XD * BLK + j] + P_all[pb + _CD * BLK + j] * dd
-                yfb_f = xmv + xwv + xdv
-                yfb_w = yc + xwv
-                yfb_p = xpv + (yc - xmv)
-                yfb = yfb_f if filtered else (yfb_w if weighted else (yfb_p if padrc else yc))
-                # _control: current observer correction, control law
-                xp1 = S_all[sb + _XP1 * BLK + j]
-                e = yfb - xp1
-                z1v = xp1 + P_all[pb + _L1 * BLK + j] * e
-                z2v = S_all[sb + _XP2 * BLK + j] + P_all[pb + _L2 * BLK + j] * e
-                u_raw = P_all[pb + _KR * BLK + j] * (W[3 * BLK + j] - z1v) - P_all[pb + _K2 * BLK + j] * z2v
-                ub = _limit(u_raw, S_all[sb + _U * BLK + j], P_all[pb + _DU * BLK + j], P_all[pb + _LO * BLK + j], P_all[pb + _HI * BLK + j])
-                # _commit: the internal models and the ESO prediction follow the applied command
-                S_all[sb + _XP * BLK + j] = P_all[pb + _PHIP * BLK + j] * xpv + P_all[pb + _CNP * BLK + j] * ub
-                bufM[obufM + _u(j)] = ub
-                ubuf[obufU + _u(j)] = ub
-                newm = ub if I_all[ib + _NM * BLK + j] == 0 else G[_G_MNEW * BLK + j]
-                S_all[sb + _XM * BLK + j] = (P_all[pb + _PHIM * BLK + j] * xmv + P_all[pb + _CNM * BLK + j] * newm
-                                    + P_all[pb + _COM * BLK + j] * S_all[sb + _XMO * BLK + j])
-                S_all[sb + _XMO * BLK + j] = newm
-                ue = ub if I_all[ib + _NU * BLK + j] == 0 else G[_G_U * BLK + j]
-                S_all[sb + _XP1 * BLK + j] = z1v + ts * z2v + P_all[pb + _B0TS * BLK + j] * ue
-                S_all[sb + _XP2 * BLK + j] = z2v
-                S_all[sb + _Z1 * BLK + j] = z1v
-                S_all[sb + _Z2 * BLK + j] = z2v
-                S_all[sb + _XW * BLK + j] = xwv
-                S_all[sb + _XD * BLK + j] = xdv
-                S_all[sb + _U * BLK + j] = ub
-                S_all[sb + _UH * BLK + j] = ub
-                S_all[sb + _YL * BLK + j] = yc
-                uf[orec + _u(j)] = ub
-                # plant: DiscreteFOPDT.advance at constant speed
-                ui = ub + W[j]
-                buf[obuf + _u(j)] = ui
-                new = ui if I_all[ib + _ND * BLK + j] == 0 else G[_G_NEW * BLK + j]
-                S_all[sb + _X * BLK + j] = (P_all[pb + _PHI * BLK + j] * S_all[sb + _X * BLK + j] + P_all[pb + _CN * BLK + j] * new
-                                   + P_all[pb + _CO * BLK + j] * S_all[sb + _XO * BLK + j])
-                S_all[sb + _XO * BLK + j] = new
-        if tick:
-            ticks += 1
-    return ticks
-
+    return tb[n_run]
 
 def _sim_rows(sim: Any, batch: int) -> tuple[np.ndarray, ...]:
     """An internal ``DiscreteFOPDT`` as (x, phi, c_new, c_old, n, buffer, k); zeros and a 1-row ring for None."""
@@ -576,105 +584,109 @@ def _smith_kernel(n_run, m, phase0, fuzzy, first_tick, ts, S_all, P_all, I_all, 
         for j in range(nb):
             S_all[sb + _SM_XO * BLK + j] = G[BLK + j]
             S_all[sb + _SM_XMO * BLK + j] = G[3 * BLK + j]
-    ticks = 0
+    # tb[k]: samples taken before step k (the internal models' step counters)
+    tb = np.zeros(n_run + 1, dtype=np.int64)
     for k in range(n_run):
-        row = (k0 + k) % size
-        rowM = (kM0 + ticks) % sizeM
-        tick = (k + phase0) % m == 0
-        first = k == first_tick
+        tb[k + 1] = tb[k] + (1 if (k + phase0) % m == 0 else 0)
+    # time tiles of TT steps, blocks inside, steps of the tile inside that: a block's states
+    # stay in L1 for TT steps, and the TT rows of the records the tile writes stay in L2
+    # until every block has written its part (blocks are independent loops)
+    for kt in range(0, n_run, TT):
         for bi in range(nblk):
-            b0 = bi * BLK
-            nb = min(BLK, B - b0)
-            sb, pb, ib = bi * _SM_NS * BLK, bi * _SM_NP * BLK, bi * 2 * BLK
-            _gather(G, 0, buf, size, row, I_all, ib, 0, 0, bi, nb, U_all[2 * bi])
-            _signal_fill(d_in, k, W, 0, b0, nb)
-            _signal_fill(d_out, k, W, 1, b0, nb)
-            _signal_fill(nz, k, W, 2, b0, nb)
-            orec = _u(k * B + b0)
-            obuf = _u((bi * size + row) * BLK)
-            if tick:
-                _gather(G, 2, bufM, sizeM, rowM, I_all, ib, 1, 0, bi, nb, U_all[2 * bi + 1])
-                _signal_fill(r, k, W, 3, b0, nb)
-                obufM = _u((bi * sizeM + rowM) * BLK)
-            for j in range(nb):
-                # measure: y = x + d_out + noise (engine order)
-                y = S_all[sb + _SM_X * BLK + j] + W[BLK + j] + W[2 * BLK + j]
-                yf[orec + _u(j)] = y
-                ub = S_all[sb + _SM_UH * BLK + j]
+            for k in range(kt, min(kt + TT, n_run)):
+                row = (k0 + k) % size
+                rowM = (kM0 + tb[k]) % sizeM
+                tick = (k + phase0) % m == 0
+                first = k == first_tick
+                b0 = bi * BLK
+                nb = min(BLK, B - b0)
+                sb, pb, ib = bi * _SM_NS * BLK, bi * _SM_NP * BLK, bi * 2 * BLK
+                _gather(G, 0, buf, size, row, I_all, ib, 0, 0, bi, nb, U_all[2 * bi])
+                _signal_fill(d_in, k, W, 0, b0, nb)
+                _signal_fill(d_out, k, W, 1, b0, nb)
+                _signal_fill(nz, k, W, 2, b0, nb)
+                orec = _u(k * B + b0)
+                obuf = _u((bi * size + row) * BLK)
                 if tick:
-                    bad = not _finite(y)
-                    S_all[sb + _SM_NC * BLK + j] += 1.0 if bad else 0.0
-                    yc = S_all[sb + _SM_YL * BLK + j] if bad else y
-                    rc = W[3 * BLK + j]
-                    ym, ym1 = S_all[sb + _SM_XP * BLK + j], S_all[sb + _SM_XM * BLK + j]
-                    if fuzzy:
-                        # FuzzyPIDSmith: _control_kernel, then Controller._limit, then _commit_kernel
-                        v = ym + (yc - ym1)
-                        e = rc - v
-                        ep = e if first else S_all[sb + _SM_E * BLK + j]
-                        d = P_all[pb + _SM_A * BLK + j] * S_all[sb + _SM_D * BLK + j] + \
-                            P_all[pb + _SM_BC * BLK + j] * (e - ep)
-                        x = min(max((P_all[pb + _SM_KE * BLK + j] * e - -3.0) * per_unit, 0.0), n1)
-                        z = min(max((P_all[pb + _SM_KEC * BLK + j] * d - -3.0) * per_unit, 0.0), n1)
-                        ii = min(int(x), n1 - 1)
-                        jj = min(int(z), n1 - 1)
-                        tx = x - ii
-                        tz = z - jj
-                        cr = ii * n1 + jj
-                        dkp = coef[cr, 0] + coef[cr, 1] * tx + (coef[cr, 2] + coef[cr, 3] * tx) * tz
-                        dki = coef[cr, 4] + coef[cr, 5] * tx + (coef[cr, 6] + coef[cr, 7] * tx) * tz
-                        dkd = coef[cr, 8] + coef[cr, 9] * tx + (coef[cr, 10] + coef[cr, 11] * tx) * tz
-                        kp = max(P_all[pb + _SM_KP0 * BLK + j] + P_all[pb + _SM_SP * BLK + j] * dkp, 0.0)
-                        ki = max(P_all[pb + _SM_KI0 * BLK + j] + P_all[pb + _SM_SI * BLK + j] * dki, 0.0)
-                        kd = max(P_all[pb + _SM_KD0 * BLK + j] + P_all[pb + _SM_SD * BLK + j] * dkd, 0.0)
-                        u_raw = kp * e + S_all[sb + _SM_I * BLK + j] + kd * d
-                        ub = _limit(u_raw, S_all[sb + _SM_U * BLK + j], P_all[pb + _SM_DU * BLK + j],
-                                    P_all[pb + _SM_LO * BLK + j], P_all[pb + _SM_HI * BLK + j])
-                        S_all[sb + _SM_I * BLK + j] = ub + (ki * ts - kp) * e - kd * d
-                        S_all[sb + _SM_YH * BLK + j] = v
-                        S_all[sb + _SM_E * BLK + j] = e
-                        S_all[sb + _SM_D * BLK + j] = d
-                        S_all[sb + _SM_KP * BLK + j] = kp
-                        S_all[sb + _SM_KI * BLK + j] = ki
-                        S_all[sb + _SM_KD * BLK + j] = kd
-                    else:
-                        # FilteredSmithPI._control (filter, prediction), PI._control, _limit, PI._commit
-                        mis = yc - ym1
-                        xf = mis if first else (P_all[pb + _SM_PHF * BLK + j] * S_all[sb + _SM_XF * BLK + j]
-                                                + P_all[pb + _SM_OMF * BLK + j] * mis)
-                        yh = ym + xf
-                        e = rc - yh
-                        u_raw = P_all[pb + _SM_KP0 * BLK + j] * e + S_all[sb + _SM_I * BLK + j]
-                        ub = _limit(u_raw, S_all[sb + _SM_U * BLK + j], P_all[pb + _SM_DU * BLK + j],
-                                    P_all[pb + _SM_LO * BLK + j], P_all[pb + _SM_HI * BLK + j])
-                        S_all[sb + _SM_I * BLK + j] = ub + P_all[pb + _SM_CT * BLK + j] * e
-                        S_all[sb + _SM_XF * BLK + j] = xf
-                        S_all[sb + _SM_YH * BLK + j] = yh
-                        S_all[sb + _SM_E * BLK + j] = e
-                    # SmithModel.advance(u): both model simulators with the applied command
-                    S_all[sb + _SM_XP * BLK + j] = P_all[pb + _SM_PHIP * BLK + j] * ym + P_all[pb + _SM_CNP * BLK + j] * ub
-                    bufM[obufM + _u(j)] = ub
-                    newm = ub if I_all[ib + BLK + j] == 0 else G[2 * BLK + j]
-                    S_all[sb + _SM_XM * BLK + j] = (P_all[pb + _SM_PHIM * BLK + j] * ym1
-                                                    + P_all[pb + _SM_CNM * BLK + j] * newm
-                                                    + P_all[pb + _SM_COM * BLK + j] * S_all[sb + _SM_XMO * BLK + j])
-                    S_all[sb + _SM_XMO * BLK + j] = newm
-                    S_all[sb + _SM_U * BLK + j] = ub
-                    S_all[sb + _SM_UH * BLK + j] = ub
-                    S_all[sb + _SM_YL * BLK + j] = yc
-                uf[orec + _u(j)] = ub
-                # plant: DiscreteFOPDT.advance at constant speed
-                ui = ub + W[j]
-                buf[obuf + _u(j)] = ui
-                new = ui if I_all[ib + j] == 0 else G[j]
-                S_all[sb + _SM_X * BLK + j] = (P_all[pb + _SM_PHI * BLK + j] * S_all[sb + _SM_X * BLK + j]
-                                               + P_all[pb + _SM_CN * BLK + j] * new
-                                               + P_all[pb + _SM_CO * BLK + j] * S_all[sb + _SM_XO * BLK + j])
-                S_all[sb + _SM_XO * BLK + j] = new
-        if tick:
-            ticks += 1
-    return ticks
-
+                    _gather(G, 2, bufM, sizeM, rowM, I_all, ib, 1, 0, bi, nb, U_all[2 * bi + 1])
+                    _signal_fill(r, k, W, 3, b0, nb)
+                    obufM = _u((bi * sizeM + rowM) * BLK)
+                for j in range(nb):
+                    # measure: y = x + d_out + noise (engine order)
+                    y = S_all[sb + _SM_X * BLK + j] + W[BLK + j] + W[2 * BLK + j]
+                    yf[orec + _u(j)] = y
+                    ub = S_all[sb + _SM_UH * BLK + j]
+                    if tick:
+                        bad = not _finite(y)
+                        S_all[sb + _SM_NC * BLK + j] += 1.0 if bad else 0.0
+                        yc = S_all[sb + _SM_YL * BLK + j] if bad else y
+                        rc = W[3 * BLK + j]
+                        ym, ym1 = S_all[sb + _SM_XP * BLK + j], S_all[sb + _SM_XM * BLK + j]
+                        if fuzzy:
+                            # FuzzyPIDSmith: _control_kernel, then Controller._limit, then _commit_kernel
+                            v = ym + (yc - ym1)
+                            e = rc - v
+                            ep = e if first else S_all[sb + _SM_E * BLK + j]
+                            d = P_all[pb + _SM_A * BLK + j] * S_all[sb + _SM_D * BLK + j] + \
+                                P_all[pb + _SM_BC * BLK + j] * (e - ep)
+                            x = min(max((P_all[pb + _SM_KE * BLK + j] * e - -3.0) * per_unit, 0.0), n1)
+                            z = min(max((P_all[pb + _SM_KEC * BLK + j] * d - -3.0) * per_unit, 0.0), n1)
+                            ii = min(int(x), n1 - 1)
+                            jj = min(int(z), n1 - 1)
+                            tx = x - ii
+                            tz = z - jj
+                            cr = ii * n1 + jj
+                            dkp = coef[cr, 0] + coef[cr, 1] * tx + (coef[cr, 2] + coef[cr, 3] * tx) * tz
+                            dki = coef[cr, 4] + coef[cr, 5] * tx + (coef[cr, 6] + coef[cr, 7] * tx) * tz
+                            dkd = coef[cr, 8] + coef[cr, 9] * tx + (coef[cr, 10] + coef[cr, 11] * tx) * tz
+                            kp = max(P_all[pb + _SM_KP0 * BLK + j] + P_all[pb + _SM_SP * BLK + j] * dkp, 0.0)
+                            ki = max(P_all[pb + _SM_KI0 * BLK + j] + P_all[pb + _SM_SI * BLK + j] * dki, 0.0)
+                            kd = max(P_all[pb + _SM_KD0 * BLK + j] + P_all[pb + _SM_SD * BLK + j] * dkd, 0.0)
+                            u_raw = kp * e + S_all[sb + _SM_I * BLK + j] + kd * d
+                            ub = _limit(u_raw, S_all[sb + _SM_U * BLK + j], P_all[pb + _SM_DU * BLK + j],
+                                        P_all[pb + _SM_LO * BLK + j], P_all[pb + _SM_HI * BLK + j])
+                            S_all[sb + _SM_I * BLK + j] = ub + (ki * ts - kp) * e - kd * d
+                            S_all[sb + _SM_YH * BLK + j] = v
+                            S_all[sb + _SM_E * BLK + j] = e
+                            S_all[sb + _SM_D * BLK + j] = d
+                            S_all[sb + _SM_KP * BLK + j] = kp
+                            S_all[sb + _SM_KI * BLK + j] = ki
+                            S_all[sb + _SM_KD * BLK + j] = kd
+                        else:
+                            # FilteredSmithPI._control (filter, prediction), PI._control, _limit, PI._commit
+                            mis = yc - ym1
+                            xf = mis if first else (P_all[pb + _SM_PHF * BLK + j] * S_all[sb + _SM_XF * BLK + j]
+                                                    + P_all[pb + _SM_OMF * BLK + j] * mis)
+                            yh = ym + xf
+                            e = rc - yh
+                            u_raw = P_all[pb + _SM_KP0 * BLK + j] * e + S_all[sb + _SM_I * BLK + j]
+                            ub = _limit(u_raw, S_all[sb + _SM_U * BLK + j], P_all[pb + _SM_DU * BLK + j],
+                                        P_all[pb + _SM_LO * BLK + j], P_all[pb + _SM_HI * BLK + j])
+                            S_all[sb + _SM_I * BLK + j] = ub + P_all[pb + _SM_CT * BLK + j] * e
+                            S_all[sb + _SM_XF * BLK + j] = xf
+                            S_all[sb + _SM_YH * BLK + j] = yh
+                            S_all[sb + _SM_E * BLK + j] = e
+                        # SmithModel.advance(u): both model simulators with the applied command
+                        S_all[sb + _SM_XP * BLK + j] = P_all[pb + _SM_PHIP * BLK + j] * ym + P_all[pb + _SM_CNP * BLK + j] * ub
+                        bufM[obufM + _u(j)] = ub
+                        newm = ub if I_all[ib + BLK + j] == 0 else G[2 * BLK + j]
+                        S_all[sb + _SM_XM * BLK + j] = (P_all[pb + _SM_PHIM * BLK + j] * ym1
+                                                        + P_all[pb + _SM_CNM * BLK + j] * newm
+                                                        + P_all[pb + _SM_COM * BLK + j] * S_all[sb + _SM_XMO * BLK + j])
+                        S_all[sb + _SM_XMO * BLK + j] = newm
+                        S_all[sb + _SM_U * BLK + j] = ub
+                        S_all[sb + _SM_UH * BLK + j] = ub
+                        S_all[sb + _SM_YL * BLK + j] = yc
+                    uf[orec + _u(j)] = ub
+                    # plant: DiscreteFOPDT.advance at constant speed
+                    ui = ub + W[j]
+                    buf[obuf + _u(j)] = ui
+                    new = ui if I_all[ib + j] == 0 else G[j]
+                    S_all[sb + _SM_X * BLK + j] = (P_all[pb + _SM_PHI * BLK + j] * S_all[sb + _SM_X * BLK + j]
+                                                   + P_all[pb + _SM_CN * BLK + j] * new
+                                                   + P_all[pb + _SM_CO * BLK + j] * S_all[sb + _SM_XO * BLK + j])
+                    S_all[sb + _SM_XO * BLK + j] = new
+    return tb[n_run]
 
 def _smith_run(ctrl: Any, common: dict[str, Any]) -> int:
     from ..control.fuzzy_pid_smith import FuzzyPIDSmith
