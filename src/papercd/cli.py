@@ -338,7 +338,14 @@ def reproduce(
 
 @app.command("analyze")
 def analyze(config: Path = _CONFIG_ARG, out: Path = _OUT_OPT, overwrite: bool = _OVERWRITE_OPT) -> None:
-    """Frequency-domain analysis of a configured loop: margins with the exact delay, Ms, robustness."""
+    """Frequency-domain analysis of a configured loop: margins with the exact delay, Ms, robustness.
+
+    Reads a simulate configuration (the first plant of a batch) and writes into
+    OUT: margins.csv (GM, PM, crossovers, delay margin, Ms, Mt, stability; the
+    continuous equivalent and the sampled loop), bode.png, nyquist.png,
+    robustness_map.csv and robustness_map.png (gain x delay errors; grid from
+    an optional analysis table).
+    """
 
     def importer():
         from papercd.analysis import run_analysis
@@ -351,7 +358,14 @@ def analyze(config: Path = _CONFIG_ARG, out: Path = _OUT_OPT, overwrite: bool = 
 
 @app.command("tune")
 def tune(config: Path = _CONFIG_ARG, out: Path = _OUT_OPT, overwrite: bool = _OVERWRITE_OPT) -> None:
-    """Tune the configured controller (the paper's rules, classic rules, robust optimisation)."""
+    """Tune the configured controller robustly (papercd.tune: worst-case IAE at a bounded Ms).
+
+    Tunes the configured controller kind for the configured plant, with the
+    options of an optional tuning table, and writes into OUT: report.csv (IAE, Ms, GM, PM, DM,
+    stability and TV on every plant of the uncertainty set), tuned.toml (the
+    configuration with the tuned parameters, for `papercd simulate`) and
+    response.png. Exits 1 without output when the constraints are infeasible.
+    """
 
     def importer():
         from papercd.tuning import run_tuning
@@ -362,14 +376,115 @@ def tune(config: Path = _CONFIG_ARG, out: Path = _OUT_OPT, overwrite: bool = _OV
     _run_external("tune", importer, out, overwrite, config)
 
 
+def _cd_error_line(err: dict[str, Any], root: type) -> tuple[str, str, bool]:
+    """``(field path, message, is_branch)`` of one pydantic error of the CD schema.
+
+    The location is walked through the models so that a union's branch label
+    (``'float'``, ``'function-after[..., SpeedTable]'``) never shows as a key;
+    ``is_branch`` marks the error of a scalar branch of a union, which only
+    matters when no other branch explains the input.
+    """
+    from typing import get_args
+
+    from pydantic import BaseModel
+
+    def models(ann: Any) -> list[type]:
+        cands = [ann, *get_args(ann)]
+        return [c for c in cands if isinstance(c, type) and issubclass(c, BaseModel)]
+
+    loc, typ = tuple(err.get("loc", ())), err.get("type", "")
+    parts: list[str] = []
+    current: list[type] = [root]
+    chosen: type | None = root
+    branch, where = False, root
+    for i, p in enumerate(loc):
+        if isinstance(p, int):
+            if parts:
+                parts[-1] += f"[{p}]"
+            continue
+        if chosen is None:  # inside a union: p names the branch
+            match = [m for m in current if m.__name__ in str(p)]
+            if not match:
+                branch = True
+                break
+            chosen = match[0]
+            continue
+        parts.append(str(p))
+        where = chosen
+        field = chosen.model_fields.get(p)
+        if field is None:
+            break  # an unknown key
+        current = models(field.annotation)
+        chosen = current[0] if current and current[0] is field.annotation else None
+    path = ".".join(parts)
+    if typ == "extra_forbidden":
+        table = ".".join(parts[:-1])
+        allowed = ", ".join(where.model_fields)
+        return path, f"unknown key (allowed in {f'[{table}]' if table else 'the top level'}: {allowed})", False
+    if typ == "missing":
+        return path, "required key is missing", branch
+    if typ == "value_error":
+        msg = str((err.get("ctx") or {}).get("error", err.get("msg", "")))
+        return ("" if path and msg.startswith(path) else path), msg, branch  # the message names the field
+    if typ in ("model_type", "dict_type", "model_attributes_type"):
+        return path, f"must be a table (got {err.get('input')!r})", branch
+    msg = str(err.get("msg", typ)).replace("Input should be", "must be")
+    got = err.get("input")
+    return path, msg + ("" if isinstance(got, (dict, list)) else f" (got {got!r})"), branch
+
+
+def _cd_config_error(exc: Any, root: type) -> Exception:
+    """A ``pydantic.ValidationError`` of the CD schema as one :class:`papercd.config.ConfigError` line."""
+    from .config import ConfigError
+
+    lines = [_cd_error_line(e, root) for e in exc.errors()]
+    lines = [ln for ln in lines if not ln[2]] or lines[:1]  # a scalar union branch only if nothing else
+    first: dict[str, str] = {}
+    for path, msg, _ in lines:
+        first.setdefault(path, msg)
+    path, msg = next(iter(first.items()))
+    return ConfigError(path, msg, more=len(first) - 1)
+
+
+def _cd_runner(run_cd_config: Callable[..., Any], schema: type) -> Callable[..., Any]:
+    """``runner(config_path, out=DIR)`` around ``run_cd_config(config_dict, out_dir)``.
+
+    The TOML is read with :func:`papercd.config.load_config` and validated
+    first, so that a schema error is a one-line ``ConfigError`` (exit 2)
+    naming the field; the metrics dict comes back as a two-column table.
+    """
+
+    def run(config_path: Path, out: Path) -> Any:
+        import pandas as pd
+        from pydantic import ValidationError
+
+        from .config import load_config
+
+        data = load_config(config_path)
+        try:
+            schema.model_validate(data)
+        except ValidationError as exc:
+            raise _cd_config_error(exc, schema) from None
+        metrics = run_cd_config(data, out)
+        return pd.DataFrame({"metric": list(metrics), "value": list(metrics.values())})
+
+    return run
+
+
 @app.command("cd")
 def cd(config: Path = _CONFIG_ARG, out: Path = _OUT_OPT, overwrite: bool = _OVERWRITE_OPT) -> None:
-    """Simulate the multi-zone cross-direction process (actuator array, scanner) from a configuration."""
+    """Simulate the multi-zone cross-direction process (actuator array, scanner) from a configuration.
+
+    Runs the open and the closed loop and writes into OUT: heatmap.png,
+    actuators.png, two_sigma.png, spectra.png, metrics.csv/.parquet,
+    trend.csv/.parquet, actuators.csv/.parquet, profiles.parquet and
+    summary.json (see examples/cd_pilot_64.toml).
+    """
 
     def importer():
-        from papercd.sim.cd_sim import run_cd_config
+        from papercd.sim.cd_sim import CDConfig, run_cd_config
 
-        return run_cd_config
+        return _cd_runner(run_cd_config, CDConfig)
 
     _config_exists(config)
     _run_external("cd", importer, out, overwrite, config)
