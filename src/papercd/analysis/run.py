@@ -116,7 +116,7 @@ def run_analysis(config_path: str | Path, out: str | Path):
         print(n)
     return pd.DataFrame({"evaluation": mdf["evaluation"], "GM": mdf["gm"], "PM deg": mdf["pm"],
                          "w_gc rad/s": mdf["w_gc"], "DM s": mdf["dm"], "Ms": mdf["ms"], "Mt": mdf["mt"],
-                         "stable": mdf["stable"]})
+                         "stable": mdf["stable"]}).round(5)
 
 
 def _write_loop_figures(plant: Any, ctrl: Any, mdf: Any, out: Path) -> None:

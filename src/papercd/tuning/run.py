@@ -170,7 +170,9 @@ def run_tuning(config_path: str | Path, out: str | Path):
     tuned = _tuned_config(cfg, result, plant)
     _write_tuned(tuned, result, out / "tuned.toml")
     _write_response(tuned, result, plant, out / "response.png")
-    return report[["plant", "gain", "time_constant", "delay", "iae", "ms", "gm", "pm_deg", "dm_s", "tv", "stable"]]
+    cols = {"plant": "plant", "gain": "K", "time_constant": "T", "delay": "l", "iae": "IAE", "ms": "Ms", "gm": "GM",
+            "pm_deg": "PM deg", "dm_s": "DM s", "tv": "TV", "stable": "stable"}
+    return report[list(cols)].rename(columns=cols).round(4)
 
 
 def _report_frame(result: Any):
