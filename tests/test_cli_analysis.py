@@ -184,7 +184,14 @@ def test_tuning_table_accepts_the_delay_limit():
 
 
 # ------------------------------------------------------------------------ tune
-TUNING = "[tuning]\nbudget = 40\nseed = 3\nms_max = 1.5\n[tuning.uncertainty]\ngain = 0.2\ntime_constant = 0.3\ndelay = 0.25"
+TUNING = """[tuning]
+budget = 40
+seed = 3
+ms_max = 1.5
+[tuning.uncertainty]
+gain = 0.2
+time_constant = 0.3
+delay = 0.25"""
 
 
 def hand_set() -> set[tuple[float, float, float]]:

@@ -132,7 +132,8 @@ def run_tuning(config_path: str | Path, out: str | Path):
     build_simulation(cfg)  # the configuration as given must build, with simulate's errors
     kind = cfg.controller.kind
     if kind not in PARAM_SPACES:
-        raise ConfigError("controller.kind", f"kind {kind!r} cannot be tuned (tunable: {', '.join(sorted(PARAM_SPACES))})")
+        raise ConfigError("controller.kind",
+                          f"kind {kind!r} cannot be tuned (tunable: {', '.join(sorted(PARAM_SPACES))})")
     tt = cfg.tuning or TuningTable()
     batch = cfg.plant.build()
     plant = FOPDT(_first(batch.gain), _first(batch.time_constant), _first(batch.delay))
