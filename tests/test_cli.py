@@ -260,7 +260,9 @@ def test_unavailable_command_is_one_line_exit_2(tmp_path, runner, monkeypatch, c
     assert not out.exists()
 
 
-@pytest.mark.parametrize("command", sorted(COMMANDS))
+# `cd` validates its TOML against the real CD schema before calling its function, so a
+# stand-in module cannot replace it; tests/test_cli_analysis.py runs it end to end instead.
+@pytest.mark.parametrize("command", sorted(set(COMMANDS) - {"cd"}))
 def test_command_runs_its_function_into_the_out_dir(tmp_path, runner, monkeypatch, command):
     module, func = COMMANDS[command]
     calls = []
