@@ -86,30 +86,35 @@ def test_rows_match_single_runs(tmp_path):
                 assert abs(row[col] - v) <= 1e-9 * max(1.0, abs(v)), (col, row[col], v)
 
 
-def test_local_pool_equals_dask_local_cluster(tmp_path):
+@pytest.fixture(scope="module")
+def pool_sweep(tmp_path_factory):
+    """One sweep (14 runs, chunks of 4) computed on the local pool, shared by the tests below."""
+    cfg = _config(runs=14, chunk=4)
+    out = tmp_path_factory.mktemp("pool") / "s"
+    run_sweep(cfg, out, workers=2, progress=False)
+    return cfg, load_sweep(out)
+
+
+def test_local_pool_equals_dask_local_cluster(tmp_path, pool_sweep):
     from distributed import LocalCluster
 
-    cfg = _config(runs=12, chunk=4)
-    run_sweep(cfg, tmp_path / "pool", workers=2, progress=False)
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+    cfg, pool = pool_sweep
+    # worker processes, as on a real cluster (Dask's nanny gives them single-threaded BLAS, like the pool)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
         run_sweep(cfg, tmp_path / "dask", scheduler=cluster.scheduler_address, progress=False)
-    _assert_frames_equal(load_sweep(tmp_path / "pool"), load_sweep(tmp_path / "dask"))
+    _assert_frames_equal(pool, load_sweep(tmp_path / "dask"))
 
 
-def test_resume_after_interruption(tmp_path):
-    cfg = _config(runs=17, chunk=4)
-    run_sweep(cfg, tmp_path / "full", workers=1, progress=False)
-    full = load_sweep(tmp_path / "full")
+def test_resume_after_interruption(tmp_path, pool_sweep):
+    cfg, full = pool_sweep
     part = tmp_path / "part"
     run_sweep(cfg, part, workers=1, progress=False, max_chunks=2)  # "killed" after 2 chunks
     assert len(load_sweep(part)) == 8
-    (part / ".chunk-000004.12345.tmp").write_bytes(b"half a file from a killed worker")
+    (part / ".chunk-000003.12345.tmp").write_bytes(b"half a file from a killed worker")
+    # a lost chunk file is recomputed too; nothing is duplicated
+    (part / "chunk-000001.parquet").unlink()
     run_sweep(cfg, part, workers=2, progress=False)
     assert not list(part.glob(".chunk-*.tmp"))
-    _assert_frames_equal(full, load_sweep(part))
-    # a lost chunk file is recomputed; nothing is duplicated
-    (part / "chunk-000002.parquet").unlink()
-    run_sweep(cfg, part, workers=1, progress=False)
     again = load_sweep(part)
     assert again["run_id"].is_unique
     _assert_frames_equal(full, again)

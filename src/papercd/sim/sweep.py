@@ -529,30 +529,42 @@ def run_sweep(config: dict[str, Any] | str | Path, out_dir: str | Path | None = 
     return outp
 
 
+#: Environment of every worker process: single-threaded BLAS, as Dask's nanny sets for its
+#: workers. The metrics use BLAS reductions whose rounding depends on the thread count, so
+#: this is what makes a dataset bitwise the same whichever way it was computed.
+_WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
 def _run_local(outp, base, values, n_runs, cs, todo, workers, prog, task) -> None:
-    n_workers = workers or os.cpu_count() or 1
-    if n_workers == 1 or len(todo) == 1:
-        for i, args in _tasks(base, values, n_runs, cs, todo):
-            frame = _simulate_chunk(*args)
-            _write_chunk(outp, i, frame)
-            prog.advance(task, len(frame))
-        return
-    with ProcessPoolExecutor(max_workers=min(n_workers, len(todo))) as pool:
-        # keep at most 2 chunks per worker in flight: the queue does not hold every chunk's inputs
-        it = iter(_tasks(base, values, n_runs, cs, todo))
-        running: dict[Any, int] = {}
-        for i, args in itertools.islice(it, 2 * n_workers):
-            running[pool.submit(_simulate_chunk, *args)] = i
-        while running:
-            finished, _ = wait(running, return_when=FIRST_COMPLETED)
-            for fut in finished:
-                i = running.pop(fut)
-                frame = fut.result()
-                _write_chunk(outp, i, frame)
-                prog.advance(task, len(frame))
-                nxt = next(it, None)
-                if nxt is not None:
-                    running[pool.submit(_simulate_chunk, *nxt[1])] = nxt[0]
+    import multiprocessing
+
+    n_workers = min(workers or os.cpu_count() or 1, len(todo))
+    saved = {k: os.environ.get(k) for k in _WORKER_ENV}
+    os.environ.update(_WORKER_ENV)  # inherited by the spawned workers, which import numpy afresh
+    try:
+        # "spawn": a fresh interpreter per worker (a forked one keeps this process's BLAS threads)
+        with ProcessPoolExecutor(max_workers=n_workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            # keep at most 2 chunks per worker in flight: the queue does not hold every chunk's inputs
+            it = iter(_tasks(base, values, n_runs, cs, todo))
+            running: dict[Any, int] = {}
+            for i, args in itertools.islice(it, 2 * n_workers):
+                running[pool.submit(_simulate_chunk, *args)] = i
+            while running:
+                finished, _ = wait(running, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    i = running.pop(fut)
+                    frame = fut.result()
+                    _write_chunk(outp, i, frame)
+                    prog.advance(task, len(frame))
+                    nxt = next(it, None)
+                    if nxt is not None:
+                        running[pool.submit(_simulate_chunk, *nxt[1])] = nxt[0]
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def _run_dask(outp, base, values, n_runs, cs, todo, workers, scheduler, prog, task) -> None:
