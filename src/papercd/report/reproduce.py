@@ -210,7 +210,8 @@ def _tune_one(label: str, kind: str, budget: int) -> tuple[str, dict[str, Any]]:
                                for k, v in res.params.items()},
                        ts=float(res.settings.get("ts", 0.05)),
                        worst_iae=float(rep.worst_iae), mean_iae=float(rep.mean_iae), max_ms=float(np.max(rep.ms)),
-                       max_tv=float(np.max(rep.tv)), evaluations=int(rep.evaluations),
+                       max_tv=float(np.max(rep.tv)), tv_max=float(res.settings.get("tv_max", np.nan)),
+                       evaluations=int(rep.evaluations),
                        seconds=time.perf_counter() - t0)
 
 
@@ -253,7 +254,7 @@ def _fair_specs(quick: bool, log: Callable[[str], None]) -> tuple[dict[str, Cont
         specs[label] = ControllerSpec(label, out["kind"], params, src,
                                       "" if out["feasible"] else "INFEASIBLE: " + out["message"], ts=out["ts"])
         rows.append({k: out[k] for k in ("kind", "feasible", "worst_iae", "mean_iae", "max_ms", "max_tv",
-                                         "evaluations", "seconds")} | {"controller": label})
+                                         "tv_max", "evaluations", "seconds")} | {"controller": label})
     simc = simc_params(PAPER_PLANT)
     specs["SIMC PI"] = ControllerSpec("SIMC PI", "pi", {"kp": float(simc["kp"]), "ki": float(simc["ki"])},
                                       "SIMC rule, tau_c = l (Skogestad 2003)", ts=0.05)

@@ -124,8 +124,18 @@ def write_report(tmp: Path, rep: Any, *, quick: bool, dt: float, timings: dict[s
         doc.heading(f"Parameter set: {set_name}")
         doc.text(intro)
         if set_name == "fairly tuned" and getattr(rep, "tune_table", None) is not None:
-            doc.text("Tuning results (achieved worst case over the uncertainty set):")
-            doc.table(rep.tune_table)
+            tt = rep.tune_table
+            doc.text("Tuning results (achieved worst case over the uncertainty set; the tuner's scenario is "
+                     "0-120 s with the load step at 60 s, so its IAE is not the table's below; `tv_max` is the "
+                     "bound on the total variation of u, the tuner's default 4 (1/K_min + 0.5)):")
+            doc.table(tt)
+            if len(tt):
+                lo, hi = tt.worst_iae.min(), tt.worst_iae.max()
+                best = tt.loc[tt.worst_iae.idxmin(), "controller"]
+                doc.text(f"At matched robustness the tuned controllers' worst-case IAE spans {lo:.3g} to "
+                         f"{hi:.3g} (best: {best}); M-PADRC ranks "
+                         f"{int((tt.worst_iae < float(tt.loc[tt.controller == 'M-PADRC', 'worst_iae'].iloc[0])).sum()) + 1}"
+                         f" of {len(tt)}.")
         params = [dict(controller=k, source=s.source, **{p: v for p, v in s.params.items() if p != "model"})
                   for k, s in rep.specs[set_name].items()]
         cols = ["controller", "source"] + sorted({p for row in params for p in row} - {"controller", "source"})
