@@ -533,14 +533,19 @@ def run_sweep(config: dict[str, Any] | str | Path, out_dir: str | Path | None = 
 #: workers. The metrics use BLAS reductions whose rounding depends on the thread count, so
 #: this is what makes a dataset bitwise the same whichever way it was computed.
 _WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+#: glibc malloc of the workers this module starts: no mmap, no trimming. A chunk allocates and
+#: frees records of hundreds of MB; mmapped, each is zero-filled page by page anew (about a
+#: fifth of a chunk's time, benchmarks/bench_sweep.py); from the heap it is reused as is.
+_MALLOC_ENV = {"MALLOC_MMAP_MAX_": "0", "MALLOC_TRIM_THRESHOLD_": str(1 << 40)}
 
 
 def _run_local(outp, base, values, n_runs, cs, todo, workers, prog, task) -> None:
     import multiprocessing
 
     n_workers = min(workers or os.cpu_count() or 1, len(todo))
-    saved = {k: os.environ.get(k) for k in _WORKER_ENV}
-    os.environ.update(_WORKER_ENV)  # inherited by the spawned workers, which import numpy afresh
+    env = {**_WORKER_ENV, **_MALLOC_ENV}
+    saved = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)  # inherited by the spawned workers, which import numpy afresh
     try:
         # "spawn": a fresh interpreter per worker (a forked one keeps this process's BLAS threads)
         with ProcessPoolExecutor(max_workers=n_workers, mp_context=multiprocessing.get_context("spawn")) as pool:
@@ -576,7 +581,7 @@ def _run_dask(outp, base, values, n_runs, cs, todo, workers, scheduler, prog, ta
     try:
         if scheduler is None:
             cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                                   processes=True, dashboard_address=None)
+                                   processes=True, dashboard_address=None, env={**_WORKER_ENV, **_MALLOC_ENV})
             client = Client(cluster)
         else:
             client = Client(scheduler)
