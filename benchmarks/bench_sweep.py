@@ -4,11 +4,12 @@
    lag and dead time, machine speed and load step vary; 160 s at dt = 0.01 s,
    chunks of 2000) on the local process pool with 2 workers. Target: <= 60 s
    wall time on 2 cores.
-2. A smaller sweep of the same scenario (4,000 runs, chunks of 500) on the
-   local pool, on a running Dask ``LocalCluster`` (2 worker processes, one
-   thread each, reached through its scheduler address as a remote cluster
-   would be) and with ``dask_local=True`` (cluster start-up included); the
-   difference per run is the overhead of the Dask path.
+2. Smaller sweeps of the same scenario (2,000 and 6,000 runs, chunks of 500)
+   on the local pool, on a running Dask ``LocalCluster`` (2 worker processes,
+   one thread each, reached through its scheduler address as a remote
+   cluster would be) and with ``dask_local=True``: the slope between the two
+   sizes is the cost per run, the intercept the fixed cost (worker start-up);
+   the difference of slopes is the per-run overhead of the Dask path.
 
 Run: ``python benchmarks/bench_sweep.py [--runs N]`` (default 100,000).
 """
@@ -62,25 +63,36 @@ def main() -> None:
 
         from distributed import LocalCluster
 
-        small = copy.deepcopy(cfg)
-        small["sweep"].update(runs=args.small, chunk_size=500)
-        rows = []
-        t_pool = timed(lambda: run_sweep(small, tmp / "pool", workers=2, progress=False))
-        rows.append(("local pool, 2 workers", t_pool))
+        # per-run cost and fixed cost of each path from two sweep sizes (slope and intercept)
+        sizes = (args.small // 2, args.small * 3 // 2)
+
+        def sweep_of(n):
+            c = copy.deepcopy(cfg)
+            c["sweep"].update(runs=n, chunk_size=500)
+            return c
+
+        paths = {}
+        paths["local pool, 2 workers"] = [timed(lambda n=n: run_sweep(sweep_of(n), tmp / f"pool{n}", workers=2,
+                                                                      progress=False)) for n in sizes]
         with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl:
-            # warm the workers (imports, kernel cache) outside the timing
-            run_sweep(warm, tmp / "dwarm", scheduler=cl.scheduler_address, progress=False)
-            t_dask = timed(lambda: run_sweep(small, tmp / "dask", scheduler=cl.scheduler_address, progress=False))
-        rows.append(("Dask, running LocalCluster (2 workers)", t_dask))
-        t_local = timed(lambda: run_sweep(small, tmp / "dlocal", dask_local=True, workers=2, progress=False))
-        rows.append(("Dask, dask_local=True (start-up included)", t_local))
+            run_sweep(warm, tmp / "dwarm", scheduler=cl.scheduler_address, progress=False)  # warm the workers
+            paths["Dask, running LocalCluster (2 workers)"] = [
+                timed(lambda n=n: run_sweep(sweep_of(n), tmp / f"dask{n}", scheduler=cl.scheduler_address,
+                                            progress=False)) for n in sizes]
+        paths["Dask, dask_local=True (2 workers)"] = [
+            timed(lambda n=n: run_sweep(sweep_of(n), tmp / f"dl{n}", dask_local=True, workers=2, progress=False))
+            for n in sizes]
         print()
-        print(f"{'path':44s} {'runs':>8s} {'wall [s]':>9s} {'us/run':>8s} {'overhead/run vs pool':>22s}")
-        for name, sec in rows:
-            print(f"{name:44s} {args.small:8d} {sec:9.2f} {sec / args.small * 1e6:8.1f} "
-                  f"{(sec - t_pool) / args.small * 1e6:19.1f} us")
-        same = load_sweep(tmp / "pool").equals(load_sweep(tmp / "dask"))
-        print(f"pool and Dask datasets identical: {same}")
+        print(f"{'path':42s} " + " ".join(f"{f'{n} runs [s]':>13s}" for n in sizes)
+              + f" {'us/run':>8s} {'fixed [s]':>10s} {'extra us/run vs pool':>21s}")
+        ref = None
+        for name, (t1, t2) in paths.items():
+            slope = (t2 - t1) / (sizes[1] - sizes[0])
+            fixed = t1 - slope * sizes[0]
+            ref = slope if ref is None else ref
+            print(f"{name:42s} {t1:13.2f} {t2:13.2f} {slope * 1e6:8.1f} {fixed:10.2f} {(slope - ref) * 1e6:18.1f} us")
+        same = load_sweep(tmp / f"pool{sizes[1]}").equals(load_sweep(tmp / f"dask{sizes[1]}"))
+        print(f"pool and Dask datasets identical ({sizes[1]} runs): {same}")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
