@@ -28,10 +28,13 @@ machine speed, speed-reading controllers, a controller in manual mode, and
 controller classes not registered here (subclasses included, since they may
 change the arithmetic).
 
-Batch layout: the batch is cut into blocks of :data:`BLK` loops; each
-block runs the whole horizon, the time loop outside and the block's loops
-inside (SIMD over loops, states in L1). See the "memory layout" comment
-below and ``benchmarks/bench_fast.py`` for the measurements behind it.
+Batch layout: the batch is cut into blocks of :data:`BLK` loops and time
+into tiles of :data:`TT` steps; for each tile, each block runs the tile's
+steps with its loops innermost (SIMD over loops, states in L1, the tile's
+record rows in L2). See the "memory layout" comment below and
+``benchmarks/bench_fast.py`` for the measurements behind it (the other
+order, each block's whole horizon at once, writes the records in 512-byte
+pieces 8 kB apart and measured about twice as slow at batch 1000).
 
 State continuation: a compiled run's :attr:`SimResult.final_state` is the
 numpy path's (same keys and values), so ``state=`` works across backends.
@@ -108,8 +111,9 @@ def _wrap(j, size):
 # ---------------------------------------------------------------------------
 # memory layout (why it looks like this: LLVM must vectorise the loop over loops)
 # ---------------------------------------------------------------------------
-# The batch is cut into blocks of BLK loops; a block runs the whole horizon (time
-# inside, so its states stay in L1). Per block, every state is a row of BLK values
+# The batch is cut into blocks of BLK loops and time into tiles of TT steps (loops are
+# independent, so blocks may run ahead of each other within a tile). Per block, every
+# state is a row of BLK values
 # in one flat array (S), every coefficient a row in another (P), every integer delay
 # a row in a third (I): rows sit at *compile-time constant* distances (BLK is a
 # frozen global), so LLVM proves they do not overlap. With one array per state it
@@ -119,9 +123,12 @@ def _wrap(j, size):
 # same loop is not vectorisable); signals are copied per step into W (zeros for an
 # absent signal: adding 0.0 changes nothing); records, rings and signals are indexed
 # with unsigned offsets (numba adds negative-index handling to signed ones, which
-# also stops SIMD); the variants are selected per element, not branched on.
+# also stops SIMD); the variants are selected per element, not branched on. The delay
+# lines are blocked too (block bi's ring contiguous, position-major), so a block's ring
+# traffic stays within its own pages.
+#: Loops per block (a compile-time constant of the kernels).
 BLK = 64
-#: Steps per time tile (see the kernels).
+#: Steps per time tile (measured: 16 and 32 best, 64 and 128 slower at batch 1000).
 TT = 16
 
 
@@ -468,6 +475,12 @@ def _adrc_kernel(n_run, m, phase0, mode, first_tick, ts, S_all, P_all, I_all, U_
                     S_all[sb + _XO * BLK + j] = new
     return tb[n_run]
 
+def _last_ticks(n_run: int, m: int, phase0: int, count: int) -> list[int]:
+    """The last ``count`` steps ``k < n_run`` at which the controller sampled, latest first."""
+    k = n_run - 1 - ((n_run - 1 + phase0) % m)  # the latest k with (k + phase0) % m == 0
+    return [k - i * m for i in range(count) if k - i * m >= 0]
+
+
 def _sim_rows(sim: Any, batch: int) -> tuple[np.ndarray, ...]:
     """An internal ``DiscreteFOPDT`` as (x, phi, c_new, c_old, n, buffer, k); zeros and a 1-row ring for None."""
     if sim is None:
@@ -542,7 +555,7 @@ def _adrc_run(ctrl: Any, common: dict[str, Any]) -> int:
         # the delay-free model's 2-slot ring holds the last two applied commands
         bufP = np.array(sim_p.buffer)
         ur = common["rec"][1]
-        tick_steps = [k for k in range(n_run - 1, -1, -1) if (k + phase0) % m == 0][:bufP.shape[0]]
+        tick_steps = _last_ticks(n_run, m, phase0, bufP.shape[0])
         for j, k in enumerate(tick_steps):
             bufP[(kP0 + ticks - 1 - j) % bufP.shape[0]] = ur[k]
         sim_p.x, sim_p.buffer, sim_p.k = row(_XP), bufP, kP0 + ticks
@@ -748,7 +761,7 @@ def _smith_run(ctrl: Any, common: dict[str, Any]) -> int:
     # the delay-free model's 2-slot ring holds the last two applied commands
     bufP = np.array(sim_p.buffer)
     ur = common["rec"][1]
-    tick_steps = [k for k in range(n_run - 1, -1, -1) if (k + phase0) % m == 0][:bufP.shape[0]]
+    tick_steps = _last_ticks(n_run, m, phase0, bufP.shape[0])
     for j, k in enumerate(tick_steps):
         bufP[(kP0 + ticks - 1 - j) % bufP.shape[0]] = ur[k]
     sim_p.x, sim_p.buffer, sim_p.k = row(_SM_XP), bufP, kP0 + ticks
