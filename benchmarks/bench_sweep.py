@@ -4,7 +4,7 @@
    lag and dead time, machine speed and load step vary; 160 s at dt = 0.01 s,
    chunks of 2000) on the local process pool with 2 workers. Target: <= 60 s
    wall time on 2 cores.
-2. Smaller sweeps of the same scenario (2,000 and 6,000 runs, chunks of 500)
+2. Smaller sweeps of the same scenario (4,000 and 12,000 runs, chunks of 500)
    on the local pool, on a running Dask ``LocalCluster`` (2 worker processes,
    one thread each, reached through its scheduler address as a remote
    cluster would be) and with ``dask_local=True``: the slope between the two
@@ -40,7 +40,7 @@ def timed(fn) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=100_000)
-    ap.add_argument("--small", type=int, default=4_000)
+    ap.add_argument("--small", type=int, default=8_000)
     args = ap.parse_args()
     cfg = tomllib.loads(CONFIG.read_text())
     tmp = Path(tempfile.mkdtemp(prefix="papercd-bench-sweep-"))
