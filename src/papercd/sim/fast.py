@@ -642,8 +642,13 @@ def _smith_kernel(n_run, m, phase0, fuzzy, first_tick, ts, S_all, P_all, I_all, 
                             ep = e if first else S_all[sb + _SM_E * BLK + j]
                             d = P_all[pb + _SM_A * BLK + j] * S_all[sb + _SM_D * BLK + j] + \
                                 P_all[pb + _SM_BC * BLK + j] * (e - ep)
-                            x = min(max((P_all[pb + _SM_KE * BLK + j] * e - -3.0) * per_unit, 0.0), n1)
-                            z = min(max((P_all[pb + _SM_KEC * BLK + j] * d - -3.0) * per_unit, 0.0), n1)
+                            x = (P_all[pb + _SM_KE * BLK + j] * e - -3.0) * per_unit
+                            z = (P_all[pb + _SM_KEC * BLK + j] * d - -3.0) * per_unit
+                            # saturate as FuzzyTable.lookup (fmax/fmin): a NaN lands on the low edge
+                            x = x if x > 0.0 else 0.0
+                            z = z if z > 0.0 else 0.0
+                            x = x if x < n1 else float(n1)
+                            z = z if z < n1 else float(n1)
                             ii = min(int(x), n1 - 1)
                             jj = min(int(z), n1 - 1)
                             tx = x - ii
