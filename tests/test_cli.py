@@ -262,7 +262,7 @@ def test_unavailable_command_is_one_line_exit_2(tmp_path, runner, monkeypatch, c
 
 # `cd` validates its TOML against the real CD schema before calling its function, so a
 # stand-in module cannot replace it; tests/test_cli_analysis.py runs it end to end instead.
-@pytest.mark.parametrize("command", sorted(set(COMMANDS) - {"cd"}))
+@pytest.mark.parametrize("command", sorted(set(COMMANDS) - {"cd", "sweep"}))
 def test_command_runs_its_function_into_the_out_dir(tmp_path, runner, monkeypatch, command):
     module, func = COMMANDS[command]
     calls = []
@@ -277,8 +277,6 @@ def test_command_runs_its_function_into_the_out_dir(tmp_path, runner, monkeypatc
     monkeypatch.setitem(sys.modules, module, fake_mod)
     out = tmp_path / "out"
     argv = _argv(command, tmp_path, out)
-    if command == "sweep":
-        argv += ["--dask", "local", "--workers", "3"]
     res = runner.invoke(app, argv)
     assert res.exit_code == 0, res.stderr
     assert entries(out) == {"result.txt"} and "summary line" in res.stdout
@@ -288,8 +286,26 @@ def test_command_runs_its_function_into_the_out_dir(tmp_path, runner, monkeypatc
         assert args == () and kwargs["quick"] is True
     else:
         assert args == (tmp_path / "c.toml",)
-    if command == "sweep":
-        assert (kwargs["scheduler"], kwargs["dask"], kwargs["workers"]) == (None, "local", 3)
+
+
+def test_sweep_writes_into_its_out_dir_so_it_can_resume(tmp_path, runner, monkeypatch):
+    calls = []
+
+    def fake(config, **kwargs):
+        calls.append((config, kwargs))
+        kwargs["out"].mkdir(parents=True, exist_ok=True)
+        (kwargs["out"] / "chunk-00000.parquet").write_text("done")
+
+    fake_mod = types.ModuleType("papercd.sim.sweep")
+    fake_mod.run_sweep = fake
+    monkeypatch.setitem(sys.modules, "papercd.sim.sweep", fake_mod)
+    out = tmp_path / "out"
+    argv = _argv("sweep", tmp_path, out) + ["--dask", "local", "--workers", "3"]
+    assert runner.invoke(app, argv).exit_code == 0
+    assert runner.invoke(app, argv).exit_code == 0  # a rerun into the same DIR is a resume, not refused
+    (config, kwargs), _ = calls
+    assert config == tmp_path / "c.toml" and kwargs["out"] == out
+    assert (kwargs["scheduler"], kwargs["dask"], kwargs["workers"]) == (None, "local", 3)
 
 
 def test_command_failure_leaves_no_out_dir(tmp_path, runner, monkeypatch):
@@ -297,10 +313,10 @@ def test_command_failure_leaves_no_out_dir(tmp_path, runner, monkeypatch):
         (out / "partial.txt").write_text("half")
         raise ValueError("grid axis 'kp' is empty")
 
-    fake_mod = types.ModuleType("papercd.sim.sweep")
-    fake_mod.run_sweep = fake
-    monkeypatch.setitem(sys.modules, "papercd.sim.sweep", fake_mod)
-    res = runner.invoke(app, _argv("sweep", tmp_path, tmp_path / "out"))
+    fake_mod = types.ModuleType("papercd.analysis")
+    fake_mod.run_analysis = fake
+    monkeypatch.setitem(sys.modules, "papercd.analysis", fake_mod)
+    res = runner.invoke(app, _argv("analyze", tmp_path, tmp_path / "out"))
     assert res.exit_code == 1 and only_line(res.stderr) == "error: grid axis 'kp' is empty"
     assert entries(tmp_path) == {"c.toml"}
 

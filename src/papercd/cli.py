@@ -508,7 +508,13 @@ def sweep(
     workers: Optional[int] = typer.Option(None, "--workers", min=1, help="Number of workers (>= 1)."),
     overwrite: bool = _OVERWRITE_OPT,
 ) -> None:
-    """Run a parameter sweep or Monte Carlo batch, optionally on Dask."""
+    """Run a parameter sweep or Monte Carlo batch, optionally on Dask.
+
+    Unlike the other commands, a sweep writes straight into DIR: each chunk of
+    runs is written atomically, so a killed sweep keeps its finished chunks and
+    the same command resumes it (a different configuration into the same DIR is
+    refused). --overwrite starts again from an empty DIR.
+    """
 
     def importer():
         from papercd.sim.sweep import run_sweep
@@ -521,8 +527,21 @@ def sweep(
         _fail("error: --scheduler and --dask are exclusive (connect to a cluster, or start a local one)",
               EXIT_BAD_INPUT)
     _config_exists(config)
-    _run_external("sweep", importer, out, overwrite, config, scheduler=scheduler,
-                  dask=None if dask is None else dask.value, workers=workers)
+    from rich.console import Console
+
+    try:
+        runner = _load_runner("sweep", importer)
+        if overwrite and out.exists():
+            shutil.rmtree(out)
+        runner(config, out=out, scheduler=scheduler, dask=None if dask is None else dask.value, workers=workers)
+    except CommandError as exc:
+        _fail(str(exc), exc.code)
+    except typer.Exit:
+        raise
+    except Exception as exc:  # noqa: BLE001 - the CLI reports any failure as one line
+        code = EXIT_BAD_INPUT if type(exc).__name__ == "ConfigError" else EXIT_FAILURE
+        _fail(str(exc) if code == EXIT_BAD_INPUT else _describe(exc), code)
+    Console().print(f"wrote {out}")
 
 
 # ------------------------------------------------------------------------ version
