@@ -248,6 +248,12 @@ def evaluate_claims(*, specs: dict[str, dict[str, ControllerSpec]], metrics: pd.
         f"same b0, w_c, w_o is {'stable' if mg_l.stable else 'unstable'}. Tuned parameters: delay margin "
         f"{dm_m:.2f} s for M-PADRC against {dm_l:.2f} s for LADRC with the same b0, w_c, w_o")
 
+    # why Table 1's M-PADRC fails: the ESO loop's own delay tolerance against the delay it is left with
+    lad_free = _margins(FOPDT(float(PAPER_PLANT.gain[0]), float(PAPER_PLANT.time_constant[0]), 0.0), lad_same)
+    lad_eff = _margins(FOPDT(float(PAPER_PLANT.gain[0]), float(PAPER_PLANT.time_constant[0]), l / pm), lad_same)
+    extras["table1_explanation"] = dict(effective_delay=l / pm, ladrc_delay_margin_delay_free=float(lad_free.dm),
+                                        ladrc_stable_with_effective_delay=bool(lad_eff.stable))
+
     # --- 3.3 tuning rules reproduce Table 1
     rules = dict(pm=2 * l / float(PAPER_PLANT.time_constant[0]), tf=l)
     consistent = (abs(rules["pm"] - pm) < 0.01 and abs(rules["tf"] - float(printed_m.params["tf"])) < 1e-9

@@ -559,8 +559,8 @@ def _robustness_maps(specs: dict[str, ControllerSpec], path: Path, n: int) -> pd
 
     from ..analysis.robustness import robustness_map
 
-    gains = np.linspace(0.5, 1.5, n)
-    delays = np.linspace(0.5, 1.5, n)
+    gains = np.linspace(0.5, 2.5, n)
+    delays = np.linspace(0.5, 2.5, n)
     rows = []
     fig, ax = plt.subplots(1, len(specs), figsize=(3.2 * len(specs), 3.4), squeeze=False)
     for j, (label, spec) in enumerate(specs.items()):

@@ -157,6 +157,13 @@ def write_report(tmp: Path, rep: Any, *, quick: bool, dt: float, timings: dict[s
         if len(sel):
             doc.text("Steady-state error of the two readings on the mismatch plant (tracking window):")
             doc.table(sel, columns=["controller", "ss_error", "iae", "overshoot_pct"])
+            wt = rep.specs["M-PADRC readings"].get("weighted (tuned)")
+            if wt is not None:
+                k, km, pm = 1.2 * 1.14, 1.14, float(wt.params["pm"])
+                doc.text(f"Predicted for the weighted reading at the tuned p_m = {pm:.3g}: y_ss = r K p_m / (K + "
+                         f"(p_m - 1) K_m) = {k * pm / (k + (pm - 1) * km):.4f}, an error of "
+                         f"{1 - k * pm / (k + (pm - 1) * km):+.4f} (the run's 70-80 s mean may still carry some "
+                         f"transient; `tests/test_reproduce.py` checks the formula on a long run).")
 
     doc.heading("Robustness maps")
     doc.text("Which plants each controller keeps stable over a grid of gain and delay factors (time constant "
@@ -219,15 +226,16 @@ def _discussion(rep: Any, claims: pd.DataFrame) -> list[str]:
         sel = pr[(pr.controller == c) & (pr.case == case)]
         return bool(sel.stable.iloc[0] and sel.settled.iloc[0]) if len(sel) else False
 
-    if not st("M-PADRC", "nominal"):
-        eff = float(rep.specs["as printed"]["M-PADRC"].params["model"]["delay"]) / float(
-            rep.specs["as printed"]["M-PADRC"].params["pm"])
+    ex = getattr(rep, "claim_extras", {}).get("table1_explanation")
+    if not st("M-PADRC", "nominal") and ex:
         out.append(f"Table 1's M-PADRC is unstable even on the nominal plant. The weighted feedback leaves the ESO "
-                   f"an effective dead time of about l/p_m = {eff:.2f} s (claim C1 holds), and an ADRC loop with "
-                   f"w_c = 1.96 rad/s and w_o = 6.3 rad/s cannot tolerate a dead time of that size (its delay "
-                   f"margin is a fraction of a second). The paper's figures cannot come from these values read as "
-                   f"rad/s with this structure; the paper gives no sample time, units or discretisation that would "
-                   f"reconcile them, so we do not guess one.")
+                   f"an effective dead time of about l/p_m = {ex['effective_delay']:.2f} s (claim C1 holds), while "
+                   f"an ADRC loop with Table 1's b0, w_c = 1.96 rad/s and w_o = 6.27 rad/s tolerates only "
+                   f"{ex['ladrc_delay_margin_delay_free']:.2f} s of dead time on the delay-free plant (its delay "
+                   f"margin); on the plant with a dead time of l/p_m it is "
+                   f"{'stable' if ex['ladrc_stable_with_effective_delay'] else 'unstable'}. The paper's figures cannot "
+                   f"come from these values read as rad/s with this structure; the paper gives no sample time, units "
+                   f"or discretisation that would reconcile them, so we do not guess one.")
     if not st("ADRC", "nominal"):
         out.append("Table 1's ADRC (no predictor) is unstable on the nominal plant: w_c = 2.05 rad/s against an "
                    "8 s dead time, as the spec warned.")
@@ -235,6 +243,18 @@ def _discussion(rep: Any, claims: pd.DataFrame) -> list[str]:
         out.append("Table 1's PADRC is stable on the nominal plant (the Smith predictor removes the dead time "
                    "from the loop) but not under the paper's own mismatch cases: with a perfect model the loop "
                    "has a small delay margin, so -10 % or +20 % delay destabilise it.")
+    sp = getattr(rep, "speed_table", None)
+    if sp is not None and len(sp):
+        d = sp[sp.window == "disturbance"].set_index(["scenario", "controller"]).iae
+        parts = []
+        for scen in dict.fromkeys(sp.scenario):
+            plain = float(d[(scen, "M-PADRC")])
+            sched = float(d[(scen, "M-PADRC + speed schedule")])
+            parts.append(f"{scen}: disturbance IAE {plain:.3g} -> {sched:.3g} ({100 * (sched / plain - 1):+.0f} %)")
+        out.append("Scheduling the M-PADRC's model delay on the measured speed (the model then follows the transport "
+                   "exactly) is not automatically better: " + "; ".join(parts) + ". The tuned controller is "
+                   "robust enough that a 20 % delay error costs little, and the scheduled one changes its weighting "
+                   "filter with the speed as well.")
     fair = g[g["set"] == "fairly tuned"]
     if len(fair):
         out.append("At fairly tuned parameters the comparison is at matched robustness (Ms bound on every plant of "
