@@ -240,9 +240,12 @@ def _discussion(rep: Any, claims: pd.DataFrame) -> list[str]:
         out.append("Table 1's ADRC (no predictor) is unstable on the nominal plant: w_c = 2.05 rad/s against an "
                    "8 s dead time, as the spec warned.")
     if st("PADRC", "nominal") and not (st("PADRC", "mismatch") and st("PADRC", "delay+20%")):
-        out.append("Table 1's PADRC is stable on the nominal plant (the Smith predictor removes the dead time "
-                   "from the loop) but not under the paper's own mismatch cases: with a perfect model the loop "
-                   "has a small delay margin, so -10 % or +20 % delay destabilise it.")
+        pn = pr[(pr.controller == "PADRC") & (pr.case == "nominal")]
+        out.append(f"Table 1's PADRC is stable on the nominal plant (the Smith predictor removes the dead time "
+                   f"from the loop) but not under the paper's own mismatch cases: with a perfect model its delay "
+                   f"margin is {float(pn.dm.iloc[0]):.2f} s (Ms {float(pn.ms.iloc[0]):.2f}), so fig. 8's +1.6 s "
+                   f"delay error exceeds it, and fig. 7's case (gain +20 %, lag +30 %, delay -10 %) is unstable "
+                   f"too (margins table).")
     sp = getattr(rep, "speed_table", None)
     if sp is not None and len(sp):
         d = sp[sp.window == "disturbance"].set_index(["scenario", "controller"]).iae
@@ -251,10 +254,13 @@ def _discussion(rep: Any, claims: pd.DataFrame) -> list[str]:
             plain = float(d[(scen, "M-PADRC")])
             sched = float(d[(scen, "M-PADRC + speed schedule")])
             parts.append(f"{scen}: disturbance IAE {plain:.3g} -> {sched:.3g} ({100 * (sched / plain - 1):+.0f} %)")
+        fm = g[(g["set"] == "fairly tuned") & (g.controller == "M-PADRC") & (g.case == "nominal")]
+        dm = float(fm.dm.iloc[0]) if len(fm) else float("nan")
         out.append("Scheduling the M-PADRC's model delay on the measured speed (the model then follows the transport "
-                   "exactly) is not automatically better: " + "; ".join(parts) + ". The tuned controller is "
-                   "robust enough that a 20 % delay error costs little, and the scheduled one changes its weighting "
-                   "filter with the speed as well.")
+                   "exactly) is not automatically better: " + "; ".join(parts) + f". The tuned M-PADRC's delay "
+                   f"margin on the nominal plant is {dm:.3g} s, far more than the 1.5 s delay errors of these "
+                   f"scenarios, so an exact model delay has little to gain; we have not isolated why the dip case "
+                   f"gets worse.")
     fair = g[g["set"] == "fairly tuned"]
     if len(fair):
         out.append("At fairly tuned parameters the comparison is at matched robustness (Ms bound on every plant of "
