@@ -281,6 +281,20 @@ def _load_runner(command: str, importer: Callable[[], Callable[..., Any]]) -> Ca
                            EXIT_BAD_INPUT) from None
 
 
+@contextmanager
+def _one_line_errors() -> Iterator[None]:
+    """Turn any failure inside the block into one line on stderr and the right exit code."""
+    try:
+        yield
+    except CommandError as exc:
+        _fail(str(exc), exc.code)
+    except typer.Exit:
+        raise
+    except Exception as exc:  # noqa: BLE001 - the CLI reports any failure as one line
+        code = EXIT_BAD_INPUT if type(exc).__name__ == "ConfigError" else EXIT_FAILURE
+        _fail(str(exc) if code == EXIT_BAD_INPUT else _describe(exc), code)
+
+
 def _run_external(command: str, importer: Callable[[], Callable[..., Any]], out: Path, overwrite: bool,
                   *args: Any, **kwargs: Any) -> None:
     """Run ``runner(*args, out=<fresh dir>, **kwargs)`` with the all-or-nothing output directory.
@@ -291,17 +305,10 @@ def _run_external(command: str, importer: Callable[[], Callable[..., Any]], out:
     """
     from rich.console import Console
 
-    try:
+    with _one_line_errors():
         runner = _load_runner(command, importer)
         with output_directory(out, overwrite) as tmp:
             summary = runner(*args, out=tmp, **kwargs)
-    except CommandError as exc:
-        _fail(str(exc), exc.code)
-    except typer.Exit:
-        raise
-    except Exception as exc:  # noqa: BLE001 - the CLI reports any failure as one line
-        code = EXIT_BAD_INPUT if type(exc).__name__ == "ConfigError" else EXIT_FAILURE
-        _fail(str(exc) if code == EXIT_BAD_INPUT else _describe(exc), code)
     console = Console()
     if summary is not None:
         console.print(summary.to_string(index=False) if hasattr(summary, "to_string") else summary)
@@ -529,18 +536,11 @@ def sweep(
     _config_exists(config)
     from rich.console import Console
 
-    try:
+    with _one_line_errors():
         runner = _load_runner("sweep", importer)
         if overwrite and out.exists():
             shutil.rmtree(out)
         runner(config, out=out, scheduler=scheduler, dask=None if dask is None else dask.value, workers=workers)
-    except CommandError as exc:
-        _fail(str(exc), exc.code)
-    except typer.Exit:
-        raise
-    except Exception as exc:  # noqa: BLE001 - the CLI reports any failure as one line
-        code = EXIT_BAD_INPUT if type(exc).__name__ == "ConfigError" else EXIT_FAILURE
-        _fail(str(exc) if code == EXIT_BAD_INPUT else _describe(exc), code)
     Console().print(f"wrote {out}")
 
 
