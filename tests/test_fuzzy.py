@@ -32,13 +32,21 @@ from papercd.control.fuzzy_pid_smith import TABLE1_GAINS
 
 K, T, L = 1.14, 2.43, 8.0
 SPEC = Path(__file__).resolve().parents[2] / "shared" / "spec" / "controllers.md"
+SPEC_COPY = Path(__file__).resolve().parent / "data" / "spec_section5_fuzzy.md"
 
 
 # ----------------------------------------------------------------- rule tables and sets
 def _spec_tables() -> dict[str, np.ndarray]:
-    """Parse the three tables from the spec text (section 5) independently of the module."""
-    text = SPEC.read_text()
-    block = text[text.index("## 5."):text.index("## 6.")]
+    """Parse the three tables from the spec text (section 5) independently of the module.
+
+    Read from the verbatim copy in tests/data, which is checked against the spec
+    itself whenever shared/ is beside the checkout (as in CI).
+    """
+    copy = SPEC_COPY.read_text()
+    block = copy[copy.index("## 5."):]
+    if SPEC.exists():
+        text = SPEC.read_text()
+        assert text[text.index("## 5."):text.index("## 6.")] == block, "tests/data copy differs from the spec"
     tables: dict[str, list] = {}
     current = None
     for line in block.splitlines():
