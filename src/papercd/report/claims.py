@@ -98,6 +98,12 @@ def step_delay(spec: ControllerSpec, fraction: float = 0.5) -> tuple[float, floa
     return t_m, t_free
 
 
+def _idx(name: str) -> int:
+    """Position of coefficient ``A4``..``A0`` / ``C3``..``C0`` in its highest-power-first array."""
+    top = 4 if name.startswith("A") else 3
+    return top - int(name[-1])
+
+
 def _tf_sweep(tuned: ControllerSpec, dt: float) -> pd.DataFrame:
     """The tuned M-PADRC with its filter coefficient varied, on the mismatch plant (section 3.3)."""
     from ..analysis.margins import margins
@@ -223,6 +229,20 @@ def evaluate_claims(*, specs: dict[str, dict[str, ControllerSpec]], metrics: pd.
         "poles at 0 and -(2 w_o + w_c).", HOLDS if err < 1e-6 else FAILS, "claims table",
         f"M-PADRC with p_m = 1, tf = 0 against the closed form: max relative error {err:.1e}. The paper writes "
         f"'l_m = 1'; the algebra needs p_m = 1")
+
+    # --- 3.2 eq. (21): the printed coefficients against the algebra of the eq. (14) structure
+    from ..analysis.claims import eq21_coefficients
+
+    pb0_, pwc_, pwo_ = (float(printed_m.params[k]) for k in ("b0", "wc", "wo"))
+    e21 = eq21_coefficients(pb0_, pwc_, pwo_, FOPDT(**printed_m.params["model"]), pm)
+    bad = list(e21["mismatch"])
+    detail = ", ".join(f"{n}: printed {float(np.ravel(e21['paper_A' if n.startswith('A') else 'paper_C'])[_idx(n)]):.4g}"
+                       f" vs {float(np.ravel(e21['algebra_A' if n.startswith('A') else 'algebra_C'])[_idx(n)]):.4g}"
+                       for n in bad)
+    add("C21", "3.2, eq. (21)", "The printed coefficients A_4..A_0, C_3..C_0 give the open loop of the modified "
+        "structure.", HOLDS if not bad else FAILS, "claims table; papercd.analysis.claims.eq21_coefficients",
+        ("all coefficients agree with the algebra of eq. (14)" if not bad else
+         f"differ from the algebra of the eq. (14) structure (Table 1 values): {detail}"))
 
     # --- 3.2 eq. (23): poles move left, "enhances stability"
     bm, am = float(PAPER_PLANT.b[0]), float(PAPER_PLANT.a[0])
