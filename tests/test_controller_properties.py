@@ -215,7 +215,8 @@ class _Naive:
 
 def _naive(ctrl):
     cls = type(ctrl)
-    obj = type("Naive" + cls.__name__, (_Naive, cls), {})
+    # a direct subclass with the same metaclass keeps the instance layout, so __class__ can be swapped
+    obj = type(cls)("Naive" + cls.__name__, (cls,), {"_bumpless": _Naive._bumpless})
     ctrl.__class__ = obj
     return ctrl
 

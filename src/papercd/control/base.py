@@ -24,6 +24,7 @@ with the applied command), ``_bumpless(r, y, u)`` and ``linear_form()``.
 from __future__ import annotations
 
 import copy
+from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -107,7 +108,7 @@ class LinearForm:
         return self._eval(self.continuous, s, np.exp(-s[None, :] * tau[:, None]) if tau.size else np.zeros((0, w.size)))
 
 
-class Controller:
+class Controller(ABC):
     """Base class of papercd's discrete-time controllers.
 
     Parameters
@@ -297,21 +298,26 @@ class Controller:
                 setattr(self, k, copy.deepcopy(v))
 
     # ------------------------------------------------------- subclass hooks
-    def _reset_states(self, batch_size: int) -> None:  # pragma: no cover - abstract
-        raise NotImplementedError
+    # Abstract: a controller class that misses one cannot be instantiated at all.
+    @abstractmethod
+    def _reset_states(self, batch_size: int) -> None:
+        """Create the internal states for ``batch_size`` loops."""
 
-    def _control(self, r: np.ndarray, y: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
-        raise NotImplementedError
+    @abstractmethod
+    def _control(self, r: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Observer correction with ``y(k)`` and the raw command ``u(k)``."""
 
-    def _commit(self, u: np.ndarray) -> None:  # pragma: no cover - abstract
-        raise NotImplementedError
+    @abstractmethod
+    def _commit(self, u: np.ndarray) -> None:
+        """Propagate every internal state and model with the applied command."""
 
-    def _bumpless(self, r: np.ndarray, y: np.ndarray, u: np.ndarray) -> None:  # pragma: no cover
-        raise NotImplementedError
+    @abstractmethod
+    def _bumpless(self, r: np.ndarray, y: np.ndarray, u: np.ndarray) -> None:
+        """Set internal states so that the next command equals ``u``."""
 
-    def linear_form(self, index: int = 0) -> LinearForm:  # pragma: no cover - abstract
+    @abstractmethod
+    def linear_form(self, index: int = 0) -> LinearForm:
         """Linear structure of loop ``index`` (see :class:`LinearForm`)."""
-        raise NotImplementedError
 
     # ------------------------------------------------------------ helpers
     def _p(self, name: str, index: int) -> float:

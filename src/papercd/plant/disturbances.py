@@ -7,6 +7,7 @@ per loop). Signals add: ``Step(0, 1) + Sine(0.1, 30)``.
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from typing import Any, Callable
 
 import numpy as np
@@ -26,12 +27,12 @@ __all__ = [
 ]
 
 
-class Signal:
+class Signal(ABC):
     """Base class: a function of time sampled on the simulation grid."""
 
-    def sample(self, t: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
+    @abstractmethod
+    def sample(self, t: np.ndarray) -> np.ndarray:
         """Values at times ``t``, shape ``(N,)`` or ``(N, B)``."""
-        raise NotImplementedError
 
     def __add__(self, other: Any) -> "Signal":
         return _Sum(self, as_signal(other))
