@@ -578,7 +578,11 @@ def _robustness_maps(specs: dict[str, ControllerSpec], path: Path, n: int) -> pd
         a.set_xlabel("gain factor")
         if j == 0:
             a.set_ylabel("delay factor")
-        fig.colorbar(im, ax=a, fraction=0.046, label="delay margin [s]" if j == len(specs) - 1 else None)
+        if stable.any():
+            fig.colorbar(im, ax=a, fraction=0.046, label="delay margin [s]" if j == len(specs) - 1 else None)
+        else:
+            a.text(0.5, 0.5, "unstable on\nthe whole grid", transform=a.transAxes, ha="center", va="center",
+                   color="r")
         rows.append(dict(controller=label, stable_fraction=float(np.mean(stable)),
                          nominal_stable=bool(stable[n // 2, n // 2])))
     fig.suptitle("Stable region (coloured: delay margin; blank: unstable) at the nominal time constant", fontsize=9)
