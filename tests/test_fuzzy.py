@@ -519,3 +519,16 @@ def test_fuzzy_pid_smith_command_finite_when_the_loop_diverges(backend):
     for k in range(200):
         u = ctrl.step(1.0, 1e308 if k % 2 else -1e308)
         assert np.isfinite(u) and -10 <= u <= 10
+
+
+def test_subnormal_gains_give_finite_default_scaling():
+    """Default scaling factors divide by the gains; a subnormal gain must not overflow to inf."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for kp, ki in ((5e-324, 1.0), (1.0, 5e-324)):
+            c = pc.FuzzyPIDSmith(kp, ki, 0.0, pc.FOPDT(K, T, L), ts=0.05)
+            for name in ("kec", "sd"):
+                assert np.all(np.isfinite(getattr(c, name))), (kp, ki, name)
+            assert np.isfinite(c.step(1.0, 0.0))

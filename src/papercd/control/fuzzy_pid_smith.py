@@ -247,15 +247,19 @@ class FuzzyPIDSmith(SmithStateMixin, Controller):
         self.kd = as_param("kd", kd, lo=0.0)
         self.ke = as_param("ke", ke, lo=0.0, lo_open=True)
         km, tm = np.abs(model.gain), model.time_constant
-        if kec is None:
-            kec = np.where(self.kp > 0, self.ke * tm / (km * np.where(self.kp > 0, self.kp, 1.0)), self.ke * tm)
-        if sp is None:
-            sp = 0.1 * self.kp
-        if si is None:
-            si = 0.1 * self.ki
-        if sd is None:
-            ti = np.where(self.ki > 0, self.kp / np.where(self.ki > 0, self.ki, 1.0), tm)
-            sd = 0.1 * np.where(self.kd > 0, self.kd, self.kp * ti / 4.0)
+        # A gain so small (subnormal) that a default scaling overflows is treated like a zero gain.
+        with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+            if kec is None:
+                kec = np.where(self.kp > 0, self.ke * tm / (km * np.where(self.kp > 0, self.kp, 1.0)), self.ke * tm)
+                kec = np.where(np.isfinite(kec), kec, self.ke * tm)
+            if sp is None:
+                sp = 0.1 * self.kp
+            if si is None:
+                si = 0.1 * self.ki
+            if sd is None:
+                ti = np.where(self.ki > 0, self.kp / np.where(self.ki > 0, self.ki, 1.0), tm)
+                ti = np.where(np.isfinite(ti), ti, tm)
+                sd = 0.1 * np.where(self.kd > 0, self.kd, self.kp * ti / 4.0)
         if tdf is None:
             tdf = tm / 10.0
         self.kec, self.sp, self.si, self.sd, self.tdf = kec, sp, si, sd, tdf
