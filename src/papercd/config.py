@@ -85,6 +85,7 @@ what is allowed, e.g. ``config error: plant.time_constant: must be > 0 (got -2.4
 from __future__ import annotations
 
 import importlib
+from abc import abstractmethod
 import inspect
 import math
 import re
@@ -265,8 +266,10 @@ class PlantTable(_Table):
 
 
 class _SignalTable(_Table):
-    def build(self):  # pragma: no cover - abstract
-        raise NotImplementedError
+    # pydantic's model metaclass is an ABCMeta, so a signal table without build() cannot be made
+    @abstractmethod
+    def build(self):
+        """The papercd Signal this table describes."""
 
     def batch_fields(self) -> dict[str, Any]:
         """Fields that may be per-loop lists."""
