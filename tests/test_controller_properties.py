@@ -21,6 +21,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import papercd as pc
+from lft_reference import run_linear_form
 from papercd.control.registry import CONTROLLERS, make_controller, register_controller
 
 K, T, L = 1.14, 2.43, 8.0
@@ -46,24 +47,6 @@ ALL = list(factories())
 ADRC = [n for n in ALL if n != "PI"]
 
 
-def run_linear_form(lf: pc.LinearForm, r: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Command of the discrete linear form, by direct recursion (delay ports as ring histories)."""
-    sys = lf.discrete
-    a, b, c, d = (np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))
-    ts = float(sys.dt)
-    lags = [int(round(tau / ts)) for tau in lf.delays]
-    assert all(n >= 1 for n in lags)  # w(k) = z(k - n) is then known before z(k)
-    x = np.zeros(a.shape[0])
-    zhist = np.zeros((len(lags), r.size))
-    u = np.empty(r.size)
-    for k in range(r.size):
-        w = [zhist[i, k - n] if k - n >= 0 else 0.0 for i, n in enumerate(lags)]
-        inp = np.array([r[k], y[k], *w])
-        out = c @ x + d @ inp
-        u[k] = out[0]
-        zhist[:, k] = out[1:]
-        x = a @ x + b @ inp
-    return u
 
 
 @pytest.mark.parametrize("name", ALL)

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 import papercd as pc
+from lft_reference import run_linear_form
 from papercd.control import fuzzy
 from papercd.control.fuzzy import (
     LABELS,
@@ -320,20 +321,6 @@ def test_adaptive_loop_tracks_and_rejects_without_offset():
 
 
 # ----------------------------------------------------------------- linear form
-def _run_lft(lf: pc.LinearForm, r, y, x0=None):
-    sys = lf.discrete
-    a, b, c, d = (np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))
-    n = int(round(lf.delays[0] / sys.dt))
-    x = np.zeros(a.shape[0]) if x0 is None else np.array(x0, dtype=float)
-    z = np.zeros(r.size)
-    u = np.empty(r.size)
-    for k in range(r.size):
-        w = z[k - n] if k - n >= 0 else 0.0
-        inp = np.array([r[k], y[k], w])
-        out = c @ x + d @ inp
-        u[k], z[k] = out
-        x = a @ x + b @ inp
-    return u
 
 
 def test_discrete_linear_form_is_the_step_recursion():
@@ -345,7 +332,7 @@ def test_discrete_linear_form_is_the_step_recursion():
     lf = c.linear_form()
     assert lf.delays == (0.5,)
     # the controller takes the first rate as 0: the LFT's e_prev state starts at e(0) = r0 - y0
-    u_lf = _run_lft(lf, r, y, x0=[0.0, 0.0, r[0] - y[0], 0.0])
+    u_lf = run_linear_form(lf, r, y, x0=[0.0, 0.0, r[0] - y[0], 0.0])
     np.testing.assert_allclose(u, u_lf, rtol=1e-10, atol=1e-10)
 
 

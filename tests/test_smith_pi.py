@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 import papercd as pc
+from lft_reference import run_linear_form
 
 K, T, L = 1.14, 2.43, 8.0
 KP, KI = 1.0, 0.41  # a PI for the delay-free lag (Ti = T / 1: cancels the pole, kp K / T ~ 0.47 rad/s)
@@ -86,20 +87,6 @@ def test_frozen_fuzzy_pid_smith_equals_smith_pi():
 
 
 # ----------------------------------------------------------------- linear form
-def _run_lft(lf, r, y, x0):
-    sys = lf.discrete
-    a, b, c, d = (np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))
-    n = int(round(lf.delays[0] / sys.dt))
-    x = np.array(x0, dtype=float)
-    z = np.zeros(r.size)
-    u = np.empty(r.size)
-    for k in range(r.size):
-        w = z[k - n] if k - n >= 0 else 0.0
-        inp = np.array([r[k], y[k], w])
-        out = c @ x + d @ inp
-        u[k], z[k] = out
-        x = a @ x + b @ inp
-    return u
 
 
 @pytest.mark.parametrize("tf", [0.0, 1.5])
@@ -112,7 +99,7 @@ def test_discrete_linear_form_is_the_step_recursion(tf):
     lf = c.linear_form()
     assert lf.delays == (0.5,)
     # the filter starts from the first mismatch y(0) - y_m1(0) = y(0): state x_f,prev = y(0)
-    u_lf = _run_lft(lf, r, y, x0=[0.0, 0.0, y[0]])
+    u_lf = run_linear_form(lf, r, y, x0=[0.0, 0.0, y[0]])
     np.testing.assert_allclose(u, u_lf, rtol=1e-10, atol=1e-10)
 
 
@@ -226,3 +213,18 @@ BAD = [
 def test_bad_parameters_name_the_parameter(make, exc, match):
     with pytest.raises(exc, match=match):
         make()
+
+
+def test_subnormal_filter_time_constant_is_the_zero_limit():
+    """tf = 5e-324 overflows ts/tf; the filter must act as tf = 0 without a warning (found by Hypothesis)."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        a = pc.FilteredSmithPI(0.5, 0.2, _model(), 0.01, tf=5e-324)
+        m = pc.MPADRC(0.9, 0.3, 1.0, _model(), 4.0, 5e-324, ts=0.01)
+    b = pc.FilteredSmithPI(0.5, 0.2, _model(), 0.01, tf=0.0)
+    ya = [a.step(1.0, 0.1 * k) for k in range(50)]
+    yb = [b.step(1.0, 0.1 * k) for k in range(50)]
+    assert ya == yb
+    assert np.isfinite(m.step(1.0, 0.0))
