@@ -204,7 +204,8 @@ class FilteredSmithPI(SmithStateMixin, PI):
         tf = self.tf
         with np.errstate(divide="ignore"):
             # tf = 0 gives phi = exp(-inf) = 0 exactly: the mismatch passes straight through.
-            self._phi = np.where(tf > 0, np.exp(-self.ts / np.where(tf > 0, tf, 1.0)), 0.0)
+            with np.errstate(over="ignore"):  # a subnormal tf: exp(-inf) = 0, the tf = 0 limit
+                self._phi = np.where(tf > 0, np.exp(-self.ts / np.where(tf > 0, tf, 1.0)), 0.0)
         self._one_minus_phi = 1.0 - self._phi
 
     def _finish_init(self) -> None:
