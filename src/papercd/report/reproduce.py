@@ -61,6 +61,12 @@ class Reproduction:
     specs: dict[str, dict[str, ControllerSpec]]
     timings: dict[str, float] = field(default_factory=dict)
     monte_carlo: pd.DataFrame | None = None
+    tune_table: pd.DataFrame | None = None
+    speed_table: pd.DataFrame | None = None
+    maps: pd.DataFrame | None = None
+    claim_extras: dict[str, Any] = field(default_factory=dict)
+    n_mc: int = 0
+    ms_max: float = MS_MAX
 
     def summary(self) -> pd.DataFrame:
         """Per set, controller and case: stable?, IAE of both windows, Ms and delay margin."""
@@ -542,13 +548,8 @@ def _run(tmp: Path, quick: bool, dt: float, bar: _Progress, timings: dict[str, f
     bar.step("claims evaluated")
 
     rep = Reproduction(out_dir=tmp, metrics=metrics, margins=margins_df, claims=claims, specs=specs,
-                       timings=timings, monte_carlo=mc)
-    rep.tune_table = tune_table  # type: ignore[attr-defined]
-    rep.speed_table = speed_table  # type: ignore[attr-defined]
-    rep.maps = maps  # type: ignore[attr-defined]
-    rep.claim_extras = claim_extras  # type: ignore[attr-defined]
-    rep.n_mc = n_mc  # type: ignore[attr-defined]
-    rep.ms_max = MS_MAX  # type: ignore[attr-defined]
+                       timings=timings, monte_carlo=mc, tune_table=tune_table, speed_table=speed_table, maps=maps,
+                       claim_extras=claim_extras, n_mc=n_mc, ms_max=MS_MAX)
     bar.step("writing report")
     return rep
 

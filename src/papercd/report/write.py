@@ -84,7 +84,7 @@ def write_report(tmp: Path, rep: Any, *, quick: bool, dt: float, timings: dict[s
     else:
         items.append("The paper's Table 1 is stable on all three plant cases.")
     fair = rep.margins[rep.margins["set"] == "fairly tuned"]
-    items.append(f"Tuned by one procedure (same uncertainty set, Ms <= {getattr(rep, 'ms_max', float('nan')):g}), "
+    items.append(f"Tuned by one procedure (same uncertainty set, Ms <= {rep.ms_max:g}), "
                  f"the stable loops are {int((fair.stable & fair.settled).sum())} of {len(fair)}.")
     doc.bullets(items)
 
@@ -123,7 +123,7 @@ def write_report(tmp: Path, rep: Any, *, quick: bool, dt: float, timings: dict[s
     ):
         doc.heading(f"Parameter set: {set_name}")
         doc.text(intro)
-        if set_name == "fairly tuned" and getattr(rep, "tune_table", None) is not None:
+        if set_name == "fairly tuned" and rep.tune_table is not None:
             tt = rep.tune_table
             doc.text("Tuning results (achieved worst case over the uncertainty set; the tuner's scenario is "
                      "0-120 s with the load step at 60 s, so its IAE is not the table's below; `tv_max` is the "
@@ -171,7 +171,7 @@ def write_report(tmp: Path, rep: Any, *, quick: bool, dt: float, timings: dict[s
              "plant. Computed in the frequency domain with the exact delay; `tests/test_robustness_map.py` checks "
              "it against batch simulation.")
     doc.figure("figures/robustness_maps.png", "Robust-stability maps")
-    if getattr(rep, "maps", None) is not None:
+    if rep.maps is not None:
         doc.table(rep.maps)
 
     if rep.monte_carlo is not None:
@@ -184,7 +184,7 @@ def write_report(tmp: Path, rep: Any, *, quick: bool, dt: float, timings: dict[s
                              iae_median=float(g.loc[ok, "iae"].median()) if ok.any() else np.nan,
                              iae_p90=float(g.loc[ok, "iae"].quantile(0.9)) if ok.any() else np.nan,
                              tv_u_median=float(g.loc[ok, "tv_u"].median()) if ok.any() else np.nan))
-        doc.text(f"{getattr(rep, 'n_mc', len(mc))} plants drawn uniformly (seed 2024) from gain +/-20 %, "
+        doc.text(f"{rep.n_mc} plants drawn uniformly (seed 2024) from gain +/-20 %, "
                  f"time constant +/-30 %, delay +/-20 %, every fairly tuned controller on each, the paper's "
                  f"160 s experiment. 'Stable' means the run stayed bounded and came to rest (same rule as above).")
         doc.table(rows)
@@ -196,14 +196,14 @@ def write_report(tmp: Path, rep: Any, *, quick: bool, dt: float, timings: dict[s
              "every paper machine measures it, so the M-PADRC's model delay can be scheduled as l_m / v(t). "
              + " ".join(f"*{k}*: {v[2]}." for k, v in SPEED_SCENARIOS.items()))
     doc.figure("figures/speed_scenarios.png", "Speed scenarios: tuned M-PADRC with and without speed scheduling")
-    if getattr(rep, "speed_table", None) is not None:
+    if rep.speed_table is not None:
         doc.table(rep.speed_table)
 
     doc.heading("Claims, one by one")
     doc.text("Each verdict is computed by a rule in `papercd/report/claims.py` from this run's numbers. "
              "'holds only with re-tuning': false at Table 1, true at the fairly tuned parameters.")
     doc.table(claims, columns=["id", "section", "claim", "verdict", "numbers", "evidence"])
-    tf = getattr(rep, "claim_extras", {}).get("tf_sweep")
+    tf = rep.claim_extras.get("tf_sweep")
     if tf is not None:
         doc.figure("figures/tf_sweep.png", "Section 3.3's filter-coefficient claim")
         doc.table(tf)
@@ -226,7 +226,7 @@ def _discussion(rep: Any, claims: pd.DataFrame) -> list[str]:
         sel = pr[(pr.controller == c) & (pr.case == case)]
         return bool(sel.stable.iloc[0] and sel.settled.iloc[0]) if len(sel) else False
 
-    ex = getattr(rep, "claim_extras", {}).get("table1_explanation")
+    ex = rep.claim_extras.get("table1_explanation")
     if not st("M-PADRC", "nominal") and ex:
         out.append(f"Table 1's M-PADRC is unstable even on the nominal plant. The weighted feedback leaves the ESO "
                    f"an effective dead time of about l/p_m = {ex['effective_delay']:.2f} s (claim C1 holds), while "
@@ -246,7 +246,7 @@ def _discussion(rep: Any, claims: pd.DataFrame) -> list[str]:
                    f"margin is {float(pn.dm.iloc[0]):.2f} s (Ms {float(pn.ms.iloc[0]):.2f}), so fig. 8's +1.6 s "
                    f"delay error exceeds it, and fig. 7's case (gain +20 %, lag +30 %, delay -10 %) is unstable "
                    f"too (margins table).")
-    sp = getattr(rep, "speed_table", None)
+    sp = rep.speed_table
     if sp is not None and len(sp):
         d = sp[sp.window == "disturbance"].set_index(["scenario", "controller"]).iae
         parts = []
