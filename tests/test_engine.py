@@ -108,6 +108,49 @@ def test_batch_equals_loop_by_loop():
         np.testing.assert_array_equal(batch.u[:, i], alone.u)
 
 
+@pytest.mark.parametrize("backend", ["numpy", "auto"])
+def test_out_records_are_written_in_place_and_match_fresh_ones(backend):
+    plant = pc.FOPDT(np.array([1.14, 1.3, 0.95]), 2.43, np.array([8.0, 7.3, 8.6]))
+    kw = dict(t_end=40.0, dt=0.01, disturbance=pc.Step(20, -0.5), backend=backend)
+    fresh = pc.simulate(plant, simc_pi(ts=0.05), **kw)
+    # records from an earlier, different run: every sample must be overwritten
+    y, u = np.full((4001, 3), np.nan), np.full((4001, 3), 7.0)
+    reused = pc.simulate(plant, simc_pi(ts=0.05), out=(y, u), **kw)
+    assert reused.y is y and reused.u is u
+    np.testing.assert_array_equal(reused.y, fresh.y)
+    np.testing.assert_array_equal(reused.u, fresh.u)
+    # a single loop: the result is the (N,) column of the caller's (N, 1) arrays
+    y1, u1 = np.empty((4001, 1)), np.empty((4001, 1))
+    one = pc.simulate(pc.FOPDT(**PAPER), simc_pi(ts=0.05), out=(y1, u1), **kw)
+    assert np.shares_memory(one.y, y1) and one.y.shape == (4001,)
+    np.testing.assert_array_equal(one.y, pc.simulate(pc.FOPDT(**PAPER), simc_pi(ts=0.05), **kw).y)
+
+
+@pytest.mark.parametrize("out, exc, match", [
+    (np.empty((101, 2)), TypeError, "pair of arrays"),
+    ((np.empty((101, 2)),), TypeError, "pair of arrays"),
+    ((np.empty((100, 2)), np.empty((101, 2))), ValueError, r"out\[0\] \(y\).*shape \(101, 2\)"),
+    ((np.empty((101, 2)), np.empty((101, 2), dtype=np.float32)), ValueError, r"out\[1\] \(u\).*float64"),
+    ((np.empty((2, 101)).T, np.empty((101, 2))), ValueError, "not C-contiguous"),
+    ((np.empty((101, 2)), [[0.0] * 2] * 101), TypeError, "numpy array"),
+])
+def test_bad_out_records_rejected(out, exc, match):
+    plant = pc.FOPDT(np.array([1.14, 1.2]), 2.43, 8.0)
+    with pytest.raises(exc, match=match):
+        pc.simulate(plant, simc_pi(ts=0.1), t_end=10.0, dt=0.1, out=out)
+
+
+def test_out_records_must_be_writeable_and_separate():
+    plant = pc.FOPDT(np.array([1.14, 1.2]), 2.43, 8.0)
+    ro = np.empty((101, 2))
+    ro.flags.writeable = False
+    with pytest.raises(ValueError, match="read-only"):
+        pc.simulate(plant, simc_pi(ts=0.1), t_end=10.0, dt=0.1, out=(ro, np.empty((101, 2))))
+    both = np.empty((101, 2))
+    with pytest.raises(ValueError, match="must not share memory"):
+        pc.simulate(plant, simc_pi(ts=0.1), t_end=10.0, dt=0.1, out=(both, both))
+
+
 def test_state_save_and_load_continues_exactly():
     plant = pc.FOPDT(**PAPER)
     kw = dict(disturbance=pc.Step(30, -0.5), noise=None)

@@ -52,6 +52,25 @@ def _signal_batch(sig: Any) -> int:
     return arr.shape[1] if arr is not None and arr.ndim == 2 else 1
 
 
+def _records(out: Any, n: int, batch: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``(n, batch)`` records for y and u: fresh, or the caller's ``out`` pair after checking it."""
+    if out is None:
+        return np.empty((n, batch)), np.empty((n, batch))
+    if not isinstance(out, (tuple, list)) or len(out) != 2:
+        raise TypeError(f"out must be a pair of arrays (y, u), got {type(out).__name__}")
+    for name, a in zip(("out[0] (y)", "out[1] (u)"), out):
+        if not isinstance(a, np.ndarray):
+            raise TypeError(f"{name} must be a numpy array, got {type(a).__name__}")
+        if a.dtype != np.float64 or a.shape != (n, batch) or not a.flags.c_contiguous or not a.flags.writeable:
+            raise ValueError(f"{name} must be a writeable C-contiguous float64 array of shape ({n}, {batch}), "
+                             f"got {a.dtype} {a.shape}"
+                             f"{'' if a.flags.c_contiguous else ', not C-contiguous'}"
+                             f"{'' if a.flags.writeable else ', read-only'}")
+    if np.shares_memory(out[0], out[1]):
+        raise ValueError("out[0] (y) and out[1] (u) must not share memory")
+    return out[0], out[1]
+
+
 def simulate(
     plant: FOPDT,
     controller: Controller,
@@ -67,6 +86,7 @@ def simulate(
     state: dict[str, Any] | None = None,
     u0: Any = 0.0,
     backend: str = "auto",
+    out: tuple[np.ndarray, np.ndarray] | None = None,
     **kwargs: Any,
 ) -> SimResult:
     """Simulate a closed loop of a FOPDT process and a discrete controller.
@@ -107,6 +127,14 @@ def simulate(
         when numba is installed and the loop is supported, else on numpy;
         ``"numba"`` requires the compiled path (ImportError without numba,
         ValueError for an unsupported loop). Both give the same result.
+    out : (numpy.ndarray, numpy.ndarray), optional
+        Arrays to write the ``y`` and ``u`` records into: float64,
+        C-contiguous, writeable, shape ``(N, B)`` (``N`` steps including both
+        ends, ``B`` loops), not sharing memory. The result's ``y`` and ``u``
+        are these arrays. For repeated batches of the same size (Monte
+        Carlo, sweeps, tuning) reusing them saves the first touch of fresh
+        memory, about a quarter of a compiled run's time at batch 1000
+        (``benchmarks/bench_fast.py``).
 
     Returns
     -------
@@ -124,7 +152,7 @@ def simulate(
     True
     """
     check_no_kwargs("simulate()", kwargs, ("setpoint", "disturbance", "output_disturbance", "speed", "noise",
-                                           "t_start", "state", "u0", "backend"))
+                                           "t_start", "state", "u0", "backend", "out"))
     if backend not in ("auto", "numpy", "numba"):
         raise ValueError(f"backend must be 'auto', 'numpy' or 'numba', got {backend!r}")
     if not isinstance(plant, FOPDT):
@@ -167,8 +195,7 @@ def simulate(
             return 0.0
         return a[k]
 
-    y_rec = np.empty((n, batch))
-    u_rec = np.empty((n, batch))
+    y_rec, u_rec = _records(out, n, batch)
     if state is None:
         u = np.broadcast_to(np.asarray(u0, dtype=float), (batch,)).astype(float)
         phase0 = 0

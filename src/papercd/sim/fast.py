@@ -257,20 +257,33 @@ def _blocked(rows: int, batch: int, values: tuple, dtype: Any = float) -> np.nda
 
 
 def _ring_blocks(ring: np.ndarray) -> np.ndarray:
-    """A ``DiscreteFOPDT`` ring ``(size, B)`` in the kernels' blocked layout (see :func:`_gather`)."""
+    """A ``DiscreteFOPDT`` ring ``(size, B)`` in the kernels' blocked layout (see :func:`_gather`), a new array.
+
+    One block at a time into one fresh array: at batch 1000 a ring is 6.4 MB, and every
+    extra full-size temporary costs its first touch (page faults) as well as the copy.
+    """
     size, batch = ring.shape
     nblk = -(-batch // BLK)
-    pad = np.zeros((size, nblk * BLK))
-    pad[:, :batch] = ring
-    return np.ascontiguousarray(pad.reshape(size, nblk, BLK).transpose(1, 0, 2)).reshape(-1)
+    out = np.empty((nblk, size, BLK))
+    for bi in range(nblk):
+        b0 = bi * BLK
+        nb = min(BLK, batch - b0)
+        out[bi, :, :nb] = ring[:, b0:b0 + nb]
+        out[bi, :, nb:] = 0.0
+    return out.reshape(-1)
 
 
 def _ring_rows(flat: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """Inverse of :func:`_ring_blocks`."""
+    """Inverse of :func:`_ring_blocks` (a new ``(size, B)`` array)."""
     size, batch = shape
     nblk = -(-batch // BLK)
-    full = flat.reshape(nblk, size, BLK).transpose(1, 0, 2).reshape(size, nblk * BLK)
-    return np.ascontiguousarray(full[:, :batch])
+    blocks = flat.reshape(nblk, size, BLK)
+    out = np.empty((size, batch))
+    for bi in range(nblk):
+        b0 = bi * BLK
+        nb = min(BLK, batch - b0)
+        out[:, b0:b0 + nb] = blocks[bi, :, :nb]
+    return out
 
 
 def _uniform_rows(flat: np.ndarray, rows: int, batch: int) -> np.ndarray:
@@ -303,7 +316,7 @@ def _pi_run(ctrl: Any, common: dict[str, Any]) -> int:
     ring = _ring_blocks(pl["buffer"])
     ticks = _pi_kernel(*common["head"], S, P, I, _uniform_rows(I, 1, b), ring, pl["k"], *common["signals"],
                        *common["flat_rec"], b)
-    pl["buffer"][...] = _ring_rows(ring, pl["buffer"].shape)
+    pl["buffer"] = _ring_rows(ring, pl["buffer"].shape)
     row = lambda i: _unblocked(S, _PI_NS, i, b)  # noqa: E731
     pl["x"], common["u"] = row(_PI_X), row(_PI_UH)
     ctrl.integral, ctrl._e = row(_PI_I), row(_PI_E)
@@ -488,8 +501,8 @@ def _sim_rows(sim: Any, batch: int) -> tuple[np.ndarray, ...]:
         return z, z, z, z, np.zeros(batch, dtype=np.int64), np.zeros((1, batch)), 0
     lag = sim._lag
     c_old = lag.c_old if sim._fractional else np.zeros(1)  # numpy adds the c_old term only then
-    return (sim.x, lag.phi, lag.c_new, c_old, _int_rows(sim.n, batch),
-            np.ascontiguousarray(sim.buffer, dtype=float).copy(), int(sim.k))
+    # the ring itself, not a copy: the runners read it only through _ring_blocks (which copies)
+    return (sim.x, lag.phi, lag.c_new, c_old, _int_rows(sim.n, batch), sim.buffer, int(sim.k))
 
 
 def _int_rows(a: Any, batch: int) -> np.ndarray:
@@ -519,7 +532,7 @@ def _adrc_run(ctrl: Any, common: dict[str, Any]) -> int:
     xP, phiP, cnP, _, _, bufP, kP0 = _sim_rows(sim_p, b)
     xM, phiM, cnM, coM, nM, bufM, kM0 = _sim_rows(sim_m, b)
     if mode == _DELAYED:
-        ubuf, nu, ku0 = np.ascontiguousarray(ctrl._ubuf, dtype=float).copy(), _int_rows(ctrl._nb, b), int(ctrl._k)
+        ubuf, nu, ku0 = ctrl._ubuf, _int_rows(ctrl._nb, b), int(ctrl._k)
     else:
         ubuf, nu, ku0 = np.zeros((1, b)), np.zeros(b, dtype=np.int64), 0
     zero = np.zeros(1)
@@ -538,7 +551,7 @@ def _adrc_run(ctrl: Any, common: dict[str, Any]) -> int:
     ring, ringM, ringU = _ring_blocks(pl["buffer"]), _ring_blocks(bufM), _ring_blocks(ubuf)
     ticks = _adrc_kernel(n_run, m, phase0, mode, first_tick, float(ctrl.ts), S, P, I, _uniform_rows(I, 3, b), ring,
                          pl["k"], ringM, kM0, ringU, ku0, *common["signals"], *common["flat_rec"], b)
-    pl["buffer"][...] = _ring_rows(ring, pl["buffer"].shape)
+    pl["buffer"] = _ring_rows(ring, pl["buffer"].shape)
     bufM = _ring_rows(ringM, bufM.shape)
     ubuf = _ring_rows(ringU, ubuf.shape)
     row = lambda i: _unblocked(S, _NS, i, b)  # noqa: E731
@@ -749,7 +762,7 @@ def _smith_run(ctrl: Any, common: dict[str, Any]) -> int:
     ticks = _smith_kernel(n_run, m, phase0, fuzzy, first_tick, float(ctrl.ts), S, P, I, _uniform_rows(I, 2, b),
                           ring, pl["k"], ringM, kM0, np.ascontiguousarray(coef, dtype=float), per_unit, int(n1),
                           *common["signals"], *common["flat_rec"], b)
-    pl["buffer"][...] = _ring_rows(ring, pl["buffer"].shape)
+    pl["buffer"] = _ring_rows(ring, pl["buffer"].shape)
     row = lambda i: _unblocked(S, _SM_NS, i, b)  # noqa: E731
     pl["x"], common["u"] = row(_SM_X), row(_SM_UH)
     ctrl.integral, ctrl._e = row(_SM_I), row(_SM_E)
@@ -870,7 +883,7 @@ def run_prefix(sim: Any, controller: Any, *, r: np.ndarray | None, d_in: np.ndar
     lag = sim._lag
     # numpy adds the c_old term only for a fractional delay; 0 * old adds nothing here
     c_old = lag.c_old if sim._fractional else np.zeros(1)
-    buf = np.ascontiguousarray(sim.buffer, dtype=float).copy()
+    buf = np.ascontiguousarray(sim.buffer, dtype=float)  # read only: the runner returns a new ring
     yr = y_rec if y_rec.flags.c_contiguous else np.empty_like(y_rec)
     ur = u_rec if u_rec.flags.c_contiguous else np.empty_like(u_rec)
     common: dict[str, Any] = {
@@ -892,7 +905,7 @@ def run_prefix(sim: Any, controller: Any, *, r: np.ndarray | None, d_in: np.ndar
         y_rec[:n_run] = yr[:n_run]
         u_rec[:n_run] = ur[:n_run]
     sim.x = common["plant"]["x"]
-    sim.buffer = buf
+    sim.buffer = common["plant"]["buffer"]
     sim.k = int(sim.k) + int(n_run)
     if ticks:
         # r_last as step_array leaves it: the engine passes r[k] (a scalar for a shared setpoint)
