@@ -53,6 +53,15 @@ unstable
     ``y`` or ``u`` non-finite in the window, or ``|y|`` or ``|u|`` above
     ``bound * max(1, max |r|)`` (``max |r|`` over the whole record of that
     loop).  Every numeric metric of an unstable loop is NaN.
+
+Backends
+--------
+``backend="numpy"`` computes the metrics with array operations (a dozen
+passes over the window);  ``backend="numba"`` with the one-pass compiled
+kernel of :mod:`papercd.sim.fast_metrics` (same definitions; the integrals
+may differ from the numpy path's BLAS sums in the last bits);
+``backend="auto"`` (default) takes the compiled path for records of at least
+``2**21`` samples x loops when numba is installed.
 """
 
 from __future__ import annotations
@@ -100,6 +109,15 @@ METRIC_NAMES: tuple[str, ...] = (
 _UNSTABLE = "unstable"
 _RTOL_UNIFORM = 1e-6
 _EDGE_TOL = 1e-6  # fraction of dt used when comparing times to window edges
+_BACKENDS = ("auto", "numpy", "numba")
+#: Smallest record (samples x loops) that backend="auto" sends to the compiled path.
+#: Measured (benchmarks/bench_metrics.py, two windows): once loaded, the kernel is faster at
+#: every size (2x at 1e3 samples, 6-8x from 1e5 up), but its first call in a process costs
+#: numba's start-up, ~0.35 s when no compiled code ran yet (~10 ms to load the cached kernel
+#: after a compiled simulate). At 2**21 (131 loops of the 160 s scenario at dt = 0.01 s) the
+#: numpy path takes ~50 ms and the kernel ~8 ms: below, a few calls would not repay that
+#: start-up; above, every call saves 40 ms or more. Single loops always take the numpy path.
+_AUTO_MIN_SIZE = 2**21
 
 
 # ---------------------------------------------------------------------------
@@ -169,11 +187,21 @@ def _check_bound(bound: float) -> float:
     return bound
 
 
-def _threshold(r2: NDArray[np.float64], bound: float, b: int) -> NDArray[np.float64]:
+def _threshold(
+    r2: NDArray[np.float64], bound: float, b: int, use_numba: bool = False
+) -> NDArray[np.float64]:
     """Per-loop instability threshold ``bound * max(1, max |r|)``, shape (b,)."""
-    if not np.isfinite(r2).all():
+    if r2.shape[1] > 1 and r2.strides[1] == 0:
+        # a broadcast view of one column (SimResult's shared reference): the column's
+        # values are the whole story, and reducing it avoids two (N, B) temporaries
+        r2 = r2[:, :1]
+    if use_numba:
+        rmax, finite = _fast().column_abs_max(r2)  # one pass, no (N, B) temporary
+    else:
+        finite = bool(np.isfinite(r2).all())
+        rmax = np.abs(r2).max(axis=0) if finite else None
+    if not finite:
         raise ValueError("r must be finite")
-    rmax = np.abs(r2).max(axis=0)
     thr = bound * np.maximum(1.0, rmax)
     # An infinite threshold would let +/-inf through the single `<=` test.
     thr = np.minimum(thr, np.finfo(float).max)
@@ -347,8 +375,12 @@ def _metrics_one_window(
     t1: float,
     band: float,
     ss_span: float,
+    use_numba: bool = False,
 ) -> dict[str, NDArray[np.float64]]:
     """Metrics of one validated window for validated ``(N, B)`` signals."""
+    k_ss = _ss_start(t, dt, i0, i1, t1, ss_span)
+    if use_numba:
+        return _metrics_one_window_numba(t, R, Y, U, thr, i0, i1, t0, band, k_ss)
     b = Y.shape[1]
     rw, yw, uw = R[i0:i1], Y[i0:i1], U[i0:i1]
     with np.errstate(all="ignore"):
@@ -358,10 +390,6 @@ def _metrics_one_window(
         umax, umin = uw.max(axis=0), uw.min(axis=0)
         good = (ymax <= thr) & (ymin >= -thr) & (umax <= thr) & (umin >= -thr)
     r_before = R[i0 - 1] if i0 > 0 else np.zeros(b)
-
-    tol = _EDGE_TOL * dt
-    k_ss = int(np.searchsorted(t, t1 - ss_span - tol, side="left"))
-    k_ss = min(max(k_ss, i0), i1 - 1) - i0
 
     out = {name: np.full(b, np.nan) for name in METRIC_NAMES}
     if good.any():
@@ -378,18 +406,70 @@ def _metrics_one_window(
     return out
 
 
+def _ss_start(t: NDArray[np.float64], dt: float, i0: int, i1: int, t1: float, ss_span: float) -> int:
+    """First sample of the steady-state span ``t >= t1 - ss_span``, relative to ``i0``."""
+    tol = _EDGE_TOL * dt
+    k_ss = int(np.searchsorted(t, t1 - ss_span - tol, side="left"))
+    return min(max(k_ss, i0), i1 - 1) - i0
+
+
+def _metrics_one_window_numba(
+    t: NDArray[np.float64],
+    R: NDArray[np.float64],
+    Y: NDArray[np.float64],
+    U: NDArray[np.float64],
+    thr: NDArray[np.float64],
+    i0: int,
+    i1: int,
+    t0: float,
+    band: float,
+    k_ss: int,
+) -> dict[str, NDArray[np.float64]]:
+    """The compiled one-pass path of :func:`_metrics_one_window` (``papercd.sim.fast_metrics``)."""
+    # tau, the trapezoid weights and w * tau exactly as _core forms them (window-length arrays)
+    tw = t[i0:i1]
+    tau = tw - t0
+    w = _trapezoid_weights(tw)
+    out = _fast().window_pass(R, Y, U, thr, i0, i1, k_ss, tau, w, w * tau, band)
+    res = {name: out[i] for i, name in enumerate(METRIC_NAMES)}
+    res[_UNSTABLE] = out[len(METRIC_NAMES)] != 0.0
+    return res
+
+
+def _fast():  # the compiled kernels, imported on first use (numba's import costs ~0.3 s)
+    from . import fast_metrics
+
+    return fast_metrics
+
+
+def _check_backend(backend: object) -> str:
+    if not isinstance(backend, str) or backend not in _BACKENDS:
+        raise ValueError(f"backend must be one of {', '.join(map(repr, _BACKENDS))}; got {backend!r}")
+    if backend == "numba":
+        _fast().require_numba()
+    return backend
+
+
+def _use_numba(backend: str, n: int, b: int) -> bool:
+    """Whether a record of ``n`` samples of ``b`` loops goes to the compiled path."""
+    if backend == "auto":
+        return n * b >= _AUTO_MIN_SIZE and _fast().available()
+    return backend == "numba"
+
+
 def _prepare(
-    t: ArrayLike, r: ArrayLike, y: ArrayLike, u: ArrayLike, band: float, bound: float
+    t: ArrayLike, r: ArrayLike, y: ArrayLike, u: ArrayLike, band: float, bound: float, backend: str = "numpy"
 ) -> tuple[NDArray[np.float64], float, NDArray[np.float64], NDArray[np.float64],
-           NDArray[np.float64], NDArray[np.float64], float]:
+           NDArray[np.float64], NDArray[np.float64], float, bool]:
     t_arr, dt = _check_time(t)
     band = _check_band(band)
     bound = _check_bound(bound)
     n = t_arr.size
     r2 = _as_columns("r", r, n)
     (R, Y, U), b = _broadcast_signals(n, [("r", r2), ("y", y), ("u", u)])
-    thr = _threshold(r2, bound, b)
-    return t_arr, dt, R, Y, U, thr, band
+    use_numba = _use_numba(backend, n, b)
+    thr = _threshold(r2, bound, b, use_numba)
+    return t_arr, dt, R, Y, U, thr, band, use_numba
 
 
 def _check_ss_span(ss_span: float) -> float:
@@ -412,6 +492,7 @@ def window_metrics(
     band: float = 0.02,
     bound: float = 1e3,
     ss_span: float = 10.0,
+    backend: str = "auto",
 ) -> dict[str, NDArray[np.float64]]:
     """Compute every metric of one time window, per loop.
 
@@ -437,6 +518,12 @@ def window_metrics(
         Length in seconds of the end part of the window over which the
         steady-state error is averaged.  Default 10.  If longer than the
         window, the whole window is used.
+    backend : {"auto", "numpy", "numba"}, optional
+        ``"numba"``: the compiled one-pass kernel of
+        :mod:`papercd.sim.fast_metrics` (ImportError without numba);
+        ``"numpy"``: array operations; ``"auto"`` (default): the compiled path
+        when numba is importable and the record is large enough to gain by it.
+        Both give the same metrics to rounding (see that module).
 
     Returns
     -------
@@ -448,6 +535,8 @@ def window_metrics(
     ------
     ValueError
         If an argument is malformed; the message names the argument.
+    ImportError
+        If ``backend="numba"`` and numba is not installed.
 
     Notes
     -----
@@ -489,10 +578,11 @@ def window_metrics(
     >>> round(float(m["iae"][0]), 3), round(float(m["rise_time"][0]), 3)
     (2.0, 4.394)
     """
-    t_arr, dt, R, Y, U, thr, band = _prepare(t, r, y, u, band, bound)
+    backend = _check_backend(backend)
+    t_arr, dt, R, Y, U, thr, band, use_numba = _prepare(t, r, y, u, band, bound, backend)
     ss_span = _check_ss_span(ss_span)
     t0, t1, i0, i1 = _window_slice(t_arr, dt, window, "window")
-    return _metrics_one_window(t_arr, dt, R, Y, U, thr, i0, i1, t0, t1, band, ss_span)
+    return _metrics_one_window(t_arr, dt, R, Y, U, thr, i0, i1, t0, t1, band, ss_span, use_numba)
 
 
 def _default_name(i: int) -> str:
@@ -510,6 +600,7 @@ def compute_metrics(
     band: float = 0.02,
     bound: float = 1e3,
     ss_span: float = 10.0,
+    backend: str = "auto",
 ) -> "pandas.DataFrame":
     """Compute the metrics of several windows as a long-form table.
 
@@ -525,6 +616,8 @@ def compute_metrics(
         ``"disturbance"`` for the second, ``f"w{i}"`` for the others.
     band, bound, ss_span : float, optional
         As in :func:`window_metrics`.
+    backend : {"auto", "numpy", "numba"}, optional
+        As in :func:`window_metrics`.
 
     Returns
     -------
@@ -538,10 +631,13 @@ def compute_metrics(
     ValueError
         If an argument is malformed; the message names the argument
         (``windows[i]`` for a bad window).
+    ImportError
+        If ``backend="numba"`` and numba is not installed.
     """
     import pandas as pd
 
-    t_arr, dt, R, Y, U, thr, band = _prepare(t, r, y, u, band, bound)
+    backend = _check_backend(backend)
+    t_arr, dt, R, Y, U, thr, band, use_numba = _prepare(t, r, y, u, band, bound, backend)
     ss_span = _check_ss_span(ss_span)
     windows = list(windows)
     if not windows:
@@ -565,7 +661,7 @@ def compute_metrics(
     b = Y.shape[1]
     nw = len(windows)
     per_window = [
-        _metrics_one_window(t_arr, dt, R, Y, U, thr, i0, i1, t0, t1, band, ss_span)
+        _metrics_one_window(t_arr, dt, R, Y, U, thr, i0, i1, t0, t1, band, ss_span, use_numba)
         for (t0, t1, i0, i1) in slices
     ]
 

@@ -89,7 +89,8 @@ class SimResult:
         names : sequence of str, optional
             Window names.
         **kwargs
-            Passed to :func:`papercd.sim.metrics.compute_metrics` (``band``, ``bound``).
+            Passed to :func:`papercd.sim.metrics.compute_metrics` (``band``, ``bound``, ``ss_span``,
+            ``backend``: ``"auto"``, ``"numpy"`` or the compiled ``"numba"`` path).
         """
         from .metrics import DEFAULT_WINDOWS, compute_metrics
 
