@@ -53,6 +53,7 @@ import itertools
 import json
 import math
 import os
+import threading
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 from typing import Any, Iterator
@@ -299,6 +300,24 @@ def _unstable(res: Any, mk: dict[str, Any], cols: dict[str, Any]) -> np.ndarray:
     return is_unstable(res.y, res.u, res.r, bound=mk.get("bound", 1e3)).reshape(-1)
 
 
+# Record arrays per worker thread (a Dask worker may run several chunks at once in threads),
+# by shape: each batch's records are reduced to metrics before the thread's next batch runs,
+# so they are reused instead of allocated and first touched again (256 MB per 1000 runs of
+# the 160 s scenario; see simulate's ``out``).
+_RECORD_CACHE = threading.local()
+
+
+def _records(sim: dict[str, Any], batch: int) -> tuple[np.ndarray, np.ndarray]:
+    from .engine import time_grid
+
+    shape = (time_grid(sim["t_end"], sim["dt"], sim.get("t_start", 0.0)).size, batch)
+    cached = getattr(_RECORD_CACHE, "records", None)
+    # one shape at a time: a sweep has at most two (full batches and the last one)
+    if cached is None or cached[0].shape != shape:
+        cached = _RECORD_CACHE.records = (np.empty(shape), np.empty(shape))
+    return cached
+
+
 def _simulate_chunk(base: dict[str, Any], run_ids: np.ndarray, values: dict[str, np.ndarray]) -> Any:
     """Simulate one chunk (a batch per ``_SIM_BATCH`` runs) and return its table (pandas)."""
     import pandas as pd
@@ -329,7 +348,7 @@ def _simulate_chunk(base: dict[str, Any], run_ids: np.ndarray, values: dict[str,
             else:
                 # a constant speed is the delay l / v, exactly as the engine applies it
                 plant = FOPDT(plant.gain, plant.time_constant, plant.delay / speed)
-        res = simulate(plant, controller, **sim)
+        res = simulate(plant, controller, out=_records(sim, len(run_ids[sl])), **sim)
         cols: dict[str, Any] = {"run_id": run_ids[sl].astype(np.int64)}
         cols.update({p: np.asarray(v, dtype=float) for p, v in part.items()})
         cols.update(_metric_frame(res, mk))
