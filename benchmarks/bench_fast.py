@@ -3,7 +3,8 @@
 Measures in one run, and prints as tables with ratios:
 
 * papercd's compiled path (``backend="numba"``) at batch 1000 (ns per
-  loop-step: the whole ``simulate`` call and the kernel alone), at batch 1,
+  loop-step: the whole ``simulate`` call with fresh records, with its records
+  reused through ``out=``, and the kernel alone), at batch 1,
   and the other batch layout ("batch outside, time inside": 16 calls of 64
   loops, each running the whole horizon);
 * the numpy path at batch 1 and 1000;
@@ -46,9 +47,9 @@ def controller(batch: int) -> MPADRC:
     return MPADRC(b0=B0, wc=wc, wo=WO, model=pc.FOPDT(K, T, L), pm=PM, tf=TF, ts=DT)
 
 
-def run(batch: int, backend: str) -> pc.SimResult:
+def run(batch: int, backend: str, out=None) -> pc.SimResult:
     return pc.simulate(pc.FOPDT(K, T, L), controller(batch), T_END, DT, disturbance=pc.Step(80.0, -0.5),
-                       backend=backend)
+                       backend=backend, out=out)
 
 
 def best_of(fn, repeat: int) -> float:
@@ -163,6 +164,11 @@ def memory_floor(batch: int) -> tuple[float, float]:
 FLOPS_PER_STEP = 49
 
 
+def multiply_us() -> float:
+    a = np.ones(1000)
+    return best_of(lambda: [a * a for _ in range(1000)], 5) * 1e3
+
+
 def main() -> None:
     rows = []
     per = {}
@@ -171,6 +177,11 @@ def main() -> None:
         sec = best_of(lambda: run(batch, "numba"), 3)
         per[f"numba {batch}"] = sec / (N_STEPS * batch)
         rows.append((f"papercd numba, batch {batch}: simulate()", sec, per[f"numba {batch}"]))
+    # records reused across runs (simulate's out=, what the sweep and the tuner do)
+    rec = (np.empty((N_STEPS + 1, 1000)), np.empty((N_STEPS + 1, 1000)))
+    sec = best_of(lambda: run(1000, "numba", out=rec), 3)
+    per["numba 1000 out"] = sec / (N_STEPS * 1000)
+    rows.append(("papercd numba, batch 1000: simulate(out=records)", sec, per["numba 1000 out"]))
     fresh, warm = kernel_time(1000)
     rows.append(("papercd numba, batch 1000: kernel, fresh records", fresh, fresh / (N_STEPS * 1000)))
     rows.append(("papercd numba, batch 1000: kernel, records in place", warm, warm / (N_STEPS * 1000)))
@@ -206,9 +217,12 @@ def main() -> None:
     print(f"  memory, records + both delay lines (48 B per loop-step):       {both / n_ls * 1e9:6.2f} ns/loop-step")
     print(f"  kernel (records in place):                                      {k_ns:6.2f} ns/loop-step "
           f"= {k_ns / (both / n_ls * 1e9):.1f}x the memory floor")
-    print(f"  target: <= 10 ns/loop-step -> {'met' if per['numba 1000'] * 1e9 <= 10 else 'NOT met'} by simulate() "
-          f"({per['numba 1000'] * 1e9:.2f} ns); >= 10,000x input_output_response -> "
-          f"{per['io'] / per['numba 1000']:.0f}x")
+    for key, what in (("numba 1000", "simulate() with fresh records"), ("numba 1000 out", "simulate(out=records)")):
+        ns = per[key] * 1e9
+        print(f"  target: <= 10 ns/loop-step -> {'met' if ns <= 10 else 'NOT met'} by {what} ({ns:.2f} ns); "
+              f">= 10,000x input_output_response -> {per['io'] / per[key]:.0f}x "
+              f"({'met' if per['io'] / per[key] >= 1e4 else 'NOT met'})")
+    print(f"  machine: one 1000-element numpy multiply takes {multiply_us():.2f} us (0.64 us on a quiet day)")
 
 
 if __name__ == "__main__":

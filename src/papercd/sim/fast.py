@@ -44,6 +44,7 @@ from __future__ import annotations
 
 from typing import Any, Callable
 
+import threading
 import numpy as np
 
 __all__ = ["available", "KERNELS", "unsupported_reason", "run_prefix", "require_numba"]
@@ -256,15 +257,31 @@ def _blocked(rows: int, batch: int, values: tuple, dtype: Any = float) -> np.nda
     return np.ascontiguousarray(out.reshape(nblk, BLK, rows).transpose(0, 2, 1)).reshape(-1)
 
 
-def _ring_blocks(ring: np.ndarray) -> np.ndarray:
-    """A ``DiscreteFOPDT`` ring ``(size, B)`` in the kernels' blocked layout (see :func:`_gather`), a new array.
+_SCRATCH = threading.local()
 
-    One block at a time into one fresh array: at batch 1000 a ring is 6.4 MB, and every
-    extra full-size temporary costs its first touch (page faults) as well as the copy.
+
+def _scratch(slot: str, n: int) -> np.ndarray:
+    """A float scratch array of ``n`` elements, this thread's own for ``slot``, reused across runs.
+
+    At batch 1000 a delay line is 6.4 MB, and a fresh array costs its first touch (page
+    faults) as well as the copy. The kernels' working rings are scratch: the runners copy
+    them back into the simulator's and controller's own rings (:func:`_ring_rows`).
+    """
+    pool = _SCRATCH.__dict__.setdefault("pool", {})
+    a = pool.get(slot)
+    if a is None or a.size < n:
+        a = pool[slot] = np.empty(n)
+    return a[:n]
+
+
+def _ring_blocks(ring: np.ndarray, slot: str) -> np.ndarray:
+    """A ``DiscreteFOPDT`` ring ``(size, B)`` in the kernels' blocked layout (see :func:`_gather`).
+
+    The result is this thread's scratch array ``slot`` (valid until the next run).
     """
     size, batch = ring.shape
     nblk = -(-batch // BLK)
-    out = np.empty((nblk, size, BLK))
+    out = _scratch(slot, nblk * size * BLK).reshape(nblk, size, BLK)
     for bi in range(nblk):
         b0 = bi * BLK
         nb = min(BLK, batch - b0)
@@ -273,12 +290,18 @@ def _ring_blocks(ring: np.ndarray) -> np.ndarray:
     return out.reshape(-1)
 
 
-def _ring_rows(flat: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """Inverse of :func:`_ring_blocks` (a new ``(size, B)`` array)."""
-    size, batch = shape
+def _ring_rows(flat: np.ndarray, dest: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`_ring_blocks`, written into the ``(size, B)`` ring ``dest`` and returned.
+
+    In place: the rings belong to the engine's plant simulator and the controller's internal
+    models (``state()`` and ``load_state()`` copy them), and a fresh 6.4 MB array would cost
+    its first touch again.
+    """
+    size, batch = dest.shape
     nblk = -(-batch // BLK)
     blocks = flat.reshape(nblk, size, BLK)
-    out = np.empty((size, batch))
+    ok = dest.dtype == np.float64 and dest.flags.c_contiguous and dest.flags.writeable
+    out = dest if ok else np.empty((size, batch))
     for bi in range(nblk):
         b0 = bi * BLK
         nb = min(BLK, batch - b0)
@@ -313,10 +336,10 @@ def _pi_run(ctrl: Any, common: dict[str, Any]) -> int:
                              (_PI_KP, ctrl.kp), (_PI_CT, ctrl._c_track), (_PI_DU, common["du"]),
                              (_PI_LO, common["lo"]), (_PI_HI, common["hi"])))
     I = _blocked(1, b, ((0, pl["n"]),), dtype=np.int64)
-    ring = _ring_blocks(pl["buffer"])
+    ring = _ring_blocks(pl["buffer"], "plant")
     ticks = _pi_kernel(*common["head"], S, P, I, _uniform_rows(I, 1, b), ring, pl["k"], *common["signals"],
                        *common["flat_rec"], b)
-    pl["buffer"] = _ring_rows(ring, pl["buffer"].shape)
+    pl["buffer"] = _ring_rows(ring, pl["buffer"])
     row = lambda i: _unblocked(S, _PI_NS, i, b)  # noqa: E731
     pl["x"], common["u"] = row(_PI_X), row(_PI_UH)
     ctrl.integral, ctrl._e = row(_PI_I), row(_PI_E)
@@ -548,12 +571,13 @@ def _adrc_run(ctrl: Any, common: dict[str, Any]) -> int:
                  (_PHD, ctrl._phd if mp else zero), (_CD, ctrl._cd if mp else zero), (_DU, common["du"]),
                  (_LO, common["lo"]), (_HI, common["hi"])))
     I = _blocked(3, b, ((_ND, pl["n"]), (_NM, nM), (_NU, nu)), dtype=np.int64)
-    ring, ringM, ringU = _ring_blocks(pl["buffer"]), _ring_blocks(bufM), _ring_blocks(ubuf)
+    ring, ringM = _ring_blocks(pl["buffer"], "plant"), _ring_blocks(bufM, "model")
+    ringU = _ring_blocks(ubuf, "u")
     ticks = _adrc_kernel(n_run, m, phase0, mode, first_tick, float(ctrl.ts), S, P, I, _uniform_rows(I, 3, b), ring,
                          pl["k"], ringM, kM0, ringU, ku0, *common["signals"], *common["flat_rec"], b)
-    pl["buffer"] = _ring_rows(ring, pl["buffer"].shape)
-    bufM = _ring_rows(ringM, bufM.shape)
-    ubuf = _ring_rows(ringU, ubuf.shape)
+    pl["buffer"] = _ring_rows(ring, pl["buffer"])
+    bufM = _ring_rows(ringM, bufM)
+    ubuf = _ring_rows(ringU, ubuf)
     row = lambda i: _unblocked(S, _NS, i, b)  # noqa: E731
     # write everything back where the numpy objects keep it
     pl["x"] = row(_X)
@@ -758,11 +782,11 @@ def _smith_run(ctrl: Any, common: dict[str, Any]) -> int:
                              (_SM_CNP, cnP), (_SM_PHIM, phiM), (_SM_CNM, cnM), (_SM_COM, coM), (_SM_DU, common["du"]),
                              (_SM_LO, common["lo"]), (_SM_HI, common["hi"]), *extra_p))
     I = _blocked(2, b, ((0, pl["n"]), (1, nM)), dtype=np.int64)
-    ring, ringM = _ring_blocks(pl["buffer"]), _ring_blocks(bufM)
+    ring, ringM = _ring_blocks(pl["buffer"], "plant"), _ring_blocks(bufM, "model")
     ticks = _smith_kernel(n_run, m, phase0, fuzzy, first_tick, float(ctrl.ts), S, P, I, _uniform_rows(I, 2, b),
                           ring, pl["k"], ringM, kM0, np.ascontiguousarray(coef, dtype=float), per_unit, int(n1),
                           *common["signals"], *common["flat_rec"], b)
-    pl["buffer"] = _ring_rows(ring, pl["buffer"].shape)
+    pl["buffer"] = _ring_rows(ring, pl["buffer"])
     row = lambda i: _unblocked(S, _SM_NS, i, b)  # noqa: E731
     pl["x"], common["u"] = row(_SM_X), row(_SM_UH)
     ctrl.integral, ctrl._e = row(_SM_I), row(_SM_E)
@@ -783,7 +807,7 @@ def _smith_run(ctrl: Any, common: dict[str, Any]) -> int:
     for j, k in enumerate(tick_steps):
         bufP[(kP0 + ticks - 1 - j) % bufP.shape[0]] = ur[k]
     sim_p.x, sim_p.buffer, sim_p.k = row(_SM_XP), bufP, kP0 + ticks
-    sim_m.x, sim_m.buffer, sim_m.k = row(_SM_XM), _ring_rows(ringM, bufM.shape), kM0 + ticks
+    sim_m.x, sim_m.buffer, sim_m.k = row(_SM_XM), _ring_rows(ringM, bufM), kM0 + ticks
     return ticks
 
 
