@@ -188,6 +188,51 @@ def test_observer_and_models_see_the_applied_command(name):
             np.testing.assert_array_equal(np.asarray(s1[key]), np.asarray(s2[key]), err_msg=key)
 
 
+@pytest.mark.parametrize("name", ALL)
+def test_limit_hook_couples_the_loops_and_is_what_the_controller_commits(name):
+    # Three loops share a budget: the hook scales the limited commands so that sum(u) <= 1.2.
+    plant = pc.FOPDT(np.array([K, 1.2 * K, 0.8 * K]), T, DELAY)
+    seen = []
+
+    def budget(u_raw, limit):
+        u = limit(u_raw)  # the controller's own range limit (u_max = 0.9) first
+        seen.append(u_raw.copy())
+        total = u.sum()
+        return u * (1.2 / total) if total > 1.2 else u
+
+    hooked = factories()[name](u_max=0.9)
+    hooked.set_limit_hook(budget)
+    res = pc.simulate(plant, hooked, 20, TS, setpoint=1.0)  # auto backend: falls back to numpy
+    assert len(seen) == res.t.size
+    assert np.all(res.u.sum(axis=1) <= 1.2 * (1 + 1e-12)) and np.all(res.u <= 0.9)
+    assert np.any(np.abs(res.u.sum(axis=1) - 1.2) < 1e-9)  # the budget was active
+    # the observers and models followed the applied (budgeted) commands: a replay in manual
+    # mode with those commands ends in the same state
+    replay = factories()[name]()
+    replay.reset(batch_size=3)
+    for k in range(res.t.size):
+        replay.set_manual(res.u[k])
+        np.testing.assert_array_equal(replay.step(res.r[k], res.y[k]), res.u[k])
+    s1, s2 = hooked.state(), replay.state()
+    for key in s1:
+        if key.startswith("_sim"):
+            for kk in s1[key] or {}:
+                np.testing.assert_array_equal(s1[key][kk], s2[key][kk])
+        elif key not in ("_manual", "_u_manual", "cls", "batch_size"):
+            np.testing.assert_array_equal(np.asarray(s1[key]), np.asarray(s2[key]), err_msg=key)
+    with pytest.raises(ValueError, match="limit hook"):
+        pc.simulate(plant, hooked, 1, TS, backend="numba")
+    # removing the hook gives the plain controller back (on either backend)
+    hooked.set_limit_hook(None)
+    plain = factories()[name](u_max=0.9)
+    np.testing.assert_array_equal(pc.simulate(plant, hooked, 20, TS).u, pc.simulate(plant, plain, 20, TS).u)
+
+
+def test_limit_hook_must_be_callable():
+    with pytest.raises(TypeError, match="hook must be callable"):
+        pc.PI(0.3, 0.2, TS).set_limit_hook(1.0)
+
+
 # ----------------------------------------------------------------- bumpless
 class _Naive:
     """Mixin: switch without the bumpless initialisation (what a naive implementation does)."""

@@ -26,7 +26,7 @@ from __future__ import annotations
 import copy
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Any, Callable, ClassVar
 
 import numpy as np
 
@@ -129,6 +129,8 @@ class Controller(ABC):
     state_names: ClassVar[tuple[str, ...]] = ()
     #: whether the controller reads the measured machine speed (see :meth:`set_speed`)
     uses_speed: ClassVar[bool] = False
+    #: joint limiter installed by :meth:`set_limit_hook` (``None``: the per-loop limits only)
+    limit_hook: Callable[[np.ndarray, Callable[[np.ndarray], np.ndarray]], np.ndarray] | None = None
 
     def __init__(self, ts: float, *, u_min: Any = None, u_max: Any = None, rate_limit: Any = None,
                  u0: Any = 0.0) -> None:
@@ -209,7 +211,8 @@ class Controller(ABC):
             self.nan_count += ~good
             y = np.where(good, y, self._y_last)
         u_raw = self._control(r, y)
-        u = self._limit(self._u_manual) if self._manual else self._limit(u_raw)
+        u_want = self._u_manual if self._manual else u_raw
+        u = self._limit(u_want) if self.limit_hook is None else self.limit_hook(u_want, self._limit)
         self._commit(u)
         self._u_last = u
         self._y_last = y
@@ -234,6 +237,28 @@ class Controller(ABC):
         return u
 
     # ------------------------------------------------- modes and parameters
+    def set_limit_hook(self, hook: Callable[[np.ndarray, Callable[[np.ndarray], np.ndarray]], np.ndarray] | None
+                       ) -> None:
+        """Install a limiter that acts on all loops of the batch at once (``None`` removes it).
+
+        Every sample, ``hook(u_raw, limit)`` receives the raw commands ``(B,)``
+        and this controller's own per-loop limiting ``limit`` (non-finite hold,
+        rate limit, range) and returns the commands to apply. The controller
+        commits what the hook returns, so its observers and internal models
+        follow the applied command. Used for constraints that couple loops,
+        e.g. the neighbour limits of a CD actuator beam
+        (:class:`papercd.control.cd.DecentralisedCD`). A controller with a hook
+        runs on the numpy engine.
+
+        Parameters
+        ----------
+        hook : callable or None
+            ``hook(u_raw, limit) -> u``, with ``u`` of shape ``(B,)``.
+        """
+        if hook is not None and not callable(hook):
+            raise TypeError(f"hook must be callable or None, got {type(hook).__name__}")
+        self.limit_hook = hook
+
     def set_manual(self, u: Any) -> None:
         """Switch to manual: the output is ``u`` (limited) while observers keep tracking."""
         self._manual = True

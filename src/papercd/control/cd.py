@@ -902,10 +902,12 @@ class DecentralisedCD:
     -----
     :class:`~papercd.control.base.Controller` limits each loop on its own
     (range, rate) inside ``step_array`` and then commits the limited command.
-    Neighbour limits couple the zones, so this class replaces the instance's
-    ``_limit`` step: move projection, the controller's own limiting, then
-    :class:`ConstraintProjector`; the result is what the controller commits,
-    so its observers and internal models see the applied profile.
+    Neighbour limits couple the zones, so this class installs a joint
+    limiter on the zone controller (:meth:`Controller.set_limit_hook
+    <papercd.control.base.Controller.set_limit_hook>`): move projection, the
+    controller's own limiting, then :class:`ConstraintProjector`; the result
+    is what the controller commits, so its observers and internal models see
+    the applied profile.
     """
 
     def __init__(self, zone_controller: Controller, mapper: ZoneMapper, limits: ActuatorLimits | None = None, *,
@@ -929,8 +931,7 @@ class DecentralisedCD:
         self.target = np.zeros(m) if target is None else np.asarray(target, dtype=float)
         if self.target.shape != (m,):
             raise ValueError(f"target must have shape ({m},), got {self.target.shape}")
-        self._own_limit = zone_controller._limit
-        zone_controller._limit = self._limit  # joint projection (see Notes)
+        zone_controller.set_limit_hook(self._limit)  # joint projection (see Notes)
         self.reset()
 
     @property
@@ -954,11 +955,11 @@ class DecentralisedCD:
         """The actuator profile applied last (``u0`` before the first step)."""
         return self._u_prev.copy()
 
-    def _limit(self, u_raw: np.ndarray) -> np.ndarray:
+    def _limit(self, u_raw: np.ndarray, own_limit) -> np.ndarray:
         if self.project_moves:
             du = np.where(np.isfinite(u_raw), u_raw - self._u_prev, 0.0)
             u_raw = self._u_prev + self.mapper.move_projection @ du
-        return self.projector.project(self._own_limit(u_raw), self._u_prev)
+        return self.projector.project(own_limit(u_raw), self._u_prev)
 
     def step(self, cd_profile: Any) -> np.ndarray:
         """One scan: the separated CD profile (M,) in, the applied actuator profile (N,) out."""

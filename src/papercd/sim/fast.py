@@ -854,6 +854,8 @@ def unsupported_reason(sim: Any, controller: Any) -> str | None:
         return "numba is not installed (pip install papercd[fast])"
     if _kernel_for(controller) is None:
         return f"no compiled kernel for controller {type(controller).__name__}"
+    if controller.limit_hook is not None:
+        return "controller has a joint limit hook (set_limit_hook)"
     if getattr(sim, "transport", None) is not None:
         return "time-varying machine speed (transport delay) runs on numpy"
     if getattr(controller, "uses_speed", False):
