@@ -119,9 +119,12 @@ def test_state_continues_across_backends(kind):
         assert np.max(np.abs(u - full.u)) <= TOL
 
 
-def test_final_state_and_controller_match_numpy():
-    a_c = _controllers(0.1)["mpadrc"]
-    b_c = _controllers(0.1)["mpadrc"]
+@pytest.mark.parametrize("kind", ["pi", "ladrc", "delayed", "padrc", "mpadrc", "mpadrc_weighted", "smith_pi",
+                                  "fuzzy_pid_smith"])
+def test_final_state_and_controller_match_numpy(kind):
+    # every state attribute, including those a reading does not use (weighted M-PADRC's _xd)
+    a_c = _controllers(0.1)[kind]
+    b_c = _controllers(0.1)[kind]
     pc.simulate(PLANTS["nominal"], a_c, 20.0, 0.01, backend="numpy")
     res = pc.simulate(PLANTS["nominal"], b_c, 20.0, 0.01, backend="numba")
     st_a, st_b = a_c.state(), b_c.state()
@@ -178,11 +181,13 @@ def test_auto_uses_numba_and_falls_back():
     try:
         pc.simulate(PLANTS["nominal"], pc.PI(0.1, 0.05, ts=0.1), 5.0, 0.1)
         assert calls == [1]
-        # time-varying speed (transport delay): numpy, same answer as backend="numpy"
+        # an unsupported loop (FilteredSmithPI on a time-varying speed, see sim/fast_transport.py):
+        # numpy, same answer as backend="numpy"
         speed = lambda t: np.where(t < 2.0, 1.0, 0.9)  # noqa: E731
-        a = pc.simulate(PLANTS["nominal"], pc.PI(0.1, 0.05, ts=0.1), 5.0, 0.1, speed=speed)
-        b = pc.simulate(PLANTS["nominal"], pc.PI(0.1, 0.05, ts=0.1), 5.0, 0.1, speed=speed, backend="numpy")
-        assert calls == [1]
+        smith = lambda: FilteredSmithPI(kp=1.0, ki=0.41, model=MODEL, ts=0.1)  # noqa: E731
+        a = pc.simulate(PLANTS["nominal"], smith(), 5.0, 0.1, speed=speed)
+        b = pc.simulate(PLANTS["nominal"], smith(), 5.0, 0.1, speed=speed, backend="numpy")
+        assert calls == [1]  # fast.run_prefix is not called for it
         assert np.array_equal(a.y, b.y)
     finally:
         fast.run_prefix = orig
@@ -198,8 +203,9 @@ def test_backend_errors(monkeypatch):
     plant, c = PLANTS["nominal"], pc.PI(0.1, 0.05, ts=0.1)
     with pytest.raises(ValueError, match="backend must be"):
         pc.simulate(plant, c, 1.0, 0.1, backend="cuda")
-    with pytest.raises(ValueError, match="time-varying machine speed"):
-        pc.simulate(plant, c, 1.0, 0.1, speed=lambda t: 1.0 + 0.01 * t, backend="numba")
+    with pytest.raises(ValueError, match="time-varying machine speed"):  # not compiled for FilteredSmithPI
+        pc.simulate(plant, FilteredSmithPI(kp=1.0, ki=0.41, model=MODEL, ts=0.1), 1.0, 0.1,
+                    speed=lambda t: 1.0 + 0.01 * t, backend="numba")
     c.set_manual(0.5)
     with pytest.raises(ValueError, match="manual"):
         pc.simulate(plant, c, 1.0, 0.1, backend="numba")

@@ -217,7 +217,7 @@ def simulate(
             raise ValueError(f"backend='numba' cannot run this loop: {why}")
         if why is None:
             u = fast.run_prefix(sim, controller, r=r, d_in=d_in, d_out=d_out, noise=nz, u=u, phase0=phase0,
-                                m=m, n_run=n - 1, y_rec=y_rec, u_rec=u_rec)
+                                m=m, n_run=n - 1, y_rec=y_rec, u_rec=u_rec, speed=v)
             k_first = n - 1
     # --- end of compiled path
     with np.errstate(over="ignore", invalid="ignore"):

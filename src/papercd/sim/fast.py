@@ -23,10 +23,12 @@ delay line, fractional delay), every signal the engine takes (setpoint,
 input and output disturbance, noise as per-step arrays), output and rate
 limits, non-finite measurement handling, ``state=`` continuation, and the
 controller families registered in :data:`KERNELS`. Not supported (the
-engine falls back to numpy under ``backend="auto"``): a time-varying
-machine speed, speed-reading controllers, a controller in manual mode, and
-controller classes not registered here (subclasses included, since they may
-change the arithmetic).
+engine falls back to numpy under ``backend="auto"``): a controller in
+manual mode, and controller classes not registered here (subclasses
+included, since they may change the arithmetic). A time-varying machine
+speed and the speed-scheduled M-PADRC run in :mod:`papercd.sim.fast_transport`
+(PI and the ADRC family; FilteredSmithPI and FuzzyPIDSmith on a varying-speed
+plant fall back to numpy).
 
 Batch layout: the batch is cut into blocks of :data:`BLK` loops and time
 into tiles of :data:`TT` steps; for each tile, each block runs the tile's
@@ -42,9 +44,9 @@ numpy path's (same keys and values), so ``state=`` works across backends.
 
 from __future__ import annotations
 
+import threading
 from typing import Any, Callable
 
-import threading
 import numpy as np
 
 __all__ = ["available", "KERNELS", "unsupported_reason", "run_prefix", "require_numba"]
@@ -601,7 +603,9 @@ def _adrc_run(ctrl: Any, common: dict[str, Any]) -> int:
     if mode == _DELAYED:
         ctrl._ubuf, ctrl._k = ubuf, ku0 + ticks
     if mp:
-        ctrl._xw, ctrl._xd = row(_XW), row(_XD)
+        ctrl._xw = row(_XW)
+        if mode == _MPADRC_FILTERED:  # the weighted reading has no D filter: numpy leaves _xd alone
+            ctrl._xd = row(_XD)
     return ticks
 
 
@@ -856,10 +860,10 @@ def unsupported_reason(sim: Any, controller: Any) -> str | None:
         return f"no compiled kernel for controller {type(controller).__name__}"
     if controller.limit_hook is not None:
         return "controller has a joint limit hook (set_limit_hook)"
-    if getattr(sim, "transport", None) is not None:
-        return "time-varying machine speed (transport delay) runs on numpy"
-    if getattr(controller, "uses_speed", False):
-        return f"{type(controller).__name__} reads the machine speed"
+    if getattr(sim, "transport", None) is not None or getattr(controller, "uses_speed", False):
+        from . import fast_transport  # varying speed / speed-scheduled: its own kernels
+
+        return fast_transport.unsupported_reason(sim, controller)
     if controller.manual:
         return "controller is in manual mode"
     return _smith_unsupported(controller)
@@ -875,7 +879,7 @@ def _signal_2d(a: np.ndarray | None) -> np.ndarray:
 
 def run_prefix(sim: Any, controller: Any, *, r: np.ndarray | None, d_in: np.ndarray | None,
                d_out: np.ndarray | None, noise: np.ndarray | None, u: np.ndarray, phase0: int, m: int,
-               n_run: int, y_rec: np.ndarray, u_rec: np.ndarray) -> np.ndarray:
+               n_run: int, y_rec: np.ndarray, u_rec: np.ndarray, speed: np.ndarray | None = None) -> np.ndarray:
     """Run the first ``n_run`` engine steps compiled, updating ``sim`` and ``controller`` in place.
 
     Parameters
@@ -895,12 +899,21 @@ def run_prefix(sim: Any, controller: Any, *, r: np.ndarray | None, d_in: np.ndar
         Steps to run (the engine does the remaining one).
     y_rec, u_rec : numpy.ndarray, shape (N, B)
         Records; rows ``0 .. n_run-1`` are filled.
+    speed : numpy.ndarray or None
+        The engine's sampled relative speed (``None`` at constant speed); a
+        varying-speed plant or a speed-reading controller runs in
+        :mod:`papercd.sim.fast_transport`.
 
     Returns
     -------
     numpy.ndarray, shape (B,)
         The held command after step ``n_run - 1``.
     """
+    if getattr(sim, "transport", None) is not None or getattr(controller, "uses_speed", False):
+        from . import fast_transport
+
+        return fast_transport.run_prefix(sim, controller, r=r, d_in=d_in, d_out=d_out, noise=noise, u=u,
+                                         phase0=phase0, m=m, n_run=n_run, y_rec=y_rec, u_rec=u_rec, speed=speed)
     run = _kernel_for(controller)
     if run is None:
         raise ValueError(unsupported_reason(sim, controller) or "unsupported loop")
