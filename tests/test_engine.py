@@ -162,6 +162,32 @@ def test_state_save_and_load_continues_exactly():
     np.testing.assert_array_equal(np.concatenate([first.u[:-1], second.u]), full.u)
 
 
+@pytest.mark.parametrize("make", [lambda: simc_pi(ts=0.05), lambda: pc.LADRC(0.94, 0.4, 1.3, ts=0.05)],
+                         ids=["pi", "ladrc"])
+def test_continuation_joins_exactly_with_time_dependent_signals(make):
+    # a speed profile and a setpoint given as functions of time are sampled on the continued
+    # run's grid: it must hold the very same floats as the uninterrupted run's (dt * k)
+    plant = pc.FOPDT(1.14, 2.43, 2.0)
+    speed = lambda t: np.interp(t, [0, 2, 3, 8, 9, 99], [1, 1, 0.85, 0.85, 1, 1])  # noqa: E731
+    setpoint = lambda t: 1.0 + 0.1 * np.sin(0.7 * t)  # noqa: E731
+    nz = pc.WhiteNoise(0.01, seed=5).sample(0.01 * np.arange(1401))
+    kw = dict(dt=0.01, setpoint=setpoint, speed=speed, disturbance=pc.Step(7.0, -0.5), backend="numpy")
+    full = pc.simulate(plant, make(), 14.0, noise=nz, **kw)
+    c = make()
+    h1 = pc.simulate(plant, c, 6.0, noise=nz[:601], **kw)
+    h2 = pc.simulate(plant, c, 14.0, t_start=6.0, state=h1.final_state, noise=nz[600:], **kw)
+    np.testing.assert_array_equal(h2.t, full.t[600:])
+    np.testing.assert_array_equal(np.concatenate([h1.y[:-1], h2.y]), full.y)
+    np.testing.assert_array_equal(np.concatenate([h1.u[:-1], h2.u]), full.u)
+
+
+def test_time_grid_off_the_dt_grid_starts_at_t_start():
+    from papercd.sim.engine import time_grid
+
+    t = time_grid(1.005, 0.01, t_start=0.005)
+    assert t[0] == 0.005 and t.size == 101 and abs(t[-1] - 1.005) < 1e-12
+
+
 def test_controller_state_round_trip_directly():
     c = simc_pi()
     for k in range(50):

@@ -157,6 +157,11 @@ def test_state_continues_across_backends(kind, order):
     (a1, a2), (b1, b2) = out[("numpy", "numpy")], out[order]
     _same(a1, b1)
     _same(a2, b2)
+    # and the split run is the uninterrupted one (the continued grid holds the same times)
+    full = pc.simulate(PLANT, _make(base, 0.05, **extra), 14.0, DT, backend="numpy", disturbance=d, noise=nz,
+                       speed=profile)
+    np.testing.assert_array_equal(np.concatenate([b1.y[:-1], b2.y]), full.y)
+    np.testing.assert_array_equal(np.concatenate([b1.u[:-1], b2.u]), full.u)
     assert a2.final_state["plant"]["transport"]["k"] == 1400
 
 

@@ -16,7 +16,11 @@ __all__ = ["simulate", "time_grid"]
 
 
 def time_grid(t_end: float, dt: float, t_start: float = 0.0) -> np.ndarray:
-    """Uniform grid ``t_start, t_start + dt, ..., t_end`` (``t_end - t_start`` a multiple of ``dt``)."""
+    """Uniform grid ``t_start, t_start + dt, ..., t_end`` (``t_end - t_start`` a multiple of ``dt``).
+
+    When ``t_start`` is itself a multiple of ``dt`` the grid is ``dt * k``: the
+    same numbers as the grid of a run that started at 0.
+    """
     dt = check_scalar_positive("dt", dt)
     span = float(t_end) - float(t_start)
     if not np.isfinite(span) or span <= 0:
@@ -24,6 +28,12 @@ def time_grid(t_end: float, dt: float, t_start: float = 0.0) -> np.ndarray:
     n = int(round(span / dt))
     if abs(n * dt - span) > 1e-9 * max(1.0, span):
         raise ValueError(f"t_end - t_start = {span!r} must be an integer multiple of dt={dt!r}")
+    k0 = round(float(t_start) / dt)
+    if abs(k0 * dt - float(t_start)) <= 1e-9 * max(1.0, abs(float(t_start))):
+        # t_start on the dt grid: the same floats as a run from 0 (dt * k), so a continued run
+        # samples time-dependent signals (a speed profile, a callable setpoint) at exactly the
+        # times the uninterrupted run does and joins it bit for bit
+        return dt * np.arange(k0, k0 + n + 1)
     return t_start + dt * np.arange(n + 1)
 
 
