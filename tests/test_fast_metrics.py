@@ -264,11 +264,14 @@ def test_single_loop_and_shapes_of_r() -> None:
     for r in (r_col, r_col[:, None], np.broadcast_to(r_col[:, None], (t.size, 5)), r_full):
         for window in [(0.0, 10.0), (10.0, 20.0)]:
             check(t, r, y, u, window, ctx=f"r {np.shape(r)} {window}")
-    # y shared by the loops while u is not; Fortran order and column slices (copied to C order)
+    # y shared by the loops while u is not; a slice of columns (read in place, row stride 15),
+    # Fortran order, reversed and stepped columns (copied to C order)
     check(t, r_full, y[:, 0], u, (0.0, 20.0))
-    check(t, r_full, np.asfortranarray(y), u[:, ::-1], (5.0, 15.0))
     big = np.tile(y, (1, 3))
-    check(t, r_col, big[:, ::3], big[:, 1::3] + u, (0.0, 20.0))
+    check(t, big[:, 4:9] * 0.0 + r_full, big[:, 7:12], np.tile(u, (1, 3))[:, 2:7], (0.0, 20.0))
+    check(t, r_col, big[:, 7:12], u, (3.0, 20.0))
+    check(t, r_full, np.asfortranarray(y), u[:, ::-1], (5.0, 15.0))
+    check(t, np.tile(r_full, (1, 2))[:, 1::2], big[:, ::3], big[:, 1::3] + u, (0.0, 20.0))
 
 
 def test_batches_spanning_several_blocks() -> None:

@@ -25,9 +25,14 @@ Batch layout: the loops are cut into blocks of :data:`BLK`; per block, every
 running quantity is a row of ``BLK`` values in one flat array (rows at
 compile-time constant distances, so LLVM can vectorise the loop over loops
 without run-time overlap checks, as in :mod:`papercd.sim.fast`), and the
-block walks the window's samples in time order. A signal shared by every loop
-(an ``(N, 1)`` column, e.g. the reference of a batch) is read once per sample
-and copied into the block's row, never expanded to ``(N, B)``.
+window's samples are walked in time order in tiles of :data:`TT` samples, every
+block in turn within a tile (the tile's rows stay in cache while the blocks read
+them; one block's whole horizon at a time reads 512-byte pieces 8 kB apart and
+measured about twice as slow). A signal shared by every loop (an ``(N, 1)``
+column, or a broadcast view like :class:`~papercd.SimResult`'s reference) is
+read once per sample and copied into the block's row, never expanded to
+``(N, B)``; records whose rows are contiguous (C order, or a slice of columns)
+are read in place (:func:`as_kernel_signal`).
 """
 
 from __future__ import annotations
@@ -37,7 +42,7 @@ from typing import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["available", "require_numba", "BLK", "window_pass", "column_abs_max", "as_kernel_signal"]
+__all__ = ["available", "require_numba", "BLK", "TT", "N_OUT", "window_pass", "column_abs_max", "as_kernel_signal"]
 
 try:  # numba is optional: papercd[fast]
     import numba as _numba
@@ -70,7 +75,7 @@ def require_numba() -> None:
 
 #: Loops per block (a compile-time constant of the kernel).
 BLK = 64
-#: Samples per time tile.
+#: Samples per time tile (measured at batch 1000: 8, 16 and 32 alike within noise).
 TT = 16
 
 # rows of the per-block state array S (running quantities of each loop)
@@ -93,21 +98,26 @@ def _u(i):
     return np.uint64(i)
 
 
+# A signal is a tuple (flat, rs, cs): sample (row k, loop b) at flat[k * rs + b * cs], with cs = 0
+# for a column shared by every loop (see as_kernel_signal).
 @_inline
 def _fill(sig, row, W, i, b0, nb):
-    # W[i] = row `row` of an (N, 1) or (N, B) signal, block columns b0 .. b0 + nb
-    if sig.shape[1] == 1:
-        v = sig[row, 0]
+    # W[i] = row `row` of a signal, block columns b0 .. b0 + nb
+    flat, rs, cs = sig
+    if cs == 0:
+        v = flat[_u(row * rs)]
         for j in range(nb):
             W[_u(i * BLK + j)] = v
     else:
+        o = row * rs + b0
         for j in range(nb):
-            W[_u(i * BLK + j)] = sig[row, _u(b0 + j)]
+            W[_u(i * BLK + j)] = flat[_u(o + j)]
 
 
 @_inline
 def _at(sig, row, b):
-    return sig[row, 0] if sig.shape[1] == 1 else sig[row, b]
+    flat, rs, cs = sig
+    return flat[_u(row * rs + b * cs)]
 
 
 @_inline
@@ -317,36 +327,33 @@ def _tile(R, Y, U, i0, k_lo, k_hi, kss, w, wt, S, sb, P, pb, W, b0, nb):  # prag
 
 
 @_njit
-def _abs_max_kernel(R, out):  # pragma: no cover - compiled
+def _abs_max_kernel(R, n, out):  # pragma: no cover - compiled
     # out[0, b] = max |R[:, b]|, out[1, b] = number of non-finite samples of column b
-    n, B = R.shape
+    B = out.shape[1]
+    flat, rs, cs = R
     for b in range(B):
         out[0, b] = 0.0
         out[1, b] = 0.0
     for k in range(n):
+        o = k * rs
         for b in range(B):
-            v = R[k, _u(b)]
+            v = flat[_u(o + b * cs)]
             a = abs(v)
             m = out[0, _u(b)]
             out[0, _u(b)] = a if a > m else m
             out[1, _u(b)] += 0.0 if v - v == 0.0 else 1.0
 
 
-def _readonly(x: NDArray[np.float64]) -> NDArray[np.float64]:
-    # One numba specialisation for every input: the kernels take read-only C-contiguous 2-D
-    # arrays (the metrics' signals are read-only broadcast views already).
-    v = x.view()
-    v.flags.writeable = False
-    return v
+def as_kernel_signal(x: NDArray[np.float64]) -> tuple[NDArray[np.float64], int, int]:
+    """A signal of shape ``(N, B)`` as the kernels take it, without an ``(N, B)`` copy if possible.
 
-
-def as_kernel_signal(x: NDArray[np.float64]) -> NDArray[np.float64]:
-    """A signal of shape ``(N, B)`` as the kernel takes it, without an ``(N, B)`` copy if possible.
-
-    A column shared by every loop (shape ``(N, 1)``, or a broadcast view whose
-    column stride is 0) becomes a C-contiguous ``(N, 1)`` array (a copy of ``N``
-    values at most); a C-contiguous ``(N, B)`` array is passed as it is. Any other
-    layout (Fortran order, a column slice) is copied to C order.
+    The kernels read sample ``(k, b)`` at ``flat[k * rs + b * cs]``. A column
+    shared by every loop (shape ``(N, 1)``, or a broadcast view whose column
+    stride is 0) is passed as a contiguous copy of its ``N`` values with
+    ``cs = 0``; an array whose rows are contiguous (C order, or a slice of
+    columns of a C-order array) as a flat read-only view of the same memory
+    with its row stride ``rs``. Any other layout (Fortran order, a column step)
+    is copied to C order.
 
     Parameters
     ----------
@@ -355,13 +362,24 @@ def as_kernel_signal(x: NDArray[np.float64]) -> NDArray[np.float64]:
 
     Returns
     -------
-    ndarray, shape (N, 1) or (N, B)
-        Read-only, C-contiguous.
+    flat : ndarray, shape (M,)
+        Read-only, contiguous.
+    rs, cs : int
+        Row stride and column stride in elements.
     """
-    if x.shape[1] == 1 or x.strides[1] == 0:
+    n, b = x.shape
+    isz = x.itemsize
+    if b == 1 or x.strides[1] == 0:
         col = np.ascontiguousarray(x[:, 0])
-        return _readonly(col.reshape(-1, 1))
-    return _readonly(np.ascontiguousarray(x))
+        return np.lib.stride_tricks.as_strided(col, shape=(n,), strides=(isz,), writeable=False), 1, 0
+    s0, s1 = x.strides
+    if not (s1 == isz and s0 >= b * isz and s0 % isz == 0):
+        x = np.ascontiguousarray(x)
+        s0 = x.strides[0]
+    rs = s0 // isz
+    # the rows' span of memory, viewed as one flat run (every index the kernels use lies in it)
+    flat = np.lib.stride_tricks.as_strided(x, shape=((n - 1) * rs + b,), strides=(isz,), writeable=False)
+    return flat, rs, 1
 
 
 def column_abs_max(r: NDArray[np.float64]) -> tuple[NDArray[np.float64], bool]:
@@ -382,8 +400,8 @@ def column_abs_max(r: NDArray[np.float64]) -> tuple[NDArray[np.float64], bool]:
     """
     require_numba()
     rk = as_kernel_signal(r)
-    out = np.empty((2, rk.shape[1]))
-    _abs_max_kernel(rk, out)
+    out = np.empty((2, 1 if rk[2] == 0 else r.shape[1]))
+    _abs_max_kernel(rk, r.shape[0], out)
     return out[0], bool((out[1] == 0.0).all())
 
 
@@ -429,6 +447,11 @@ def window_pass(
         the unstable flag as 0.0/1.0.
     """
     require_numba()
+    if not (R.shape == Y.shape == U.shape and R.ndim == 2 and 2 <= i1 - i0 and 0 <= i0 and i1 <= Y.shape[0]):
+        raise ValueError(f"window_pass: R, Y, U must share one (N, B) shape and 0 <= i0 < i1 - 1 < N; got "
+                         f"{R.shape}, {Y.shape}, {U.shape}, i0={i0}, i1={i1}")
+    if not (0 <= k_ss < i1 - i0 and tau.shape == w.shape == wt.shape == (i1 - i0,) and thr.shape == (Y.shape[1],)):
+        raise ValueError("window_pass: k_ss, tau, w, wt or thr do not match the window")
     b = Y.shape[1]
     n = i1 - i0
     out = np.empty((N_OUT, b))

@@ -112,11 +112,12 @@ _EDGE_TOL = 1e-6  # fraction of dt used when comparing times to window edges
 _BACKENDS = ("auto", "numpy", "numba")
 #: Smallest record (samples x loops) that backend="auto" sends to the compiled path.
 #: Measured (benchmarks/bench_metrics.py, two windows): once loaded, the kernel is faster at
-#: every size (2x at 1e3 samples, 6-8x from 1e5 up), but its first call in a process costs
-#: numba's start-up, ~0.35 s when no compiled code ran yet (~10 ms to load the cached kernel
+#: every size (1.3-2x for one loop, where the Python around it dominates; 5x and more from
+#: 4 loops of 16,001 samples up), but its first call in a process costs numba's start-up,
+#: ~0.35 s when no compiled code ran yet in the process (~10 ms to load the cached kernel
 #: after a compiled simulate). At 2**21 (131 loops of the 160 s scenario at dt = 0.01 s) the
-#: numpy path takes ~50 ms and the kernel ~8 ms: below, a few calls would not repay that
-#: start-up; above, every call saves 40 ms or more. Single loops always take the numpy path.
+#: numpy path takes 60-170 ms and the kernel ~11 ms: below, a few calls would not repay that
+#: start-up; above, every call saves 50 ms or more. Single loops always take the numpy path.
 _AUTO_MIN_SIZE = 2**21
 
 
