@@ -16,6 +16,7 @@ import pytest
 
 import papercd as pc
 from papercd.control.delayed_adrc import DelayedInputADRC
+from papercd.control.fuzzy_pid_smith import FuzzyPIDSmith
 from papercd.control.ladrc import LADRC
 from papercd.control.mpadrc import MPADRC
 from papercd.control.padrc import PADRC
@@ -58,10 +59,18 @@ def _make(kind: str, ts: float, batch: int = 1, **kw) -> pc.Controller:
         return MPADRC(b0=B0, wc=wc, wo=1.0, model=MODEL, pm=4.0, tf=2.0, ts=ts, u_max=2.5, **kw)
     if kind == "mpadrc_weighted":
         return MPADRC(b0=B0, wc=wc, wo=1.0, model=MODEL, pm=4.0, tf=2.0, ts=ts, feedback="weighted", **kw)
+    # the Smith predictors' internal models keep the nominal delay L: only the plant's transport varies
+    if kind == "smith_pi":
+        return FilteredSmithPI(kp=1.0 if batch == 1 else np.linspace(0.5, 1.5, batch), ki=0.41, model=MODEL, ts=ts,
+                               tf=1.0, u_min=-3.0, u_max=2.0, **kw)
+    if kind == "fuzzy_pid_smith":
+        # the reference runs the controller's pure-numpy arithmetic (its own per-sample kernels off)
+        return FuzzyPIDSmith(kp=2.08 if batch == 1 else np.linspace(1.5, 2.5, batch), ki=0.55, kd=0.1, model=MODEL,
+                             ts=ts, u_max=2.5, backend="numpy", **kw)
     raise ValueError(kind)
 
 
-KINDS = ["pi", "ladrc", "delayed", "padrc", "mpadrc", "mpadrc_weighted"]
+KINDS = ["pi", "ladrc", "delayed", "padrc", "mpadrc", "mpadrc_weighted", "smith_pi", "fuzzy_pid_smith"]
 
 
 def _both(plant, make, t_end, **kw):
@@ -75,6 +84,10 @@ def _equal_state(a, b, path="state"):
         assert a.keys() == b.keys(), path
         for key in a:
             _equal_state(a[key], b[key], f"{path}.{key}")
+    elif isinstance(a, tuple):  # FuzzyPIDSmith's _gains
+        assert isinstance(b, tuple) and len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b)):
+            _equal_state(x, y, f"{path}[{i}]")
     elif isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
         assert np.shape(a) == np.shape(b), path
         np.testing.assert_array_equal(a, b, err_msg=path)
@@ -97,6 +110,10 @@ def test_varying_speed_matches_numpy(kind, profile):
     assert a.final_state["plant"]["transport"]["shared"]
     _same(a, b)
     assert np.ptp(a.speed) > 0.09  # the run did see the varying speed
+    if kind in ("smith_pi", "fuzzy_pid_smith"):
+        # the internal model keeps the nominal delay: a constant-delay line of L / ts samples
+        sm = a.final_state["controller"]["_sim_m"]
+        assert "transport" not in sm and sm["buffer"].shape[0] == round(L / DT) + 2
 
 
 @pytest.mark.parametrize("kind", KINDS + ["scheduled", "scheduled_weighted"])
@@ -132,6 +149,28 @@ def test_limits_and_rate_limit_are_active():
     _same(a, b)
     assert np.max(a.u) == 1.2
     assert np.max(np.abs(np.diff(a.u))) == pytest.approx(0.5 * DT, rel=1e-9)
+
+
+@pytest.mark.parametrize("kind", ["smith_pi", "fuzzy_pid_smith"])
+def test_smith_limits_bind_at_a_slower_sample_time(kind):
+    # both ends of the range and the rate limit bind (the integrators track the applied command),
+    # ts = 4 dt; the loop starts at the steady state of u0 = u_min and ends wanting u < u_min
+    ts = 4 * DT
+    lim = dict(model=MODEL, ts=ts, u_min=0.2, u_max=1.2, rate_limit=1.0, u0=0.2)
+    if kind == "smith_pi":
+        make = lambda: FilteredSmithPI(kp=1.0, ki=0.41, tf=1.0, **lim)  # noqa: E731
+    else:
+        make = lambda: FuzzyPIDSmith(kp=2.08, ki=0.55, kd=0.1, backend="numpy", **lim)  # noqa: E731
+    # setpoint 1.5 from 0.5 s to 8 s; a -1.0 load from 4 s to 8 s needs u > 1.2 to reject
+    a, b = _both(PLANT, make, 14.0, speed=dip, u0=0.2, setpoint=pc.Step(0.5, 1.5) + pc.Step(8.0, -1.5),
+                 disturbance=pc.Step(4.0, -1.0) + pc.Step(8.0, 1.0))
+    _same(a, b)
+    assert np.max(a.u) == 1.2
+    assert np.any(a.u[a.t > 8.0] == 0.2)
+    assert np.max(np.abs(np.diff(a.u))) == pytest.approx(1.0 * ts, rel=1e-9)
+    # the command is held between samples: it changes at most every 4th step
+    moves = np.flatnonzero(np.diff(a.u) != 0) + 1
+    assert moves.size > 0 and np.all(moves % 4 == 0)
 
 
 @pytest.mark.parametrize("kind", KINDS + ["scheduled"])
@@ -226,6 +265,21 @@ def test_scheduled_equals_fixed_model_at_nominal_speed():
     np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-12)
 
 
+@pytest.mark.parametrize("kind", ["smith_pi", "fuzzy_pid_smith"])
+def test_smith_on_transport_at_nominal_speed_equals_constant_speed_kernel(kind):
+    # limit case: a speed signal that stays at 1.0 (transport delay line, this module) against no
+    # speed (constant delay line, fast._smith_kernel, an independent code path); the transport
+    # line's mean-over-the-step arithmetic differs from a plain read only by rounding. (A constant
+    # signal would make the engine build a constant-delay plant: the speed changes at the last
+    # sample, which the plant never advances over.)
+    a = pc.simulate(PLANT, _make(kind, DT), 12.0, DT, backend="numba", disturbance=pc.Step(6.0, -0.5),
+                    speed=lambda t: np.where(t < 11.995, 1.0, 1.1))
+    b = pc.simulate(PLANT, _make(kind, DT), 12.0, DT, backend="numba", disturbance=pc.Step(6.0, -0.5))
+    assert "transport" in a.final_state["plant"] and "transport" not in b.final_state["plant"]
+    np.testing.assert_allclose(a.y, b.y, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-9)
+
+
 def test_min_speed_error_is_raised_like_numpy():
     make = lambda: _make("mpadrc", DT, speed_scheduled=True, min_speed=0.95)  # noqa: E731
     msgs = []
@@ -258,14 +312,32 @@ def test_numba_backend_accepts_these_loops_and_auto_uses_it(monkeypatch):
 
 def test_unsupported_loops_fall_back_or_raise():
     sim = PLANT.discretize(DT, speed=slope(DT * np.arange(100)), n_steps=100)
-    smith = FilteredSmithPI(kp=1.0, ki=0.41, model=MODEL, ts=DT, tf=2.0)
-    assert "time-varying machine speed" in fast.unsupported_reason(sim, smith)
-    with pytest.raises(ValueError, match="time-varying machine speed"):
-        pc.simulate(PLANT, smith, 2.0, DT, speed=slope, backend="numba")
+
+    # a joint limiter couples the loops: numpy (auto), an error (numba), the numpy answer either way
+    def hooked():
+        c = _make("pi", DT, 3)
+        c.set_limit_hook(lambda u, limit: limit(u - np.mean(u)))
+        return c
+
+    assert "joint limit hook" in fast.unsupported_reason(sim, hooked())
+    assert "joint limit hook" in fast_transport.unsupported_reason(sim, hooked())
+    with pytest.raises(ValueError, match="joint limit hook"):
+        pc.simulate(PLANT, hooked(), 2.0, DT, speed=slope, backend="numba")
+    a = pc.simulate(PLANT, hooked(), 3.0, DT, speed=slope)
+    b = pc.simulate(PLANT, hooked(), 3.0, DT, speed=slope, backend="numpy")
+    _same(a, b)
+    assert np.allclose(np.sum(a.u, axis=1), 0.0)  # the hook did act
     c = _make("pi", DT)
     c.set_manual(0.5)
     assert "manual" in fast.unsupported_reason(sim, c)
-    a = pc.simulate(PLANT, FilteredSmithPI(kp=1.0, ki=0.41, model=MODEL, ts=DT), 3.0, DT, speed=slope)
-    b = pc.simulate(PLANT, FilteredSmithPI(kp=1.0, ki=0.41, model=MODEL, ts=DT), 3.0, DT, speed=slope,
-                    backend="numpy")
-    np.testing.assert_array_equal(a.y, b.y)
+    exact = FuzzyPIDSmith(kp=2.08, ki=0.55, kd=0.0, model=MODEL, ts=DT, fuzzy="exact")
+    assert "fuzzy='exact'" in fast.unsupported_reason(sim, exact)
+    with pytest.raises(ValueError, match="fuzzy='exact'"):
+        pc.simulate(PLANT, exact, 0.5, DT, speed=slope, backend="numba")
+
+    class MySmith(FilteredSmithPI):  # a subclass may change the arithmetic
+        pass
+
+    mine = MySmith(kp=1.0, ki=0.41, model=MODEL, ts=DT)
+    assert "time-varying machine speed" in fast_transport.unsupported_reason(sim, mine)
+    assert fast.unsupported_reason(sim, mine) is not None

@@ -9,16 +9,16 @@ This module covers the two cases it hands over (see
   :class:`~papercd.plant.fopdt.TransportDelay` (position-indexed delay line,
   both its "shared" mode, one speed and path length for every loop with
   scalar positions and read pointer, and its per-loop mode, including the
-  switch from shared to per-loop when a per-loop speed arrives), for PI and
+  switch from shared to per-loop when a per-loop speed arrives), for PI,
   the ADRC family (LADRC, DelayedInputADRC, PADRC, M-PADRC filtered and
-  weighted);
+  weighted) and the Smith predictors (FilteredSmithPI, FuzzyPIDSmith with
+  its fuzzy table; their internal models keep the nominal, constant delay);
 * :class:`~papercd.control.mpadrc.MPADRC` with ``speed_scheduled=True``
   (its model delay is a TransportDelay fed the measured speed, and the
   ``W`` filter coefficient follows the speed), on a varying- or a
   constant-speed process.
 
-FilteredSmithPI and FuzzyPIDSmith on a varying-speed plant are not compiled
-here (they run on numpy).
+FuzzyPIDSmith with ``fuzzy="exact"`` is not compiled (as at constant speed).
 
 Arithmetic: every operation mirrors the numpy code (``DiscreteFOPDT.advance``,
 ``TransportDelay.push``, ``Controller.step_array`` and the controllers'
@@ -45,7 +45,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .fast import _finite, _limit
+from .fast import _finite, _limit, _smith_unsupported
 
 __all__ = ["available", "unsupported_reason", "run_prefix", "CHUNK"]
 
@@ -64,6 +64,11 @@ except ImportError:  # pragma: no cover - exercised only without numba
         return f
 
     _inline = _njit
+
+# The fuzzy table argument of the loops without one: read-only like FuzzyTable.coefficients (a
+# writeable array is another numba type, so another compilation of the kernel).
+_NO_TABLE = np.zeros((1, 12))
+_NO_TABLE.setflags(write=False)
 
 #: Steps per kernel call for the speed-scheduled M-PADRC (its per-sample W coefficients are
 #: computed by numpy for one chunk at a time, to bound their memory at large batches).
@@ -168,18 +173,46 @@ def _transport_advance(TI, TF, x, phi, cn, Xs, Xp, C, U, Uprev, ptrp, length, ui
 # ---------------------------------------------------------------------------
 # the closed loop
 # ---------------------------------------------------------------------------
-_PI, _LADRC, _DELAYED, _PADRC, _MP_FILTERED, _MP_WEIGHTED = range(6)
-# rows of S (per-loop states)
-_U, _UH, _YL, _NC, _I, _E, _XP1, _XP2, _Z1, _Z2, _XW, _XD = range(12)
-_NS = 12
-# rows of P (per-loop coefficients)
-_DU, _LO, _HI, _KP, _CT, _B0, _L1, _L2, _KR, _K2, _B0TS, _GW, _PHD, _CD = range(14)
-_NP = 14
+_PI, _LADRC, _DELAYED, _PADRC, _MP_FILTERED, _MP_WEIGHTED, _SMITH, _FUZZY = range(8)
+# rows of S (per-loop states); XF, YH: FilteredSmithPI's filter and prediction (YH is
+# FuzzyPIDSmith's y_fb), D and GKP..GKD: FuzzyPIDSmith's filtered rate and last gains
+_U, _UH, _YL, _NC, _I, _E, _XP1, _XP2, _Z1, _Z2, _XW, _XD, _XF, _YH, _D, _GKP, _GKI, _GKD = range(18)
+_NS = 18
+# rows of P (per-loop coefficients); KP is FuzzyPIDSmith's initial gain kp
+(_DU, _LO, _HI, _KP, _CT, _B0, _L1, _L2, _KR, _K2, _B0TS, _GW, _PHD, _CD, _PHF, _OMF, _KI0, _KD0, _A, _BC, _KE,
+ _KEC, _SP, _SI, _SD) = range(25)
+_NP = 25
+
+
+@_inline
+def _fuzzy_gains(e, d, ke, kec, kp0, ki0, kd0, sp, si, sd, coef, per_unit, n1):
+    # FuzzyTable.lookup(ke e, kec d) and FuzzyPIDSmith._fuzzy for one loop. The same lines stand
+    # inline in fast._smith_kernel (its blocked kernel, flat-array rows) and in
+    # fuzzy_pid_smith._control_kernel, which works on whole (B,) arrays and allocates seven
+    # result arrays per call: called once per sample from this kernel it would cost more than
+    # the lookup at small batches. This scalar form could serve all three (inline, scalars in
+    # and out, as fast.py's helpers).
+    x = (ke * e - -3.0) * per_unit
+    z = (kec * d - -3.0) * per_unit
+    # saturate as the fmax/fmin of FuzzyTable.lookup: a NaN lands on the low edge
+    x = x if x > 0.0 else 0.0
+    z = z if z > 0.0 else 0.0
+    x = x if x < n1 else float(n1)
+    z = z if z < n1 else float(n1)
+    i = min(int(x), n1 - 1)
+    j = min(int(z), n1 - 1)
+    tx = x - i
+    tz = z - j
+    c = i * n1 + j
+    dkp = coef[c, 0] + coef[c, 1] * tx + (coef[c, 2] + coef[c, 3] * tx) * tz
+    dki = coef[c, 4] + coef[c, 5] * tx + (coef[c, 6] + coef[c, 7] * tx) * tz
+    dkd = coef[c, 8] + coef[c, 9] * tx + (coef[c, 10] + coef[c, 11] * tx) * tz
+    return max(kp0 + sp * dkp, 0.0), max(ki0 + si * dki, 0.0), max(kd0 + sd * dkd, 0.0)
 
 
 @_njit
 def _kernel(ka, kb, m, phase0, mode, first_tick, ts, S, P, PHW, CW, tab_rs, LP, LMp, LMm, ubuf, UK, nu,
-            r, d_in, d_out, nz, V, y_rec, u_rec, B):
+            coef, per_unit, n1, r, d_in, d_out, nz, V, y_rec, u_rec, B):
     # steps ka .. kb-1 of the engine loop; returns the samples taken
     rc = 0 if r.shape[1] == 1 else 1
     r_on = r.shape[0] > 1
@@ -230,6 +263,35 @@ def _kernel(ka, kb, m, phase0, mode, first_tick, ts, S, P, PHW, CW, tab_rs, LP, 
                     u_raw = P[_KP, b] * e + S[_I, b]
                     ub = _limit(u_raw, S[_U, b], P[_DU, b], P[_LO, b], P[_HI, b])
                     S[_I, b] = ub + P[_CT, b] * e
+                elif mode == _SMITH:
+                    # FilteredSmithPI._control (filter, prediction), PI._control, _limit, PI._commit
+                    mis = yc - xm[b]
+                    xf = mis if first else P[_PHF, b] * S[_XF, b] + P[_OMF, b] * mis
+                    yh = xp[b] + xf
+                    e = rv - yh
+                    u_raw = P[_KP, b] * e + S[_I, b]
+                    ub = _limit(u_raw, S[_U, b], P[_DU, b], P[_LO, b], P[_HI, b])
+                    S[_I, b] = ub + P[_CT, b] * e
+                    S[_XF, b] = xf
+                    S[_YH, b] = yh
+                    S[_E, b] = e
+                elif mode == _FUZZY:
+                    # FuzzyPIDSmith._control (table), _limit, the integral of _commit
+                    v = xp[b] + (yc - xm[b])
+                    e = rv - v
+                    ep = e if first else S[_E, b]
+                    d = P[_A, b] * S[_D, b] + P[_BC, b] * (e - ep)
+                    kp, ki, kd = _fuzzy_gains(e, d, P[_KE, b], P[_KEC, b], P[_KP, b], P[_KI0, b], P[_KD0, b],
+                                              P[_SP, b], P[_SI, b], P[_SD, b], coef, per_unit, n1)
+                    u_raw = kp * e + S[_I, b] + kd * d
+                    ub = _limit(u_raw, S[_U, b], P[_DU, b], P[_LO, b], P[_HI, b])
+                    S[_I, b] = ub + (ki * ts - kp) * e - kd * d
+                    S[_YH, b] = v
+                    S[_E, b] = e
+                    S[_D, b] = d
+                    S[_GKP, b] = kp
+                    S[_GKI, b] = ki
+                    S[_GKD, b] = kd
                 else:
                     # _ADRCCore._control with each variant's _feedback
                     if mode == _MP_FILTERED:
@@ -270,10 +332,12 @@ def _kernel(ka, kb, m, phase0, mode, first_tick, ts, S, P, PHW, CW, tab_rs, LP, 
                 S[_UH, b] = ub
                 S[_YL, b] = yc
             if mode != _PI:
-                # _commit: internal models with the applied command, then the ESO prediction
-                if mode == _PADRC or mode == _MP_FILTERED or mode == _MP_WEIGHTED:
+                # _commit: internal models with the applied command, then (ADRC) the ESO prediction.
+                # The Smith models (SmithModel.advance) are constant-delay lines (m_tr is False)
+                smith = mode == _SMITH or mode == _FUZZY
+                if mode == _PADRC or mode == _MP_FILTERED or mode == _MP_WEIGHTED or smith:
                     _const_advance(TIa, xp, phia, cna, coa, nda, bufa, UC, B)  # the delay-free model
-                if mode == _PADRC or mode == _MP_FILTERED:
+                if mode == _PADRC or mode == _MP_FILTERED or smith:
                     if m_tr:
                         _transport_advance(TIm, TFm, xm, phim, cnm, Xsm, Xpm, Cm, Um, Uprevm, ptrpm, lenm, UC, V,
                                            kv, B)
@@ -281,7 +345,7 @@ def _kernel(ka, kb, m, phase0, mode, first_tick, ts, S, P, PHW, CW, tab_rs, LP, 
                         _const_advance(TIm, xm, phim, cnm, com, ndm, bufm, UC, B)
                 ku = UK[0]
                 su = ku % sizeU
-                for b in range(B):
+                for b in range(0 if smith else B):  # the ESO prediction (a Smith predictor has none)
                     ub = UC[b]
                     if mode == _DELAYED:
                         ubuf[su, b] = ub
@@ -310,7 +374,8 @@ def _kernel(ka, kb, m, phase0, mode, first_tick, ts, S, P, PHW, CW, tab_rs, LP, 
 # ---------------------------------------------------------------------------
 # Python side: pack, check, run, write back
 # ---------------------------------------------------------------------------
-_FAMILIES = {"PI": _PI, "LADRC": _LADRC, "DelayedInputADRC": _DELAYED, "PADRC": _PADRC, "MPADRC": _MP_FILTERED}
+_FAMILIES = {"PI": _PI, "LADRC": _LADRC, "DelayedInputADRC": _DELAYED, "PADRC": _PADRC, "MPADRC": _MP_FILTERED,
+             "FilteredSmithPI": _SMITH, "FuzzyPIDSmith": _FUZZY}
 
 
 def _mode_of(controller: Any) -> int | None:
@@ -348,9 +413,11 @@ def unsupported_reason(sim: Any, controller: Any) -> str | None:
         return f"{name} reads the machine speed"
     if getattr(controller, "uses_speed", False) and not (name == "MPADRC" and controller.speed_scheduled):
         return f"{name} reads the machine speed"
+    if controller.limit_hook is not None:
+        return "controller has a joint limit hook (set_limit_hook)"
     if controller.manual:
         return "controller is in manual mode"
-    return None
+    return _smith_unsupported(controller)
 
 
 def _dense(a: Any, dtype: Any = float) -> np.ndarray:
@@ -516,10 +583,29 @@ def run_prefix(sim: Any, controller: Any, *, r: np.ndarray | None, d_in: np.ndar
     LMp = LMm = _dummy_line(batch)
     ubuf, UK, nu = np.zeros((1, batch)), np.zeros(1, dtype=np.int64), np.zeros(batch, dtype=np.int64)
     PHW = CW = np.zeros((1, 1))
+    coef, per_unit, n1 = _NO_TABLE, 1.0, 1
     first_tick = -1
     if mode == _PI:
         S[_I], S[_E] = c.integral, c._e
         P[_KP], P[_CT] = c.kp, c._c_track
+    elif mode in (_SMITH, _FUZZY):
+        first_tick = (-phase0) % m if c._first else -1
+        S[_I], S[_E], S[_YH] = c.integral, c._e, c._yhat if mode == _SMITH else c._yfb
+        # SmithModel: both simulators are sampled at ts with the nominal delay (no speed), so
+        # they are constant-delay lines whatever the plant's transport does
+        LMp, LMm = _line(c._smith.free, batch, None), _line(c._smith.delayed, batch, None)
+        if mode == _SMITH:
+            S[_XF] = c._xf
+            for i, v in ((_KP, c.kp), (_CT, c._c_track), (_PHF, c._phi), (_OMF, c._one_minus_phi)):
+                P[i] = v
+        else:
+            S[_D] = c._d
+            S[_GKP], S[_GKI], S[_GKD] = c._gains
+            for i, v in ((_KP, c.kp), (_KI0, c.ki), (_KD0, c.kd), (_A, c._a), (_BC, c._b), (_KE, c.ke),
+                         (_KEC, c.kec), (_SP, c.sp), (_SI, c.si), (_SD, c.sd)):
+                P[i] = v
+            tab = c._table
+            coef, per_unit, n1 = tab.coefficients, float(tab.per_unit), int(tab.n - 1)
     else:
         first_tick = -1 if c._started else (-phase0) % m
         S[_XP1], S[_XP2], S[_Z1], S[_Z2] = c._xp1, c._xp2, c._z1, c._z2
@@ -543,7 +629,7 @@ def run_prefix(sim: Any, controller: Any, *, r: np.ndarray | None, d_in: np.ndar
     ts = float(c.ts)
     if not scheduled:
         ticks = _kernel(0, n_run, m, phase0, mode, first_tick, ts, S, P, PHW, CW, 0, LP, LMp, LMm, ubuf, UK, nu,
-                        *sig, V, yr, ur, batch)
+                        coef, per_unit, n1, *sig, V, yr, ur, batch)
     else:
         # W = g / (tau s + 1) with tau = (l_m / v) / (2 p_m): MPADRC._update_w's numpy expressions, per sample
         w_rate = np.atleast_1d(c._w_rate)
@@ -561,7 +647,7 @@ def run_prefix(sim: Any, controller: Any, *, r: np.ndarray | None, d_in: np.ndar
                 PHW = np.array(np.broadcast_to(phw, (sel.shape[0], width)), order="C")
                 CW = np.array(np.broadcast_to(cw, (sel.shape[0], width)), order="C")
             ticks += _kernel(ka, kb, m, phase0, mode, first_tick, ts, S, P, PHW, CW, 1, LP, LMp, LMm, ubuf, UK,
-                             nu, *sig, V, yr, ur, batch)
+                             nu, coef, per_unit, n1, *sig, V, yr, ur, batch)
     if yr is not y_rec:
         y_rec[:n_run] = yr[:n_run]
         u_rec[:n_run] = ur[:n_run]
@@ -573,6 +659,18 @@ def run_prefix(sim: Any, controller: Any, *, r: np.ndarray | None, d_in: np.ndar
     c.nan_count = c.nan_count + S[_NC].astype(np.int64)
     if mode == _PI:
         c.integral, c._e = row(_I), row(_E)
+    elif mode in (_SMITH, _FUZZY):
+        c.integral, c._e = row(_I), row(_E)
+        _line_back(c._smith.free, LMp)
+        _line_back(c._smith.delayed, LMm)
+        if ticks:
+            if first_tick >= 0:
+                c._first = False
+            if mode == _SMITH:
+                c._xf, c._yhat = row(_XF), row(_YH)
+            else:
+                c._d, c._yfb = row(_D), row(_YH)
+                c._gains = (row(_GKP), row(_GKI), row(_GKD))
     else:
         c._xp1, c._xp2, c._z1, c._z2 = row(_XP1), row(_XP2), row(_Z1), row(_Z2)
         if ticks and first_tick >= 0:
