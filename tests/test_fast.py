@@ -181,14 +181,20 @@ def test_auto_uses_numba_and_falls_back():
     try:
         pc.simulate(PLANTS["nominal"], pc.PI(0.1, 0.05, ts=0.1), 5.0, 0.1)
         assert calls == [1]
-        # an unsupported loop (FilteredSmithPI on a time-varying speed, see sim/fast_transport.py):
-        # numpy, same answer as backend="numpy"
+        # an unsupported loop on a time-varying speed (sim/fast_transport.py compiles the others):
+        # a controller with a joint limit hook runs on numpy, same answer as backend="numpy"
         speed = lambda t: np.where(t < 2.0, 1.0, 0.9)  # noqa: E731
-        smith = lambda: FilteredSmithPI(kp=1.0, ki=0.41, model=MODEL, ts=0.1)  # noqa: E731
-        a = pc.simulate(PLANTS["nominal"], smith(), 5.0, 0.1, speed=speed)
-        b = pc.simulate(PLANTS["nominal"], smith(), 5.0, 0.1, speed=speed, backend="numpy")
+
+        def hooked():
+            c = pc.PI(0.1, 0.05, ts=0.1)
+            c.set_limit_hook(lambda u, limit: np.minimum(limit(u), 0.3))
+            return c
+
+        a = pc.simulate(PLANTS["nominal"], hooked(), 5.0, 0.1, speed=speed)
+        b = pc.simulate(PLANTS["nominal"], hooked(), 5.0, 0.1, speed=speed, backend="numpy")
         assert calls == [1]  # fast.run_prefix is not called for it
         assert np.array_equal(a.y, b.y)
+        assert np.max(a.u) == 0.3  # the hook acted
     finally:
         fast.run_prefix = orig
 
@@ -203,8 +209,9 @@ def test_backend_errors(monkeypatch):
     plant, c = PLANTS["nominal"], pc.PI(0.1, 0.05, ts=0.1)
     with pytest.raises(ValueError, match="backend must be"):
         pc.simulate(plant, c, 1.0, 0.1, backend="cuda")
-    with pytest.raises(ValueError, match="time-varying machine speed"):  # not compiled for FilteredSmithPI
-        pc.simulate(plant, FilteredSmithPI(kp=1.0, ki=0.41, model=MODEL, ts=0.1), 1.0, 0.1,
+    # exact Mamdani inference is not compiled, at constant or varying speed
+    with pytest.raises(ValueError, match="fuzzy='exact'"):
+        pc.simulate(plant, FuzzyPIDSmith(kp=1.0, ki=0.4, kd=0.0, model=MODEL, ts=0.1, fuzzy="exact"), 1.0, 0.1,
                     speed=lambda t: 1.0 + 0.01 * t, backend="numba")
     c.set_manual(0.5)
     with pytest.raises(ValueError, match="manual"):
