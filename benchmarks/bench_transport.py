@@ -8,7 +8,10 @@ follows the web (position-indexed transport delay line, shared mode). Loops:
 * PI on the varying-speed plant;
 * M-PADRC (filtered, fixed model delay) on the varying-speed plant;
 * M-PADRC speed-scheduled (its model delay line follows the measured speed too);
-* M-PADRC speed-scheduled on a constant-speed plant given a speed signal of 0.9.
+* M-PADRC speed-scheduled on a constant-speed plant given a speed signal of 0.9;
+* FilteredSmithPI and FuzzyPIDSmith (fuzzy table; Table 1 gains, as in
+  ``bench_fuzzy_smith.py``) on the varying-speed plant (their internal models
+  keep the nominal delay).
 
 Reported: ns per loop-step (one loop advanced by one step, the whole
 ``pc.simulate`` call), best of a few runs, at batch 1 and 1000, and the ratio
@@ -44,6 +47,10 @@ def cases(batch: int) -> dict:
                                                                      speed_scheduled=True, u_min=-5, u_max=5), ramp),
         "M-PADRC speed-scheduled, constant 0.9": (lambda: pc.MPADRC(b0, 0.3, 0.96, model, 6.58, 8.0, DT,
                                                                     speed_scheduled=True, u_min=-5, u_max=5), 0.9),
+        "FilteredSmithPI, varying speed": (lambda: pc.FilteredSmithPI(np.full(batch, 2.08), 0.55, model, DT, u_min=-5,
+                                                                      u_max=5), ramp),
+        "FuzzyPIDSmith (table), varying speed": (lambda: pc.FuzzyPIDSmith(np.full(batch, 2.08), 0.55, 0.0, model, DT,
+                                                                          u_min=-5, u_max=5), ramp),
     }
 
 

@@ -27,8 +27,8 @@ engine falls back to numpy under ``backend="auto"``): a controller in
 manual mode, and controller classes not registered here (subclasses
 included, since they may change the arithmetic). A time-varying machine
 speed and the speed-scheduled M-PADRC run in :mod:`papercd.sim.fast_transport`
-(PI and the ADRC family; FilteredSmithPI and FuzzyPIDSmith on a varying-speed
-plant fall back to numpy).
+(every family registered here; FuzzyPIDSmith with ``fuzzy="exact"`` runs on
+numpy at any speed).
 
 Batch layout: the batch is cut into blocks of :data:`BLK` loops and time
 into tiles of :data:`TT` steps; for each tile, each block runs the tile's
