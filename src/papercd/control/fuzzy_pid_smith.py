@@ -39,12 +39,44 @@ try:  # numba is optional (papercd[fast]): it only speeds up the per-sample fuzz
     import numba as _numba
 
     _njit = _numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")
+    # inlined into each caller's loop (as a separate function it would stay a call, which stops SIMD)
+    _inline = _numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy", inline="always")
     HAVE_NUMBA = True
 except ImportError:  # pragma: no cover - exercised only without numba
     HAVE_NUMBA = False
 
     def _njit(f):  # type: ignore[no-redef]
         return f
+
+    _inline = _njit
+
+
+@_inline
+def fuzzy_gains(e, d, ke, kec, kp0, ki0, kd0, sp, si, sd, coef, per_unit, n1):  # pragma: no cover - compiled
+    """One loop's gains from the fuzzy table: ``FuzzyTable.lookup(ke e, kec d)``, then ``max(k0 + s dK, 0)``.
+
+    The scalar arithmetic of :meth:`FuzzyPIDSmith._fuzzy` in table mode, shared by
+    this module's kernel and the compiled closed loops of :mod:`papercd.sim.fast`
+    and :mod:`papercd.sim.fast_transport` (all scalars but ``coef``, the table's
+    ``(n1 * n1, 12)`` bilinear coefficients).
+    """
+    x = (ke * e - -3.0) * per_unit
+    z = (kec * d - -3.0) * per_unit
+    # saturate as the fmax/fmin of FuzzyTable.lookup, written so that a NaN (a diverged loop)
+    # lands on the low edge instead of becoming an out-of-range index (numba does not bounds-check)
+    x = x if x > 0.0 else 0.0
+    z = z if z > 0.0 else 0.0
+    x = x if x < n1 else float(n1)
+    z = z if z < n1 else float(n1)
+    i = min(int(x), n1 - 1)
+    j = min(int(z), n1 - 1)
+    tx = x - i
+    tz = z - j
+    c = i * n1 + j
+    dkp = coef[c, 0] + coef[c, 1] * tx + (coef[c, 2] + coef[c, 3] * tx) * tz
+    dki = coef[c, 4] + coef[c, 5] * tx + (coef[c, 6] + coef[c, 7] * tx) * tz
+    dkd = coef[c, 8] + coef[c, 9] * tx + (coef[c, 10] + coef[c, 11] * tx) * tz
+    return max(kp0 + sp * dkp, 0.0), max(ki0 + si * dki, 0.0), max(kd0 + sd * dkd, 0.0)
 
 
 @_njit
@@ -72,26 +104,10 @@ def _control_kernel(r, y, ym, ym1, e_prev, d_prev, first, a, bcoef, ke, kec, kp0
         e = rb - v
         ep = e if first else e_prev[b]
         d = a[b if a.shape[0] > 1 else 0] * d_prev[b] + bcoef[b if bcoef.shape[0] > 1 else 0] * (e - ep)
-        # FuzzyTable.lookup
-        x = (ke[b if ke.shape[0] > 1 else 0] * e - -3.0) * per_unit
-        z = (kec[b if kec.shape[0] > 1 else 0] * d - -3.0) * per_unit
-        # saturate; written so that a NaN (a diverged loop) lands on the low edge instead of
-        # becoming an out-of-range table index (numba does not bounds-check)
-        x = x if x > 0.0 else 0.0
-        z = z if z > 0.0 else 0.0
-        x = x if x < n1 else float(n1)
-        z = z if z < n1 else float(n1)
-        i = min(int(x), n1 - 1)
-        j = min(int(z), n1 - 1)
-        tx = x - i
-        tz = z - j
-        row = i * n1 + j
-        dkp = coef[row, 0] + coef[row, 1] * tx + (coef[row, 2] + coef[row, 3] * tx) * tz
-        dki = coef[row, 4] + coef[row, 5] * tx + (coef[row, 6] + coef[row, 7] * tx) * tz
-        dkd = coef[row, 8] + coef[row, 9] * tx + (coef[row, 10] + coef[row, 11] * tx) * tz
-        kp = max(kp0[b if kp0.shape[0] > 1 else 0] + sp[b if sp.shape[0] > 1 else 0] * dkp, 0.0)
-        ki = max(ki0[b if ki0.shape[0] > 1 else 0] + si[b if si.shape[0] > 1 else 0] * dki, 0.0)
-        kd = max(kd0[b if kd0.shape[0] > 1 else 0] + sd[b if sd.shape[0] > 1 else 0] * dkd, 0.0)
+        kp, ki, kd = fuzzy_gains(e, d, ke[b if ke.shape[0] > 1 else 0], kec[b if kec.shape[0] > 1 else 0],
+                                 kp0[b if kp0.shape[0] > 1 else 0], ki0[b if ki0.shape[0] > 1 else 0],
+                                 kd0[b if kd0.shape[0] > 1 else 0], sp[b if sp.shape[0] > 1 else 0],
+                                 si[b if si.shape[0] > 1 else 0], sd[b if sd.shape[0] > 1 else 0], coef, per_unit, n1)
         yfb[b] = v
         e_out[b] = e
         d_out[b] = d

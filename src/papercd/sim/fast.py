@@ -49,6 +49,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from ..control.fuzzy_pid_smith import fuzzy_gains
+
 __all__ = ["available", "KERNELS", "unsupported_reason", "run_prefix", "require_numba"]
 
 try:  # numba is optional: papercd[fast]
@@ -683,24 +685,11 @@ def _smith_kernel(n_run, m, phase0, fuzzy, first_tick, ts, S_all, P_all, I_all, 
                             ep = e if first else S_all[sb + _SM_E * BLK + j]
                             d = P_all[pb + _SM_A * BLK + j] * S_all[sb + _SM_D * BLK + j] + \
                                 P_all[pb + _SM_BC * BLK + j] * (e - ep)
-                            x = (P_all[pb + _SM_KE * BLK + j] * e - -3.0) * per_unit
-                            z = (P_all[pb + _SM_KEC * BLK + j] * d - -3.0) * per_unit
-                            # saturate as FuzzyTable.lookup (fmax/fmin): a NaN lands on the low edge
-                            x = x if x > 0.0 else 0.0
-                            z = z if z > 0.0 else 0.0
-                            x = x if x < n1 else float(n1)
-                            z = z if z < n1 else float(n1)
-                            ii = min(int(x), n1 - 1)
-                            jj = min(int(z), n1 - 1)
-                            tx = x - ii
-                            tz = z - jj
-                            cr = ii * n1 + jj
-                            dkp = coef[cr, 0] + coef[cr, 1] * tx + (coef[cr, 2] + coef[cr, 3] * tx) * tz
-                            dki = coef[cr, 4] + coef[cr, 5] * tx + (coef[cr, 6] + coef[cr, 7] * tx) * tz
-                            dkd = coef[cr, 8] + coef[cr, 9] * tx + (coef[cr, 10] + coef[cr, 11] * tx) * tz
-                            kp = max(P_all[pb + _SM_KP0 * BLK + j] + P_all[pb + _SM_SP * BLK + j] * dkp, 0.0)
-                            ki = max(P_all[pb + _SM_KI0 * BLK + j] + P_all[pb + _SM_SI * BLK + j] * dki, 0.0)
-                            kd = max(P_all[pb + _SM_KD0 * BLK + j] + P_all[pb + _SM_SD * BLK + j] * dkd, 0.0)
+                            kp, ki, kd = fuzzy_gains(
+                                e, d, P_all[pb + _SM_KE * BLK + j], P_all[pb + _SM_KEC * BLK + j],
+                                P_all[pb + _SM_KP0 * BLK + j], P_all[pb + _SM_KI0 * BLK + j],
+                                P_all[pb + _SM_KD0 * BLK + j], P_all[pb + _SM_SP * BLK + j],
+                                P_all[pb + _SM_SI * BLK + j], P_all[pb + _SM_SD * BLK + j], coef, per_unit, n1)
                             u_raw = kp * e + S_all[sb + _SM_I * BLK + j] + kd * d
                             ub = _limit(u_raw, S_all[sb + _SM_U * BLK + j], P_all[pb + _SM_DU * BLK + j],
                                         P_all[pb + _SM_LO * BLK + j], P_all[pb + _SM_HI * BLK + j])

@@ -45,6 +45,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from ..control.fuzzy_pid_smith import fuzzy_gains
 from .fast import _finite, _limit, _smith_unsupported
 
 __all__ = ["available", "unsupported_reason", "run_prefix", "CHUNK"]
@@ -184,32 +185,6 @@ _NS = 18
 _NP = 25
 
 
-@_inline
-def _fuzzy_gains(e, d, ke, kec, kp0, ki0, kd0, sp, si, sd, coef, per_unit, n1):
-    # FuzzyTable.lookup(ke e, kec d) and FuzzyPIDSmith._fuzzy for one loop. The same lines stand
-    # inline in fast._smith_kernel (its blocked kernel, flat-array rows) and in
-    # fuzzy_pid_smith._control_kernel, which works on whole (B,) arrays and allocates seven
-    # result arrays per call: called once per sample from this kernel it would cost more than
-    # the lookup at small batches. This scalar form could serve all three (inline, scalars in
-    # and out, as fast.py's helpers).
-    x = (ke * e - -3.0) * per_unit
-    z = (kec * d - -3.0) * per_unit
-    # saturate as the fmax/fmin of FuzzyTable.lookup: a NaN lands on the low edge
-    x = x if x > 0.0 else 0.0
-    z = z if z > 0.0 else 0.0
-    x = x if x < n1 else float(n1)
-    z = z if z < n1 else float(n1)
-    i = min(int(x), n1 - 1)
-    j = min(int(z), n1 - 1)
-    tx = x - i
-    tz = z - j
-    c = i * n1 + j
-    dkp = coef[c, 0] + coef[c, 1] * tx + (coef[c, 2] + coef[c, 3] * tx) * tz
-    dki = coef[c, 4] + coef[c, 5] * tx + (coef[c, 6] + coef[c, 7] * tx) * tz
-    dkd = coef[c, 8] + coef[c, 9] * tx + (coef[c, 10] + coef[c, 11] * tx) * tz
-    return max(kp0 + sp * dkp, 0.0), max(ki0 + si * dki, 0.0), max(kd0 + sd * dkd, 0.0)
-
-
 @_njit
 def _kernel(ka, kb, m, phase0, mode, first_tick, ts, S, P, PHW, CW, tab_rs, LP, LMp, LMm, ubuf, UK, nu,
             coef, per_unit, n1, r, d_in, d_out, nz, V, y_rec, u_rec, B):
@@ -281,7 +256,7 @@ def _kernel(ka, kb, m, phase0, mode, first_tick, ts, S, P, PHW, CW, tab_rs, LP, 
                     e = rv - v
                     ep = e if first else S[_E, b]
                     d = P[_A, b] * S[_D, b] + P[_BC, b] * (e - ep)
-                    kp, ki, kd = _fuzzy_gains(e, d, P[_KE, b], P[_KEC, b], P[_KP, b], P[_KI0, b], P[_KD0, b],
+                    kp, ki, kd = fuzzy_gains(e, d, P[_KE, b], P[_KEC, b], P[_KP, b], P[_KI0, b], P[_KD0, b],
                                               P[_SP, b], P[_SI, b], P[_SD, b], coef, per_unit, n1)
                     u_raw = kp * e + S[_I, b] + kd * d
                     ub = _limit(u_raw, S[_U, b], P[_DU, b], P[_LO, b], P[_HI, b])
