@@ -26,7 +26,12 @@ def main(argv: list[str]) -> int:
     for f in files:
         print(f"\n=== {f.stem} ===", flush=True)
         t0 = time.perf_counter()
-        runpy.run_path(str(f), run_name="__main__")
+        # each benchmark parses its own command line: give it none (the names are ours)
+        saved, sys.argv = sys.argv, [str(f)]
+        try:
+            runpy.run_path(str(f), run_name="__main__")
+        finally:
+            sys.argv = saved
         print(f"({f.stem}: {time.perf_counter() - t0:.1f} s)", flush=True)
     return 0
 
