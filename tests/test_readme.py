@@ -22,6 +22,7 @@ def test_python_examples_run(tmp_path, monkeypatch):
     assert not bool(env["res"].unstable)
     assert env["tuned"].feasible
     assert env["batch"].y.shape[1] == 1000
+    assert env["mc"].y is env["records"][0]  # the repeated batches wrote into the same arrays
     assert np.isfinite(env["u"])
 
 
