@@ -120,13 +120,36 @@ class _Progress:
 
 
 # ------------------------------------------------------------------ runs
+def _same_value(a: Any, b: Any) -> bool:
+    """Equal simulation arguments: numbers, arrays, or signals of one type with equal attributes."""
+    if type(a) is not type(b):
+        return False
+    if hasattr(a, "__dict__"):
+        va, vb = vars(a), vars(b)
+        return va.keys() == vb.keys() and all(_same_value(va[k], vb[k]) for k in va)
+    if isinstance(a, np.ndarray):
+        return a.shape == b.shape and bool(np.array_equal(a, b))
+    return bool(a == b)
+
+
 def _run_cases(spec: ControllerSpec, cases: dict[str, Any], dt: float) -> dict[str, Any]:
-    """Simulate one controller on every plant case (one run each)."""
-    out = {}
-    for case, sc in cases.items():
-        ctrl = spec.build()
-        out[case] = simulate(sc.plant, ctrl, **dict(sc.simulate_kwargs(), dt=dt))
-    return out
+    """Simulate one controller on every plant case; one result per case.
+
+    Cases that differ only in the plant (the paper's three) run as one batch:
+    loops of a batch are independent (the engine computes them exactly as it
+    would one by one), and on the numpy path one batched step costs about what
+    one single-loop step does.
+    """
+    kws = {case: dict(sc.simulate_kwargs(), dt=dt) for case, sc in cases.items()}
+    first = next(iter(kws.values()))
+    same = all(kw.keys() == first.keys() and all(_same_value(kw[k], first[k]) for k in kw) for kw in kws.values())
+    plants = [sc.plant for sc in cases.values()]
+    if not same or "speed" in first or any(p.batch_size != 1 for p in plants):
+        return {case: simulate(sc.plant, spec.build(), **kws[case]) for case, sc in cases.items()}
+    batch = FOPDT(*(np.concatenate([np.asarray(getattr(p, a), dtype=float).reshape(-1) for p in plants])
+                    for a in ("gain", "time_constant", "delay")))
+    res = simulate(batch, spec.build(), **first)
+    return {case: res.loop(i) for i, case in enumerate(cases)}
 
 
 def _metrics_rows(set_name: str, label: str, results: dict[str, Any]) -> pd.DataFrame:
@@ -204,6 +227,39 @@ FAIR_KINDS = {"M-PADRC": "mpadrc", "PADRC": "padrc", "FuzzyPID-FSmith": "fuzzy_p
 BUDGET = {"quick": 40, "full": 240}
 
 
+def _workers(quick: bool, n_tasks: int) -> int:
+    """Processes for independent pieces of the full run (one per core); the quick run stays in one."""
+    return 1 if quick else max(1, min(n_tasks, os.cpu_count() or 1))
+
+
+def _pool_map(fn: Callable[..., Any], tasks: list[tuple], workers: int,
+              on_done: Callable[[Any], None] | None = None) -> list[Any]:
+    """``[fn(*t) for t in tasks]``, in a process pool when ``workers > 1``; results in task order.
+
+    Every task is deterministic and independent of the others, so the results
+    do not depend on the number of processes. The pool forks where the platform
+    has it: the workers inherit the imported (and compiled) package.
+    """
+    done = on_done or (lambda _: None)
+    if workers <= 1:
+        out = []
+        for t in tasks:
+            out.append(fn(*t))
+            done(out[-1])
+        return out
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context(method)) as pool:
+        futs = [pool.submit(fn, *t) for t in tasks]
+        out = []
+        for f in futs:
+            out.append(f.result())
+            done(out[-1])
+    return out
+
+
 def _tune_one(label: str, kind: str, budget: int) -> tuple[str, dict[str, Any]]:
     """Tune one kind (module-level so a process pool can run it)."""
     from ..tuning.robust import tune
@@ -224,31 +280,13 @@ def _tune_one(label: str, kind: str, budget: int) -> tuple[str, dict[str, Any]]:
 def _fair_specs(quick: bool, log: Callable[[str], None]) -> tuple[dict[str, ControllerSpec], pd.DataFrame]:
     """Every kind tuned by the same :func:`papercd.tune` call (same set, Ms bound, budget, seed).
 
-    The kinds are tuned in parallel processes (one per core); each tuning is
-    deterministic, so the result does not depend on the number of processes.
+    The kinds are tuned in parallel processes (one per core, :func:`_pool_map`).
     """
-    from concurrent.futures import ProcessPoolExecutor
-
     from ..tuning import simc_params
 
     budget = BUDGET["quick" if quick else "full"]
-    workers = 1 if quick else max(1, min(len(FAIR_KINDS), os.cpu_count() or 1))
-    done: dict[str, dict[str, Any]] = {}
-    if workers > 1:
-        import multiprocessing as mp
-
-        # fork where the platform has it: the workers inherit the imported, compiled package
-        method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
-        with ProcessPoolExecutor(workers, mp_context=mp.get_context(method)) as pool:
-            futs = [pool.submit(_tune_one, label, kind, budget) for label, kind in FAIR_KINDS.items()]
-            for f in futs:
-                label, out = f.result()
-                done[label] = out
-                log(f"tuned {label}")
-    else:
-        for label, kind in FAIR_KINDS.items():
-            done[label] = _tune_one(label, kind, budget)[1]
-            log(f"tuned {label}")
+    tasks = [(label, kind, budget) for label, kind in FAIR_KINDS.items()]
+    done = dict(_pool_map(_tune_one, tasks, _workers(quick, len(tasks)), lambda r: log(f"tuned {r[0]}")))
     m = {k: float(v) for k, v in PAPER_PLANT.to_dict().items()}
     specs: dict[str, ControllerSpec] = {}
     rows = []
@@ -277,23 +315,26 @@ def _draw_plants(n: int, seed: int = 2024) -> FOPDT:
                  l * (1 + DEFAULT_UNCERTAINTY["delay"] * u[2]))
 
 
-def _monte_carlo(specs: dict[str, ControllerSpec], n: int, dt: float) -> pd.DataFrame:
+def _mc_one(label: str, spec: ControllerSpec, n: int, dt: float) -> pd.DataFrame:
+    """One controller on the ``n`` Monte Carlo plants (module-level so a process pool can run it)."""
     from ..plant.disturbances import Step
     from ..sim.metrics import compute_metrics
 
     plants = _draw_plants(n)
-    frames = []
-    for label, spec in specs.items():
-        res = simulate(plants, spec.build(), 160.0, dt, setpoint=1.0, disturbance=Step(80.0, -0.5))
-        y, u, r = (a if a.ndim == 2 else a[:, None] for a in (res.y, res.u, res.r))
-        m = compute_metrics(res.t, r, y, u, windows=((0.0, 160.0),), names=("all",))
-        # "Stable" here also requires the run to come to rest: a slowly growing
-        # oscillation can stay inside the divergence bound for 160 s.
-        m["settled"] = settled(y, dt)
-        m["controller"] = label
-        m["gain"], m["time_constant"], m["delay"] = plants.gain, plants.time_constant, plants.delay
-        frames.append(m)
-    return pd.concat(frames, ignore_index=True)
+    res = simulate(plants, spec.build(), 160.0, dt, setpoint=1.0, disturbance=Step(80.0, -0.5))
+    y, u, r = (a if a.ndim == 2 else a[:, None] for a in (res.y, res.u, res.r))
+    m = compute_metrics(res.t, r, y, u, windows=((0.0, 160.0),), names=("all",))
+    # "Stable" here also requires the run to come to rest: a slowly growing
+    # oscillation can stay inside the divergence bound for 160 s.
+    m["settled"] = settled(y, dt)
+    m["controller"] = label
+    m["gain"], m["time_constant"], m["delay"] = plants.gain, plants.time_constant, plants.delay
+    return m
+
+
+def _monte_carlo(specs: dict[str, ControllerSpec], n: int, dt: float, quick: bool) -> pd.DataFrame:
+    tasks = [(label, spec, n, dt) for label, spec in specs.items()]
+    return pd.concat(_pool_map(_mc_one, tasks, _workers(quick, len(tasks))), ignore_index=True)
 
 
 # ------------------------------------------------------------------ speed scenarios
@@ -522,14 +563,14 @@ def _run(tmp: Path, quick: bool, dt: float, bar: _Progress, timings: dict[str, f
     with _timed(timings, "robustness maps"):
         maps = _robustness_maps({"M-PADRC (Table 1)": printed["M-PADRC"], **{
             f"{k} (tuned)": fair[k] for k in ("M-PADRC", "PADRC", "ADRC", "Filtered Smith PI")}},
-            figs / "robustness_maps.png", n=9 if quick else 15)
+            figs / "robustness_maps.png", n=9 if quick else 15, quick=quick)
     bar.step("robustness maps")
 
     # Monte Carlo
     n_mc = 100 if quick else 1000
     with _timed(timings, "monte carlo"):
         mc_specs = dict(fair)
-        mc = _monte_carlo(mc_specs, n_mc, dt)
+        mc = _monte_carlo(mc_specs, n_mc, dt, quick)
         _fig_monte_carlo(mc, figs / "monte_carlo.png")
     bar.step(f"Monte Carlo ({n_mc} plants)")
 
@@ -554,21 +595,25 @@ def _run(tmp: Path, quick: bool, dt: float, bar: _Progress, timings: dict[str, f
     return rep
 
 
-def _robustness_maps(specs: dict[str, ControllerSpec], path: Path, n: int) -> pd.DataFrame:
+def _map_one(spec: ControllerSpec, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(stable, delay margin) on the n x n (gain, delay) factor grid (module-level for a process pool)."""
+    from ..analysis.robustness import robustness_map
+
+    grid = np.linspace(0.5, 2.5, n)
+    rm = robustness_map(PAPER_PLANT, spec.build(), gain=grid, time_constant=np.array([1.0]), delay=grid)
+    return (np.asarray(rm.stable).reshape(n, 1, n)[:, 0, :], np.asarray(rm.dm).reshape(n, 1, n)[:, 0, :])
+
+
+def _robustness_maps(specs: dict[str, ControllerSpec], path: Path, n: int, quick: bool) -> pd.DataFrame:
     """Stable region over (gain error, delay error) at the nominal time constant, per controller."""
     import matplotlib.pyplot as plt
 
-    from ..analysis.robustness import robustness_map
-
     gains = np.linspace(0.5, 2.5, n)
     delays = np.linspace(0.5, 2.5, n)
+    maps = _pool_map(_map_one, [(spec, n) for spec in specs.values()], _workers(quick, len(specs)))
     rows = []
     fig, ax = plt.subplots(1, len(specs), figsize=(3.2 * len(specs), 3.4), squeeze=False)
-    for j, (label, spec) in enumerate(specs.items()):
-        rm = robustness_map(PAPER_PLANT, spec.build(), gain=gains, time_constant=np.array([1.0]),
-                            delay=delays)
-        stable = np.asarray(rm.stable).reshape(gains.size, 1, delays.size)[:, 0, :]
-        dm = np.asarray(rm.dm).reshape(gains.size, 1, delays.size)[:, 0, :]
+    for j, (label, (stable, dm)) in enumerate(zip(specs, maps)):
         img = np.where(stable, dm, np.nan)
         a = ax[0, j]
         im = a.imshow(img.T, origin="lower", extent=(gains[0], gains[-1], delays[0], delays[-1]), aspect="auto",
