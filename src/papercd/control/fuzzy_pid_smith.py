@@ -24,6 +24,9 @@ from typing import Any
 
 import numpy as np
 
+from .._jit import HAVE_NUMBA
+from .._jit import inline as _inline
+from .._jit import njit as _njit
 from .._validation import as_param, check_no_kwargs
 from ..plant.fopdt import FOPDT
 from .base import Controller, LinearForm
@@ -34,21 +37,6 @@ __all__ = ["FuzzyPIDSmith", "TABLE1_GAINS", "HAVE_NUMBA"]
 
 #: the paper's Table 1 initial gains of FuzzyPID-FSmith
 TABLE1_GAINS: dict[str, float] = {"kp": 2.08, "ki": 0.55, "kd": 0.0}
-
-try:  # numba is optional (papercd[fast]): it only speeds up the per-sample fuzzy/PID arithmetic
-    import numba as _numba
-
-    _njit = _numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")
-    # inlined into each caller's loop (as a separate function it would stay a call, which stops SIMD)
-    _inline = _numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy", inline="always")
-    HAVE_NUMBA = True
-except ImportError:  # pragma: no cover - exercised only without numba
-    HAVE_NUMBA = False
-
-    def _njit(f):  # type: ignore[no-redef]
-        return f
-
-    _inline = _njit
 
 
 @_inline

@@ -49,26 +49,14 @@ from typing import Any, Callable
 
 import numpy as np
 
+from .._jit import HAVE_NUMBA as _HAVE_NUMBA
+from .._jit import inline as _inline
+from .._jit import njit as _njit
+from .._jit import require_numba as _require_numba
 from ..control.fuzzy_pid_smith import fuzzy_gains
 
 __all__ = ["available", "KERNELS", "unsupported_reason", "run_prefix", "require_numba"]
 
-try:  # numba is optional: papercd[fast]
-    import numba as _numba
-
-    _njit = _numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")
-    # Scalar helpers are inlined in numba's IR: as separate (cached) functions they stay calls,
-    # and a call in the loop body stops SIMD.
-    _inline = _numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy", inline="always")
-    _HAVE_NUMBA = True
-except ImportError:  # pragma: no cover - exercised only without numba
-    _numba = None
-    _HAVE_NUMBA = False
-
-    def _njit(f: Callable) -> Callable:
-        return f
-
-    _inline = _njit
 
 def available() -> bool:
     """Whether numba is importable (the compiled backend can run)."""
@@ -77,8 +65,7 @@ def available() -> bool:
 
 def require_numba() -> None:
     """Raise a clear :class:`ImportError` if numba is missing."""
-    if not _HAVE_NUMBA:
-        raise ImportError("backend='numba' needs numba, which is not installed: pip install papercd[fast]")
+    _require_numba(_HAVE_NUMBA)
 
 
 # ---------------------------------------------------------------------------

@@ -37,29 +37,15 @@ are read in place (:func:`as_kernel_signal`).
 
 from __future__ import annotations
 
-from typing import Callable
-
 import numpy as np
 from numpy.typing import NDArray
 
+from .._jit import HAVE_NUMBA as _HAVE_NUMBA
+from .._jit import inline as _inline
+from .._jit import njit as _njit
+from .._jit import require_numba as _require_numba
+
 __all__ = ["available", "require_numba", "BLK", "TT", "N_OUT", "window_pass", "column_abs_max", "as_kernel_signal"]
-
-try:  # numba is optional: papercd[fast]
-    import numba as _numba
-
-    # error_model="numpy": a float division by zero gives inf/NaN (as numpy does; the crossing
-    # fractions rely on it) instead of raising, and keeps the loops free of zero checks.
-    _njit = _numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")
-    _inline = _numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy", inline="always")
-    _HAVE_NUMBA = True
-except ImportError:  # pragma: no cover - exercised only without numba
-    _numba = None
-    _HAVE_NUMBA = False
-
-    def _njit(f: Callable) -> Callable:
-        return f
-
-    _inline = _njit
 
 
 def available() -> bool:
@@ -69,8 +55,7 @@ def available() -> bool:
 
 def require_numba() -> None:
     """Raise a clear :class:`ImportError` if numba is missing."""
-    if not _HAVE_NUMBA:
-        raise ImportError("backend='numba' needs numba, which is not installed: pip install papercd[fast]")
+    _require_numba(_HAVE_NUMBA)
 
 
 #: Loops per block (a compile-time constant of the kernel).

@@ -41,30 +41,18 @@ per step, which does not vectorise across loops the way a fixed delay does.
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
+from .._jit import HAVE_NUMBA as _HAVE_NUMBA
+from .._jit import inline as _inline
+from .._jit import njit as _njit
 from ..control.fuzzy_pid_smith import fuzzy_gains
 from .fast import _finite, _limit, _smith_unsupported
 
 __all__ = ["available", "unsupported_reason", "run_prefix", "CHUNK"]
 
-try:  # numba is optional: papercd[fast]
-    import numba as _numba
-
-    _njit = _numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy")
-    # inlined in numba's IR: a call per delay line and step costs ~0.1-0.3 us at batch 1
-    _inline = _numba.njit(cache=True, fastmath=False, nogil=True, error_model="numpy", inline="always")
-    _HAVE_NUMBA = True
-except ImportError:  # pragma: no cover - exercised only without numba
-    _numba = None
-    _HAVE_NUMBA = False
-
-    def _njit(f: Callable) -> Callable:
-        return f
-
-    _inline = _njit
 
 # The fuzzy table argument of the loops without one: read-only like FuzzyTable.coefficients (a
 # writeable array is another numba type, so another compilation of the kernel).
