@@ -143,8 +143,8 @@ def simulate(
         ends, ``B`` loops), not sharing memory. The result's ``y`` and ``u``
         are these arrays. For repeated batches of the same size (Monte
         Carlo, sweeps, tuning) reusing them saves the first touch of fresh
-        memory, about a quarter of a compiled run's time at batch 1000
-        (``benchmarks/bench_fast.py``).
+        memory: 10-40 % of a compiled run's time at batch 1000, depending on
+        the machine (``benchmarks/bench_fast.py``, ``docs/performance.md``).
 
     Returns
     -------
