@@ -50,6 +50,9 @@ def _controllers(ts: float, batch: int = 1) -> dict[str, pc.Controller]:
         # the reference runs the controller's pure-numpy arithmetic (its own per-sample kernels off)
         "fuzzy_pid_smith": FuzzyPIDSmith(kp=2.08, ki=0.55, kd=0.0, model=MODEL, ts=ts, u_max=2.5,
                                          backend="numpy"),
+        "fuzzy_pid_smith_exact": FuzzyPIDSmith(kp=2.08 if batch == 1 else np.linspace(1.5, 2.5, batch), ki=0.55,
+                                               kd=0.1, model=MODEL, ts=ts, u_max=2.5, fuzzy="exact",
+                                               backend="numpy"),
     }
 
 
@@ -209,10 +212,6 @@ def test_backend_errors(monkeypatch):
     plant, c = PLANTS["nominal"], pc.PI(0.1, 0.05, ts=0.1)
     with pytest.raises(ValueError, match="backend must be"):
         pc.simulate(plant, c, 1.0, 0.1, backend="cuda")
-    # exact Mamdani inference is not compiled, at constant or varying speed
-    with pytest.raises(ValueError, match="fuzzy='exact'"):
-        pc.simulate(plant, FuzzyPIDSmith(kp=1.0, ki=0.4, kd=0.0, model=MODEL, ts=0.1, fuzzy="exact"), 1.0, 0.1,
-                    speed=lambda t: 1.0 + 0.01 * t, backend="numba")
     c.set_manual(0.5)
     with pytest.raises(ValueError, match="manual"):
         pc.simulate(plant, c, 1.0, 0.1, backend="numba")
@@ -224,9 +223,25 @@ def test_backend_errors(monkeypatch):
     assert np.all(np.isfinite(res.y))
 
 
-def test_fuzzy_exact_inference_falls_back():
+def test_fuzzy_exact_inference_runs_compiled(monkeypatch):
+    # the exact centroid is compiled too (papercd.control.fuzzy.infer_one), the same bits as numpy's
     c = FuzzyPIDSmith(kp=1.0, ki=0.4, kd=0.0, model=MODEL, ts=0.1, fuzzy="exact")
-    assert "exact" in fast.unsupported_reason(PLANTS["nominal"].discretize(0.1), c)
+    assert fast.unsupported_reason(PLANTS["nominal"].discretize(0.1), c) is None
+    calls = []
+    orig = fast._smith_kernel
+
+    def spy(*a):
+        calls.append(a[3])  # the kernel's `fuzzy` flag
+        return orig(*a)
+
+    monkeypatch.setattr(fast, "_smith_kernel", spy)
+    make = lambda: FuzzyPIDSmith(kp=[2.08, 1.0], ki=0.55, kd=0.2, model=MODEL, ts=0.05, u_min=-0.5,  # noqa: E731
+                                 u_max=1.8, fuzzy="exact", backend="numpy")
+    noise = 0.01 * np.random.default_rng(3).standard_normal((6001, 2))
+    a, b = _both(PLANTS["mismatch"], make, 60.0, 0.01, disturbance=pc.Step(30.0, -0.5), noise=noise)
+    assert calls == [True]
+    np.testing.assert_array_equal(a.y, b.y)
+    np.testing.assert_array_equal(a.u, b.u)
 
 
 def test_subclass_is_not_compiled():

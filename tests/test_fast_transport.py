@@ -63,14 +63,16 @@ def _make(kind: str, ts: float, batch: int = 1, **kw) -> pc.Controller:
     if kind == "smith_pi":
         return FilteredSmithPI(kp=1.0 if batch == 1 else np.linspace(0.5, 1.5, batch), ki=0.41, model=MODEL, ts=ts,
                                tf=1.0, u_min=-3.0, u_max=2.0, **kw)
-    if kind == "fuzzy_pid_smith":
+    if kind in ("fuzzy_pid_smith", "fuzzy_pid_smith_exact"):
         # the reference runs the controller's pure-numpy arithmetic (its own per-sample kernels off)
         return FuzzyPIDSmith(kp=2.08 if batch == 1 else np.linspace(1.5, 2.5, batch), ki=0.55, kd=0.1, model=MODEL,
-                             ts=ts, u_max=2.5, backend="numpy", **kw)
+                             ts=ts, u_max=2.5, backend="numpy", fuzzy="exact" if kind.endswith("exact") else "table",
+                             **kw)
     raise ValueError(kind)
 
 
-KINDS = ["pi", "ladrc", "delayed", "padrc", "mpadrc", "mpadrc_weighted", "smith_pi", "fuzzy_pid_smith"]
+KINDS = ["pi", "ladrc", "delayed", "padrc", "mpadrc", "mpadrc_weighted", "smith_pi", "fuzzy_pid_smith",
+         "fuzzy_pid_smith_exact"]
 
 
 def _both(plant, make, t_end, **kw):
@@ -330,10 +332,6 @@ def test_unsupported_loops_fall_back_or_raise():
     c = _make("pi", DT)
     c.set_manual(0.5)
     assert "manual" in fast.unsupported_reason(sim, c)
-    exact = FuzzyPIDSmith(kp=2.08, ki=0.55, kd=0.0, model=MODEL, ts=DT, fuzzy="exact")
-    assert "fuzzy='exact'" in fast.unsupported_reason(sim, exact)
-    with pytest.raises(ValueError, match="fuzzy='exact'"):
-        pc.simulate(PLANT, exact, 0.5, DT, speed=slope, backend="numba")
 
     class MySmith(FilteredSmithPI):  # a subclass may change the arithmetic
         pass

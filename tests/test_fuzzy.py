@@ -275,14 +275,17 @@ def test_frozen_gains_equal_a_pid_smith_recursion():
     np.testing.assert_array_equal(runs[0].u, runs[1].u)
 
 
-def test_compiled_and_numpy_backends_agree_bit_for_bit():
+@pytest.mark.parametrize("mode", ["table", "exact"])
+def test_compiled_and_numpy_backends_agree_bit_for_bit(mode):
     # batch with per-loop gains, models, limits, mismatch and a load step: every branch of the kernels
     plants = pc.FOPDT([1.14, 1.3, 1.0], [2.43, 3.0, 2.0], [8.0, 8.8, 7.2])
     models = pc.FOPDT(1.14, [2.43, 2.0, 3.0], [8.0, 7.0, 9.0])
     runs, ctrls = [], []
     for backend in ("numpy", "numba"):
-        c = pc.FuzzyPIDSmith([2.08, 1.5, 1.0], 0.55, 0.2, models, 0.1, backend=backend, u_min=-0.5, u_max=1.8)
-        runs.append(pc.simulate(plants, c, 100, 0.1, disturbance=pc.Step(50, -0.5)))
+        c = pc.FuzzyPIDSmith([2.08, 1.5, 1.0], 0.55, 0.2, models, 0.1, backend=backend, u_min=-0.5, u_max=1.8,
+                             fuzzy=mode)
+        # the engine's numpy path, so that the controller's own per-sample kernels are what differs
+        runs.append(pc.simulate(plants, c, 100, 0.1, disturbance=pc.Step(50, -0.5), backend="numpy"))
         ctrls.append(c)
     assert not ctrls[0]._compiled and ctrls[1]._compiled
     np.testing.assert_array_equal(runs[0].u, runs[1].u)
@@ -292,15 +295,45 @@ def test_compiled_and_numpy_backends_agree_bit_for_bit():
             np.testing.assert_array_equal(s0[key][kk], s1[key][kk])
     np.testing.assert_array_equal(s0["integral"], s1["integral"])
     # a state saved on one backend continues on the other
-    c = pc.FuzzyPIDSmith([2.08, 1.5, 1.0], 0.55, 0.2, models, 0.1, backend="numpy", u_min=-0.5, u_max=1.8)
+    c = pc.FuzzyPIDSmith([2.08, 1.5, 1.0], 0.55, 0.2, models, 0.1, backend="numpy", u_min=-0.5, u_max=1.8,
+                         fuzzy=mode)
     c.load_state(s1)
-    d = pc.FuzzyPIDSmith([2.08, 1.5, 1.0], 0.55, 0.2, models, 0.1, backend="numba", u_min=-0.5, u_max=1.8)
+    d = pc.FuzzyPIDSmith([2.08, 1.5, 1.0], 0.55, 0.2, models, 0.1, backend="numba", u_min=-0.5, u_max=1.8,
+                         fuzzy=mode)
     d.load_state(s1)
     for k in range(20):
         y = np.array([0.9, 1.0, 1.1]) + 0.01 * k
         np.testing.assert_array_equal(c.step(1.0, y), d.step(1.0, y))
     with pytest.raises(ValueError, match="backend"):
         pc.FuzzyPIDSmith(1.0, 0.5, 0.0, _model(), 0.1, backend="gpu")
+
+
+def _infer_compiled(e, ec):
+    """:func:`fuzzy.infer_one` (compiled) called on every pair."""
+    pytest.importorskip("numba")
+    return np.array([fuzzy.infer_one(float(a), float(b)) for a, b in zip(np.ravel(e), np.ravel(ec))]).T.reshape(
+        3, np.size(e))
+
+
+def test_compiled_inference_is_infer_bit_for_bit():
+    # every kink: the set peaks, the half-way points, a fine grid, outside the universe, inf, NaN
+    g = np.concatenate([np.linspace(-3.5, 3.5, 141), np.arange(-3.0, 3.5, 0.5), [np.inf, -np.inf, np.nan, -0.0,
+                                                                                   5e-324, 1.0 - 2**-53]])
+    e, ec = (a.ravel() for a in np.meshgrid(g, g))
+    rng = np.random.default_rng(7)
+    e = np.concatenate([e, rng.uniform(-4, 4, 20000)])
+    ec = np.concatenate([ec, rng.uniform(-4, 4, 20000)])
+    np.testing.assert_array_equal(_infer_compiled(e, ec), np.array(infer(e, ec)))
+    # independent check too: the brute-force grid inference
+    sub = slice(0, None, 97)
+    np.testing.assert_allclose(_infer_compiled(e[sub], ec[sub])[:, np.isfinite(e[sub] + ec[sub])],
+                               np.array(infer_grid(e[sub], ec[sub]))[:, np.isfinite(e[sub] + ec[sub])], atol=1e-5)
+
+
+def test_compiled_inference_of_nan_is_zero_like_infer():
+    out = _infer_compiled(np.array([np.nan, 0.5, np.nan]), np.array([0.5, np.nan, np.nan]))
+    np.testing.assert_array_equal(out, np.zeros((3, 3)))
+    np.testing.assert_array_equal(np.array(infer([np.nan, 0.5], [0.5, np.nan])), np.zeros((3, 2)))
 
 
 def test_table_and_exact_controllers_close():

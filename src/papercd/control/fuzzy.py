@@ -14,6 +14,10 @@ Three ways to evaluate the same inference:
 * :func:`infer_grid` — the textbook brute force on a fine output grid
   (trapezoidal rule), with the rules looped over one by one. Slow; kept as
   the independent reference the tests check :func:`infer` against.
+* :func:`infer_one` — :func:`infer` for one ``(e, ec)`` pair as compiled scalar code,
+  the same operations in the same order (the same bits, tested), for the
+  compiled loops (numba) of :mod:`papercd.control.fuzzy_pid_smith` and
+  :mod:`papercd.sim.fast`.
 * :class:`FuzzyTable` — the classic "fuzzy control table": :func:`infer`
   tabulated on a fine ``(e, ec)`` grid and read by bilinear interpolation.
   It is what :class:`~papercd.control.fuzzy_pid_smith.FuzzyPIDSmith` uses
@@ -40,6 +44,9 @@ from typing import Any
 
 import numpy as np
 
+from .._jit import inline as _inline
+from .._jit import njit as _njit
+
 __all__ = [
     "LABELS",
     "RULES_KP",
@@ -48,6 +55,7 @@ __all__ = [
     "TABLE_MAX_ERROR",
     "memberships",
     "infer",
+    "infer_one",
     "infer_grid",
     "FuzzyTable",
     "fuzzy_table",
@@ -199,6 +207,103 @@ def infer(e_q: Any, ec_q: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     e, ec, shape = _as_batch(e_q, ec_q)
     w = _strengths(e, ec)
     return tuple(_centroid_exact(_activations(w, t)).reshape(shape) for t in _TABLES)  # type: ignore[return-value]
+
+
+#: the three rule tables flat, shape (3, 49): the conclusion label of rule ``i * 7 + j``
+_RULES_FLAT = np.ascontiguousarray(np.stack([t.ravel() for t in _TABLES]))
+_RULES_FLAT.setflags(write=False)
+@_njit
+def infer_one(e_q, ec_q):  # pragma: no cover - compiled; checked against infer in tests
+    """:func:`infer` for one pair of scalars, as compiled (numba) scalar code.
+
+    Returns ``(dkp, dki, dkd)``; callable from Python too. The arithmetic is
+    :func:`infer`'s, operation for operation and summed in the same order
+    (numpy sums these short rows left to right), so the results are the same
+    bits; ``tests/test_fuzzy.py`` checks that on a grid through every kink and
+    on random inputs. A NaN input gives 0, as :func:`infer` does (its
+    aggregated area is NaN, and it returns 0 where the area is not positive).
+
+    Why it is fast without changing a bit:
+
+    * only rules that fire are visited: at most two sets of each input have a
+      positive degree, and they lie in a window of three around ``x + 3``;
+    * terms that are exactly zero are skipped (unit intervals where neither
+      set is clipped above zero, pieces of zero width or zero height): adding an exact zero to
+      these sums of non-negative terms changes nothing;
+    * the sort of :func:`_centroid_exact`'s seven break points needs four
+      comparisons: with ``a, b`` in ``[0, 1]``, ``min(a, 1 - a)`` and
+      ``min(b, 1 - b)`` are at most 1/2 and the two maxima at least 1/2
+      (rounding of ``1 - a`` is monotone), so the sorted points are
+      ``0, sort(two minima), 1/2, sort(two maxima), 1``.
+
+    In the closed-loop kernels it is called, not inlined: inlined, its
+    branchy code and its scratch array (an array handed to an inlined helper
+    costs reference counting in the loop) slowed the kernels' other paths.
+    """
+    if not (e_q == e_q and ec_q == ec_q):
+        return 0.0, 0.0, 0.0
+    xe = -3.0 if e_q < -3.0 else (3.0 if e_q > 3.0 else e_q)
+    xc = -3.0 if ec_q < -3.0 else (3.0 if ec_q > 3.0 else ec_q)
+    # clip levels of the 7 output sets of each table: lev[7 t + label]
+    lev = np.zeros(3 * 7)
+    ie = min(int(xe + 3.0), 6)
+    ic = min(int(xc + 3.0), 6)
+    for i in range(max(ie - 1, 0), min(ie + 2, 7)):
+        me = 1.0 - abs(xe - (i - 3.0))
+        if me <= 0.0:
+            continue
+        for j in range(max(ic - 1, 0), min(ic + 2, 7)):
+            mc = 1.0 - abs(xc - (j - 3.0))
+            if mc <= 0.0:
+                continue
+            w = me if me < mc else mc
+            for t in range(3):
+                lab = 7 * t + _RULES_FLAT[t, 7 * i + j]
+                if w > lev[lab]:
+                    lev[lab] = w
+    return _centroid_one(lev, 0), _centroid_one(lev, 7), _centroid_one(lev, 14)
+
+
+@_inline
+def _mu(a, b, p):  # pragma: no cover - compiled
+    # the aggregated set at s = p on a unit interval: max(min(a, 1 - p), min(b, p))
+    lo = a if a < 1.0 - p else 1.0 - p
+    hi = b if b < p else p
+    return lo if lo > hi else hi
+
+
+@_inline
+def _centroid_one(lev, o):  # pragma: no cover - compiled
+    # _centroid_exact for one row: lev[o .. o + 6] are the clip levels
+    total_area = 0.0
+    total_moment = 0.0
+    total_offset = 0.0
+    for m in range(6):
+        a = lev[o + m]
+        b = lev[o + m + 1]
+        if a == 0.0 and b == 0.0:
+            continue
+        la, ha = (a, 1.0 - a) if a < 1.0 - a else (1.0 - a, a)
+        lb, hb = (b, 1.0 - b) if b < 1.0 - b else (1.0 - b, b)
+        p1, p2 = (la, lb) if la < lb else (lb, la)
+        p4, p5 = (ha, hb) if ha < hb else (hb, ha)
+        pts = (0.0, p1, p2, 0.5, p4, p5, 1.0)
+        area_i = 0.0
+        moment_i = 0.0
+        p, mp = 0.0, _mu(a, b, 0.0)
+        for k in range(1, 7):
+            q = pts[k]
+            mq = _mu(a, b, q)
+            h = q - p
+            if h != 0.0 and mp + mq > 0.0:  # else both terms are exact zeros
+                area_i += 0.5 * h * (mp + mq)
+                moment_i += h / 6.0 * (p * (2.0 * mp + mq) + q * (mp + 2.0 * mq))
+            p, mp = q, mq
+        total_area += area_i
+        total_moment += moment_i
+        total_offset += area_i * (m - 3.0)
+    total_moment = total_moment + total_offset
+    return total_moment / total_area if total_area > 0.0 else 0.0
 
 
 def infer_grid(e_q: Any, ec_q: Any, n: int = 6001) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -30,7 +30,7 @@ from .._jit import njit as _njit
 from .._validation import as_param, check_no_kwargs
 from ..plant.fopdt import FOPDT
 from .base import Controller, LinearForm
-from .fuzzy import fuzzy_table, infer
+from .fuzzy import fuzzy_table, infer, infer_one
 from .smith_pi import SmithModel, SmithStateMixin, finish_init_with_model
 
 __all__ = ["FuzzyPIDSmith", "TABLE1_GAINS", "HAVE_NUMBA"]
@@ -41,36 +41,53 @@ TABLE1_GAINS: dict[str, float] = {"kp": 2.08, "ki": 0.55, "kd": 0.0}
 
 @_inline
 def fuzzy_gains(e, d, ke, kec, kp0, ki0, kd0, sp, si, sd, coef, per_unit, n1):  # pragma: no cover - compiled
-    """One loop's gains from the fuzzy table: ``FuzzyTable.lookup(ke e, kec d)``, then ``max(k0 + s dK, 0)``.
+    """One loop's gains, ``max(k0 + s dK, 0)``, with ``dK`` from the fuzzy table or the exact inference.
 
-    The scalar arithmetic of :meth:`FuzzyPIDSmith._fuzzy` in table mode, shared by
-    this module's kernel and the compiled closed loops of :mod:`papercd.sim.fast`
-    and :mod:`papercd.sim.fast_transport` (all scalars but ``coef``, the table's
-    ``(n1 * n1, 12)`` bilinear coefficients).
+    The scalar arithmetic of :meth:`FuzzyPIDSmith._fuzzy`, shared by this
+    module's kernel and the compiled closed loops of :mod:`papercd.sim.fast`
+    and :mod:`papercd.sim.fast_transport` (all scalars but ``coef``, the
+    table's ``(n1 * n1, 12)`` bilinear coefficients). ``per_unit == 0``
+    selects ``fuzzy="exact"`` (a table always has ``per_unit >= 1``; ``coef``
+    is then unused): :func:`~papercd.control.fuzzy.infer_one`.
     """
-    x = (ke * e - -3.0) * per_unit
-    z = (kec * d - -3.0) * per_unit
-    # saturate as the fmax/fmin of FuzzyTable.lookup, written so that a NaN (a diverged loop)
-    # lands on the low edge instead of becoming an out-of-range index (numba does not bounds-check)
-    x = x if x > 0.0 else 0.0
-    z = z if z > 0.0 else 0.0
-    x = x if x < n1 else float(n1)
-    z = z if z < n1 else float(n1)
-    i = min(int(x), n1 - 1)
-    j = min(int(z), n1 - 1)
-    tx = x - i
-    tz = z - j
-    c = i * n1 + j
-    dkp = coef[c, 0] + coef[c, 1] * tx + (coef[c, 2] + coef[c, 3] * tx) * tz
-    dki = coef[c, 4] + coef[c, 5] * tx + (coef[c, 6] + coef[c, 7] * tx) * tz
-    dkd = coef[c, 8] + coef[c, 9] * tx + (coef[c, 10] + coef[c, 11] * tx) * tz
+    if per_unit == 0.0:
+        dkp, dki, dkd = infer_one(ke * e, kec * d)
+    else:
+        x = (ke * e - -3.0) * per_unit
+        z = (kec * d - -3.0) * per_unit
+        # saturate as the fmax/fmin of FuzzyTable.lookup, written so that a NaN (a diverged loop)
+        # lands on the low edge instead of becoming an out-of-range index (numba does not bounds-check)
+        x = x if x > 0.0 else 0.0
+        z = z if z > 0.0 else 0.0
+        x = x if x < n1 else float(n1)
+        z = z if z < n1 else float(n1)
+        i = min(int(x), n1 - 1)
+        j = min(int(z), n1 - 1)
+        tx = x - i
+        tz = z - j
+        c = i * n1 + j
+        dkp = coef[c, 0] + coef[c, 1] * tx + (coef[c, 2] + coef[c, 3] * tx) * tz
+        dki = coef[c, 4] + coef[c, 5] * tx + (coef[c, 6] + coef[c, 7] * tx) * tz
+        dkd = coef[c, 8] + coef[c, 9] * tx + (coef[c, 10] + coef[c, 11] * tx) * tz
     return max(kp0 + sp * dkp, 0.0), max(ki0 + si * dki, 0.0), max(kd0 + sd * dkd, 0.0)
+
+
+#: the ``coef`` argument of :func:`fuzzy_gains` without a table (exact inference; never read)
+_NO_TABLE = np.zeros((1, 12))
+_NO_TABLE.setflags(write=False)
+
+
+def table_args(table: Any) -> tuple[np.ndarray, float, int]:
+    """``(coef, per_unit, n1)`` of :func:`fuzzy_gains` for a :class:`FuzzyTable`, or for ``None`` (exact)."""
+    if table is None:
+        return _NO_TABLE, 0.0, 1
+    return table.coefficients, float(table.per_unit), int(table.n - 1)
 
 
 @_njit
 def _control_kernel(r, y, ym, ym1, e_prev, d_prev, first, a, bcoef, ke, kec, kp0, ki0, kd0, sp, si, sd,
                     integral, coef, per_unit, n1):  # pragma: no cover - compiled; checked against numpy in tests
-    """One sample of :meth:`FuzzyPIDSmith._control` with the table, fused over the batch.
+    """One sample of :meth:`FuzzyPIDSmith._control` (table or exact inference), fused over the batch.
 
     Why by hand: the numpy version is about 40 array operations per sample,
     each costing more in dispatch than in arithmetic at batch sizes of 1000.
@@ -187,16 +204,17 @@ class FuzzyPIDSmith(SmithStateMixin, Controller):
         changes the loop, yet it cuts a setpoint step's rate spike by
         ``ts / tdf``.
     backend : {"auto", "numpy", "numba"}
-        How the per-sample arithmetic runs with ``fuzzy="table"``: ``"numba"``
+        How the per-sample arithmetic runs: ``"numba"``
         is one compiled loop over the batch (needs numba), ``"numpy"`` array
         operations, ``"auto"`` (default) numba when it is installed. Both give
-        the same numbers (tested); ``fuzzy="exact"`` always runs on numpy.
+        the same numbers (tested), with either ``fuzzy``.
     fuzzy : {"table", "exact"}
         Inference used per sample. ``"table"`` (default) reads the cached
         fuzzy control table (:class:`~papercd.control.fuzzy.FuzzyTable`,
         bilinear, step 1/40; max error 0.016 in dKp/dKi, 0.092 in dKd against
-        the exact centroid); ``"exact"`` calls
-        :func:`~papercd.control.fuzzy.infer` every sample (exact, slower).
+        the exact centroid); ``"exact"`` evaluates the exact centroid every
+        sample (:func:`~papercd.control.fuzzy.infer`, or its compiled twin
+        :func:`~papercd.control.fuzzy.infer_one`; slower than the table).
     u_min, u_max, rate_limit, u0
         See :class:`~papercd.control.base.Controller`. The internal model
         starts at the steady state of ``u0`` and is driven by the applied
@@ -243,7 +261,7 @@ class FuzzyPIDSmith(SmithStateMixin, Controller):
             raise ImportError("backend='numba' needs numba, which is not installed: pip install papercd[fast]")
         self.fuzzy = fuzzy
         self.backend = backend
-        self._compiled = fuzzy == "table" and (backend == "numba" or (backend == "auto" and HAVE_NUMBA))
+        self._compiled = backend == "numba" or (backend == "auto" and HAVE_NUMBA)
         self._smith = SmithModel(model, self.ts)
         self.model = model
         self.kp = as_param("kp", kp, lo=0.0)
@@ -312,11 +330,10 @@ class FuzzyPIDSmith(SmithStateMixin, Controller):
     def _control(self, r: np.ndarray, y: np.ndarray) -> np.ndarray:
         ym, ym1 = self._smith.outputs()
         if self._compiled:
-            tab = self._table
+            coef, per_unit, n1 = table_args(self._table)
             yfb, e, d, kp, ki, kd, u_raw = _control_kernel(
                 np.atleast_1d(r), y, ym, ym1, self._e, self._d, self._first, self._a, self._b, self.ke, self.kec,
-                self.kp, self.ki, self.kd, self.sp, self.si, self.sd, self.integral, tab.coefficients,
-                float(tab.per_unit), tab.n - 1)
+                self.kp, self.ki, self.kd, self.sp, self.si, self.sd, self.integral, coef, per_unit, n1)
             self._gains = (kp, ki, kd)
             self._yfb, self._e, self._d, self._first = yfb, e, d, False
             return u_raw

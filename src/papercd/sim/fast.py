@@ -27,8 +27,9 @@ engine falls back to numpy under ``backend="auto"``): a controller in
 manual mode, and controller classes not registered here (subclasses
 included, since they may change the arithmetic). A time-varying machine
 speed and the speed-scheduled M-PADRC run in :mod:`papercd.sim.fast_transport`
-(every family registered here; FuzzyPIDSmith with ``fuzzy="exact"`` runs on
-numpy at any speed).
+(every family registered here). FuzzyPIDSmith runs compiled with either
+``fuzzy`` mode, the exact inference through
+:func:`~papercd.control.fuzzy.infer_one` (same bits as numpy's).
 
 Batch layout: the batch is cut into blocks of :data:`BLK` loops and time
 into tiles of :data:`TT` steps; for each tile, each block runs the tile's
@@ -53,7 +54,7 @@ from .._jit import HAVE_NUMBA as _HAVE_NUMBA
 from .._jit import inline as _inline
 from .._jit import njit as _njit
 from .._jit import require_numba as _require_numba
-from ..control.fuzzy_pid_smith import fuzzy_gains
+from ..control.fuzzy_pid_smith import fuzzy_gains, table_args
 
 __all__ = ["available", "KERNELS", "unsupported_reason", "run_prefix", "require_numba"]
 
@@ -743,15 +744,14 @@ def _smith_run(ctrl: Any, common: dict[str, Any]) -> int:
         gk = [np.broadcast_to(g, (b,)) for g in ctrl._gains]
         extra_s = ((_SM_E, ctrl._e), (_SM_D, ctrl._d), (_SM_YH, ctrl._yfb), (_SM_XF, zero),
                    (_SM_KP, gk[0]), (_SM_KI, gk[1]), (_SM_KD, gk[2]))
-        tab = ctrl._table
-        coef, per_unit, n1 = tab.coefficients, float(tab.per_unit), tab.n - 1
+        coef, per_unit, n1 = table_args(ctrl._table)  # per_unit 0: fuzzy='exact'
         extra_p = ((_SM_KP0, ctrl.kp), (_SM_KI0, ctrl.ki), (_SM_KD0, ctrl.kd), (_SM_A, ctrl._a), (_SM_BC, ctrl._b),
                    (_SM_KE, ctrl.ke), (_SM_KEC, ctrl.kec), (_SM_SP, ctrl.sp), (_SM_SI, ctrl.si), (_SM_SD, ctrl.sd),
                    (_SM_CT, zero), (_SM_PHF, zero), (_SM_OMF, zero))
     else:
         extra_s = ((_SM_E, ctrl._e), (_SM_D, zero), (_SM_YH, ctrl._yhat), (_SM_XF, ctrl._xf), (_SM_KP, zero),
                    (_SM_KI, zero), (_SM_KD, zero))
-        coef, per_unit, n1 = np.zeros((1, 12)), 1.0, 1
+        coef, per_unit, n1 = table_args(None)  # never read (read-only, like a table's: one numba type)
         extra_p = ((_SM_KP0, ctrl.kp), (_SM_CT, ctrl._c_track), (_SM_PHF, ctrl._phi), (_SM_OMF, ctrl._one_minus_phi),
                    (_SM_KI0, zero), (_SM_KD0, zero), (_SM_A, zero), (_SM_BC, zero), (_SM_KE, zero), (_SM_KEC, zero),
                    (_SM_SP, zero), (_SM_SI, zero), (_SM_SD, zero))
@@ -764,7 +764,7 @@ def _smith_run(ctrl: Any, common: dict[str, Any]) -> int:
     I = _blocked(2, b, ((0, pl["n"]), (1, nM)), dtype=np.int64)
     ring, ringM = _ring_blocks(pl["buffer"], "plant"), _ring_blocks(bufM, "model")
     ticks = _smith_kernel(n_run, m, phase0, fuzzy, first_tick, float(ctrl.ts), S, P, I, _uniform_rows(I, 2, b),
-                          ring, pl["k"], ringM, kM0, np.ascontiguousarray(coef, dtype=float), per_unit, int(n1),
+                          ring, pl["k"], ringM, kM0, coef, per_unit, int(n1),
                           *common["signals"], *common["flat_rec"], b)
     pl["buffer"] = _ring_rows(ring, pl["buffer"])
     row = lambda i: _unblocked(S, _SM_NS, i, b)  # noqa: E731
@@ -789,12 +789,6 @@ def _smith_run(ctrl: Any, common: dict[str, Any]) -> int:
     sim_p.x, sim_p.buffer, sim_p.k = row(_SM_XP), bufP, kP0 + ticks
     sim_m.x, sim_m.buffer, sim_m.k = row(_SM_XM), _ring_rows(ringM, bufM), kM0 + ticks
     return ticks
-
-
-def _smith_unsupported(ctrl: Any) -> str | None:
-    if type(ctrl).__name__ == "FuzzyPIDSmith" and ctrl._table is None:
-        return "FuzzyPIDSmith with fuzzy='exact' runs on numpy"
-    return None
 
 
 # ---------------------------------------------------------------------------
@@ -842,7 +836,7 @@ def unsupported_reason(sim: Any, controller: Any) -> str | None:
         return fast_transport.unsupported_reason(sim, controller)
     if controller.manual:
         return "controller is in manual mode"
-    return _smith_unsupported(controller)
+    return None
 
 
 def _signal_2d(a: np.ndarray | None) -> np.ndarray:

@@ -12,13 +12,11 @@ This module covers the two cases it hands over (see
   switch from shared to per-loop when a per-loop speed arrives), for PI,
   the ADRC family (LADRC, DelayedInputADRC, PADRC, M-PADRC filtered and
   weighted) and the Smith predictors (FilteredSmithPI, FuzzyPIDSmith with
-  its fuzzy table; their internal models keep the nominal, constant delay);
+  either ``fuzzy`` mode; their internal models keep the nominal, constant delay);
 * :class:`~papercd.control.mpadrc.MPADRC` with ``speed_scheduled=True``
   (its model delay is a TransportDelay fed the measured speed, and the
   ``W`` filter coefficient follows the speed), on a varying- or a
   constant-speed process.
-
-FuzzyPIDSmith with ``fuzzy="exact"`` is not compiled (as at constant speed).
 
 Arithmetic: every operation mirrors the numpy code (``DiscreteFOPDT.advance``,
 ``TransportDelay.push``, ``Controller.step_array`` and the controllers'
@@ -48,16 +46,11 @@ import numpy as np
 from .._jit import HAVE_NUMBA as _HAVE_NUMBA
 from .._jit import inline as _inline
 from .._jit import njit as _njit
-from ..control.fuzzy_pid_smith import fuzzy_gains
-from .fast import _finite, _limit, _smith_unsupported
+from ..control.fuzzy_pid_smith import fuzzy_gains, table_args
+from .fast import _finite, _limit
 
 __all__ = ["available", "unsupported_reason", "run_prefix", "CHUNK"]
 
-
-# The fuzzy table argument of the loops without one: read-only like FuzzyTable.coefficients (a
-# writeable array is another numba type, so another compilation of the kernel).
-_NO_TABLE = np.zeros((1, 12))
-_NO_TABLE.setflags(write=False)
 
 #: Steps per kernel call for the speed-scheduled M-PADRC (its per-sample W coefficients are
 #: computed by numpy for one chunk at a time, to bound their memory at large batches).
@@ -380,7 +373,7 @@ def unsupported_reason(sim: Any, controller: Any) -> str | None:
         return "controller has a joint limit hook (set_limit_hook)"
     if controller.manual:
         return "controller is in manual mode"
-    return _smith_unsupported(controller)
+    return None
 
 
 def _dense(a: Any, dtype: Any = float) -> np.ndarray:
@@ -546,7 +539,7 @@ def run_prefix(sim: Any, controller: Any, *, r: np.ndarray | None, d_in: np.ndar
     LMp = LMm = _dummy_line(batch)
     ubuf, UK, nu = np.zeros((1, batch)), np.zeros(1, dtype=np.int64), np.zeros(batch, dtype=np.int64)
     PHW = CW = np.zeros((1, 1))
-    coef, per_unit, n1 = _NO_TABLE, 1.0, 1
+    coef, per_unit, n1 = table_args(None)  # read-only, like a table's (one numba type)
     first_tick = -1
     if mode == _PI:
         S[_I], S[_E] = c.integral, c._e
@@ -567,8 +560,7 @@ def run_prefix(sim: Any, controller: Any, *, r: np.ndarray | None, d_in: np.ndar
             for i, v in ((_KP, c.kp), (_KI0, c.ki), (_KD0, c.kd), (_A, c._a), (_BC, c._b), (_KE, c.ke),
                          (_KEC, c.kec), (_SP, c.sp), (_SI, c.si), (_SD, c.sd)):
                 P[i] = v
-            tab = c._table
-            coef, per_unit, n1 = tab.coefficients, float(tab.per_unit), int(tab.n - 1)
+            coef, per_unit, n1 = table_args(c._table)  # per_unit 0: fuzzy='exact'
     else:
         first_tick = -1 if c._started else (-phase0) % m
         S[_XP1], S[_XP2], S[_Z1], S[_Z2] = c._xp1, c._xp2, c._z1, c._z2
