@@ -197,7 +197,8 @@ def main() -> None:
     n_pc = 4000
     t = DT * np.arange(n_pc + 1)
     u_in = np.vstack([np.ones_like(t), np.zeros_like(t)])
-    sec = best_of(lambda: control.input_output_response(loop, t, u_in), 1)
+    # best of 3, like the papercd rows (one run used to be taken: a slow one flattered the ratio)
+    sec = best_of(lambda: control.input_output_response(loop, t, u_in), 3)
     per["io"] = sec / n_pc
     rows.append((f"python-control input_output_response ({loop.nstates} states, 40 s)", sec, per["io"]))
 

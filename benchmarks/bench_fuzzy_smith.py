@@ -12,6 +12,11 @@ separate matter with its own benchmark.
 FuzzyPIDSmith's own per-sample arithmetic runs either as one compiled loop
 (``backend="numba"``) or as numpy array operations (``backend="numpy"``);
 ``fuzzy="exact"`` evaluates the exact inference every sample.
+
+A second table runs the same Smith-type loops on the whole-loop compiled path
+(``simulate(..., backend="numba")``, :mod:`papercd.sim.fast`) and prints its
+speed-up over the per-sample numpy rows of the first table (measured in the
+same run), the exact inference included.
 The project's target: no controller above 50 ns per loop-step at batch 1000.
 
 Run: ``python benchmarks/bench_fuzzy_smith.py``
@@ -43,8 +48,17 @@ def controllers(batch: int) -> dict[str, Callable[[], pc.Controller]]:
         "FilteredSmithPI (tf = l/2)": lambda: pc.FilteredSmithPI(kp, KI0, model, ts=DT),
         "FuzzyPIDSmith (table, numba)": lambda: pc.FuzzyPIDSmith(kp, KI0, KD0, model, ts=DT, backend="numba"),
         "FuzzyPIDSmith (table, numpy)": lambda: pc.FuzzyPIDSmith(kp, KI0, KD0, model, ts=DT, backend="numpy"),
-        "FuzzyPIDSmith (exact)": lambda: pc.FuzzyPIDSmith(kp, KI0, KD0, model, ts=DT, fuzzy="exact"),
+        "FuzzyPIDSmith (exact, numba)": lambda: pc.FuzzyPIDSmith(kp, KI0, KD0, model, ts=DT, fuzzy="exact",
+                                                                 backend="numba"),
+        "FuzzyPIDSmith (exact, numpy)": lambda: pc.FuzzyPIDSmith(kp, KI0, KD0, model, ts=DT, fuzzy="exact",
+                                                                 backend="numpy"),
     }
+
+
+#: whole-loop compiled rows: name -> the first table's row it is compared with
+WHOLE_LOOP = {"FilteredSmithPI (tf = l/2)": "FilteredSmithPI (tf = l/2)",
+              "FuzzyPIDSmith (table)": "FuzzyPIDSmith (table, numpy)",
+              "FuzzyPIDSmith (exact)": "FuzzyPIDSmith (exact, numpy)"}
 
 
 def best_of(fn: Callable[[], object], repeat: int) -> float:
@@ -56,22 +70,37 @@ def best_of(fn: Callable[[], object], repeat: int) -> float:
     return min(times)
 
 
+def _timed(plant: pc.FOPDT, ctrl: pc.Controller, name: str, repeat: int, **engine: str) -> float:
+    def run() -> pc.SimResult:
+        return pc.simulate(plant, ctrl, T_END, DT, disturbance=pc.Step(80, -0.5), **engine)
+
+    res = run()  # warm-up (numba compilation); also checks the loop is stable
+    if np.any(res.unstable):
+        raise RuntimeError(f"{name} went unstable in the benchmark loop")
+    return best_of(run, repeat)
+
+
 def main() -> None:
     n_steps = int(round(T_END / DT)) + 1
-    print(f"{'controller':32s} {'batch':>6s} {'wall [s]':>10s} {'ns/loop-step':>14s}")
+    per_sample: dict[tuple[str, int], float] = {}
+    print(f"{'controller (per-sample engine)':32s} {'batch':>6s} {'wall [s]':>10s} {'ns/loop-step':>14s}")
     for batch in (1, 1000):
         plant = pc.FOPDT(np.full(batch, K) if batch > 1 else K, T, L)
         for name, make in controllers(batch).items():
-            ctrl = make()
-
-            def run() -> pc.SimResult:
-                return pc.simulate(plant, ctrl, T_END, DT, disturbance=pc.Step(80, -0.5), **ENGINE)
-
-            res = run()  # warm-up (numba compilation); also checks the loop is stable
-            if np.any(res.unstable):
-                raise RuntimeError(f"{name} went unstable in the benchmark loop")
-            sec = best_of(run, 1 if "exact" in name and batch > 1 else 3)
+            slow = "exact, numpy" in name and batch > 1
+            sec = per_sample[name, batch] = _timed(plant, make(), name, 1 if slow else 3, **ENGINE)
             print(f"{name:32s} {batch:6d} {sec:10.3f} {sec / (n_steps * batch) * 1e9:14.1f}", flush=True)
+    if ENGINE:  # an engine with the whole-loop compiled path
+        print(f"\n{'whole loop compiled':32s} {'batch':>6s} {'wall [s]':>10s} {'ns/loop-step':>14s} "
+              f"{'vs per-sample numpy':>20s}")
+        for batch in (1, 1000):
+            plant = pc.FOPDT(np.full(batch, K) if batch > 1 else K, T, L)
+            makers = controllers(batch)
+            for name, ref in WHOLE_LOOP.items():
+                sec = _timed(plant, makers[ref](), name, 3, backend="numba")
+                ratio = per_sample[ref, batch] / sec
+                print(f"{name:32s} {batch:6d} {sec:10.3f} {sec / (n_steps * batch) * 1e9:14.1f} {ratio:19.1f}x",
+                      flush=True)
 
 
 if __name__ == "__main__":
