@@ -212,6 +212,8 @@ def infer(e_q: Any, ec_q: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 #: the three rule tables flat, shape (3, 49): the conclusion label of rule ``i * 7 + j``
 _RULES_FLAT = np.ascontiguousarray(np.stack([t.ravel() for t in _TABLES]))
 _RULES_FLAT.setflags(write=False)
+
+
 @_njit
 def infer_one(e_q, ec_q):  # pragma: no cover - compiled; checked against infer in tests
     """:func:`infer` for one pair of scalars, as compiled (numba) scalar code.
@@ -228,17 +230,19 @@ def infer_one(e_q, ec_q):  # pragma: no cover - compiled; checked against infer 
     * only rules that fire are visited: at most two sets of each input have a
       positive degree, and they lie in a window of three around ``x + 3``;
     * terms that are exactly zero are skipped (unit intervals where neither
-      set is clipped above zero, pieces of zero width or zero height): adding an exact zero to
-      these sums of non-negative terms changes nothing;
+      set is clipped above zero, pieces of zero width or zero height):
+      adding an exact zero to these sums of non-negative terms changes
+      nothing;
     * the sort of :func:`_centroid_exact`'s seven break points needs four
       comparisons: with ``a, b`` in ``[0, 1]``, ``min(a, 1 - a)`` and
       ``min(b, 1 - b)`` are at most 1/2 and the two maxima at least 1/2
       (rounding of ``1 - a`` is monotone), so the sorted points are
       ``0, sort(two minima), 1/2, sort(two maxima), 1``.
 
-    In the closed-loop kernels it is called, not inlined: inlined, its
-    branchy code and its scratch array (an array handed to an inlined helper
-    costs reference counting in the loop) slowed the kernels' other paths.
+    In the closed-loop kernels it is called, not inlined: inlined together
+    with a caller's scratch array (an array handed to an inlined helper costs
+    reference counting in the loop) it slowed the kernels' other paths; so it
+    allocates its own 21 clip levels per call instead.
     """
     if not (e_q == e_q and ec_q == ec_q):
         return 0.0, 0.0, 0.0
