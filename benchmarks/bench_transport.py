@@ -9,9 +9,10 @@ follows the web (position-indexed transport delay line, shared mode). Loops:
 * M-PADRC (filtered, fixed model delay) on the varying-speed plant;
 * M-PADRC speed-scheduled (its model delay line follows the measured speed too);
 * M-PADRC speed-scheduled on a constant-speed plant given a speed signal of 0.9;
-* FilteredSmithPI and FuzzyPIDSmith (fuzzy table; Table 1 gains, as in
-  ``bench_fuzzy_smith.py``) on the varying-speed plant (their internal models
-  keep the nominal delay).
+* FilteredSmithPI and FuzzyPIDSmith (fuzzy table, and the exact inference;
+  Table 1 gains, as in ``bench_fuzzy_smith.py``) on the varying-speed plant
+  (their internal models keep the nominal delay). The exact inference's numpy
+  path is not run at batch 1000 (about 7 us per loop-step: over 100 s).
 
 Reported: ns per loop-step (one loop advanced by one step, the whole
 ``pc.simulate`` call), best of a few runs, at batch 1 and 1000, and the ratio
@@ -51,6 +52,8 @@ def cases(batch: int) -> dict:
                                                                       u_max=5), ramp),
         "FuzzyPIDSmith (table), varying speed": (lambda: pc.FuzzyPIDSmith(np.full(batch, 2.08), 0.55, 0.0, model, DT,
                                                                           u_min=-5, u_max=5), ramp),
+        "FuzzyPIDSmith (exact), varying speed": (lambda: pc.FuzzyPIDSmith(np.full(batch, 2.08), 0.55, 0.0, model, DT,
+                                                                          u_min=-5, u_max=5, fuzzy="exact"), ramp),
     }
 
 
@@ -73,8 +76,11 @@ def main() -> None:
         for name, (make, speed) in cases(batch).items():
             best(make, speed, "numba", 1)  # compile / load the cache
             nb = best(make, speed, "numba", 5)
-            npy = best(make, speed, "numpy", 1 if batch == 1000 else 2)
             scale = 1e9 / (N * batch)
+            if "exact" in name and batch == 1000:  # numpy: about 7 us per loop-step, over 100 s; not run
+                print(f"{name:42s} {batch:6d} {'not run':>10s} {nb * scale:10.1f} {'':>12s}", flush=True)
+                continue
+            npy = best(make, speed, "numpy", 1 if batch == 1000 else 2)
             print(f"{name:42s} {batch:6d} {npy * scale:10.1f} {nb * scale:10.1f} {npy / nb:11.1f}x", flush=True)
 
 
