@@ -16,7 +16,9 @@ Measures in one run, and prints as tables with ratios:
   lines), measured here by kernels that only move that data.
 
 Targets (issue 7): <= 10 ns per loop-step at batch 1000 on one core, and
->= 10,000x faster per loop-step than ``input_output_response``.
+>= 10,000x faster per loop-step than ``input_output_response``. The last
+block repeats papercd and python-control in interleaved rounds and counts how
+often each target is met (the host's speed moves within minutes).
 
 Run: ``python benchmarks/bench_fast.py``
 """
@@ -224,6 +226,33 @@ def main() -> None:
               f">= 10,000x input_output_response -> {per['io'] / per[key]:.0f}x "
               f"({'met' if per['io'] / per[key] >= 1e4 else 'NOT met'})")
     print(f"  machine: one 1000-element numpy multiply takes {multiply_us():.2f} us (0.64 us on a quiet day)")
+    rounds(loop, t, u_in, n_pc)
+
+
+def rounds(loop, t, u_in, n_pc: int, count: int = 5) -> None:
+    """The two targets over ``count`` interleaved rounds: how often each is met, and the spread.
+
+    Why: this host's speed moves by 2x within minutes, and python-control's
+    with it, so one best-of says little about a ratio of two timings taken
+    seconds apart. Each round times papercd (fresh records, and ``out=``) and
+    python-control back to back, each once.
+    """
+    rec = (np.empty((N_STEPS + 1, 1000)), np.empty((N_STEPS + 1, 1000)))
+    res: dict[str, list[float]] = {"fresh": [], "out": [], "io": []}
+    for _ in range(count):
+        res["fresh"].append(best_of(lambda: run(1000, "numba"), 1) / (N_STEPS * 1000))
+        res["out"].append(best_of(lambda: run(1000, "numba", out=rec), 1) / (N_STEPS * 1000))
+        res["io"].append(best_of(lambda: control.input_output_response(loop, t, u_in), 1) / n_pc)
+    io = np.array(res["io"])
+    print()
+    print(f"{count} interleaved rounds at batch 1000 (each path once per round; min / median / max):")
+    print(f"  python-control: {io.min() * 1e6:.0f} / {np.median(io) * 1e6:.0f} / {io.max() * 1e6:.0f} us per step")
+    for key, what in (("fresh", "simulate(), fresh records"), ("out", "simulate(out=records)")):
+        ns = np.array(res[key]) * 1e9
+        ratio = io / np.array(res[key])
+        print(f"  {what:27s} {ns.min():6.2f} / {np.median(ns):6.2f} / {ns.max():6.2f} ns, <= 10 ns in "
+              f"{int(np.sum(ns <= 10))} of {count}; ratio {ratio.min():6.0f} / {np.median(ratio):6.0f} / "
+              f"{ratio.max():6.0f}x, >= 10,000x in {int(np.sum(ratio >= 1e4))} of {count}")
 
 
 if __name__ == "__main__":
