@@ -344,8 +344,10 @@ def _pi_run(ctrl: Any, common: dict[str, Any]) -> int:
 # ---------------------------------------------------------------------------
 # ADRC family (control/ladrc.py _ADRCCore and its subclasses)
 # ---------------------------------------------------------------------------
-# One kernel; LADRC is the delayed-input ADRC with zero delay (the select then returns
-# u itself), and the feedback signal of each variant is selected per element.
+# One kernel body; LADRC is the delayed-input ADRC with zero delay (the select then returns
+# u itself), and the feedback signal of each variant is selected per element. The kernel
+# compiles the body twice: once for the filtered M-PADRC with its mode a constant, once for
+# the rest with the mode a run-time value.
 _LADRC, _DELAYED, _PADRC, _MPADRC_FILTERED, _MPADRC_WEIGHTED = 0, 1, 2, 3, 4
 # rows of S (states)
 _X, _XP, _XM, _XP1, _XP2, _Z1, _Z2, _U, _YL, _XW, _XD, _NC, _UH, _XO, _XMO = range(15)
@@ -363,6 +365,20 @@ _G_NEW, _G_OLD, _G_MNEW, _G_MOLD, _G_U = range(5)
 @_njit
 def _adrc_kernel(n_run, m, phase0, mode, first_tick, ts, S_all, P_all, I_all, U_all, buf, k0, bufM, kM0, ubuf,
                  ku0, r, d_in, d_out, nz, yf, uf, B):
+    # M-PADRC (filtered), the paper's controller, gets its own copy of the body with the mode
+    # a constant: LLVM then drops the other variants' selects and branches. A copy of this
+    # kernel specialised so by hand ran 39.5 instead of 47.1 instructions per loop-step under
+    # callgrind; benchmarks/bench_kernel_anatomy.py times the two (its "generic body" row).
+    if mode == _MPADRC_FILTERED:
+        return _adrc_body(n_run, m, phase0, _MPADRC_FILTERED, first_tick, ts, S_all, P_all, I_all, U_all, buf, k0,
+                          bufM, kM0, ubuf, ku0, r, d_in, d_out, nz, yf, uf, B)
+    return _adrc_body(n_run, m, phase0, mode, first_tick, ts, S_all, P_all, I_all, U_all, buf, k0, bufM, kM0, ubuf,
+                      ku0, r, d_in, d_out, nz, yf, uf, B)
+
+
+@_inline
+def _adrc_body(n_run, m, phase0, mode, first_tick, ts, S_all, P_all, I_all, U_all, buf, k0, bufM, kM0, ubuf,
+               ku0, r, d_in, d_out, nz, yf, uf, B):
     nblk = (B + BLK - 1) // BLK
     nbb = nblk * BLK
     size, sizeM, sizeU = buf.size // nbb, bufM.size // nbb, ubuf.size // nbb
