@@ -11,27 +11,19 @@ Run: ``python benchmarks/bench_engine.py``
 
 from __future__ import annotations
 
-import time
 
 import control
 import numpy as np
 from scipy import signal
 
 import papercd as pc
+from _timing import best_of
 
 K, T, L = 1.14, 2.43, 8.0
 T_END, DT = 160.0, 0.01
 KC = T / (K * (L + L))  # SIMC with tau_c = l
 KI = KC / T
 
-
-def best_of(fn, repeat=3):
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
 
 
 def papercd_run(batch: int, backend: str | None = None):

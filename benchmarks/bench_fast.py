@@ -35,6 +35,7 @@ import numpy as np
 import papercd as pc
 from papercd.control.mpadrc import MPADRC
 from papercd.sim import fast
+from _timing import best_of
 
 K, T, L = 1.14, 2.43, 8.0
 T_END, DT = 160.0, 0.01
@@ -53,14 +54,6 @@ def run(batch: int, backend: str, out=None) -> pc.SimResult:
     return pc.simulate(pc.FOPDT(K, T, L), controller(batch), T_END, DT, disturbance=pc.Step(80.0, -0.5),
                        backend=backend, out=out)
 
-
-def best_of(fn, repeat: int) -> float:
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
 
 
 def kernel_time(batch: int, repeat: int = 3) -> tuple[float, float]:

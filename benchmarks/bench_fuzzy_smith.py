@@ -25,12 +25,12 @@ Run: ``python benchmarks/bench_fuzzy_smith.py``
 from __future__ import annotations
 
 import inspect
-import time
 from typing import Callable
 
 import numpy as np
 
 import papercd as pc
+from _timing import best_of
 
 K, T, L = 1.14, 2.43, 8.0
 T_END, DT = 160.0, 0.01
@@ -60,14 +60,6 @@ WHOLE_LOOP = {"FilteredSmithPI (tf = l/2)": "FilteredSmithPI (tf = l/2)",
               "FuzzyPIDSmith (table)": "FuzzyPIDSmith (table, numpy)",
               "FuzzyPIDSmith (exact)": "FuzzyPIDSmith (exact, numpy)"}
 
-
-def best_of(fn: Callable[[], object], repeat: int) -> float:
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
 
 
 def _timed(plant: pc.FOPDT, ctrl: pc.Controller, name: str, repeat: int, **engine: str) -> float:

@@ -23,7 +23,6 @@ Run: ``python benchmarks/bench_metrics.py``
 
 from __future__ import annotations
 
-import time
 
 import numba
 import numpy as np
@@ -33,6 +32,7 @@ import papercd as pc
 from papercd.control.mpadrc import MPADRC
 from papercd.sim import metrics as M
 from papercd.sim.metrics import DEFAULT_WINDOWS, METRIC_NAMES, compute_metrics, window_metrics
+from _timing import best_of
 
 K, T, L = 1.14, 2.43, 8.0
 T_END, DT = 160.0, 0.01
@@ -45,14 +45,6 @@ def record(batch: int = BATCH) -> pc.SimResult:
     ctrl = MPADRC(b0=2 * K / T, wc=np.full(batch, 0.3), wo=1.0, model=pc.FOPDT(K, T, L), pm=4.0, tf=8.0, ts=DT)
     return pc.simulate(pc.FOPDT(gain, T, L), ctrl, T_END, DT, disturbance=pc.Step(80.0, -0.5))
 
-
-def best_of(fn, repeat: int) -> float:
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
 
 
 @numba.njit(cache=True, fastmath=False)

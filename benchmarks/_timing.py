@@ -1,0 +1,16 @@
+"""Timing helper shared by the benchmarks (not a benchmark: ``run_all.py`` runs only ``bench_*.py``)."""
+
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+
+def best_of(fn: Callable[[], object], repeat: int = 3) -> float:
+    """Seconds of the fastest of ``repeat`` calls of ``fn`` (the least disturbed by the host)."""
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
