@@ -323,6 +323,7 @@ def test_command_failure_leaves_no_out_dir(tmp_path, runner, monkeypatch):
 
 @pytest.mark.parametrize("argv, message", [
     (["--scheduler", "localhost:8786"], "--scheduler: must be tcp://HOST:PORT"),
+    (["--scheduler", "tcp://h:8786\n"], "--scheduler: must be tcp://HOST:PORT"),  # "$" matched before "\n"
     (["--scheduler", "tcp://h:8786", "--dask", "local"], "exclusive"),
 ])
 def test_sweep_option_checks(tmp_path, runner, argv, message):

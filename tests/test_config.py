@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 import papercd as pc
@@ -249,6 +249,8 @@ def _tables(depth: int):
 
 @settings(max_examples=150, deadline=None)
 @given(_tables(2))
+@example({"0\n": False})  # a key ending in a newline is quoted (Hypothesis found it)
+@example({"0\n": [{}]})
 def test_dump_toml_reads_back_with_tomllib(data):
     assert tomllib.loads(dump_toml(data)) == data
 

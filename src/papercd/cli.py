@@ -503,7 +503,7 @@ class DaskMode(str, Enum):
     local = "local"
 
 
-_SCHEDULER = re.compile(r"^tcp://[^\s:/]+:\d{1,5}$")
+_SCHEDULER = re.compile(r"tcp://[^\s:/]+:\d{1,5}")
 
 
 @app.command("sweep")
@@ -528,7 +528,7 @@ def sweep(
 
         return run_sweep
 
-    if scheduler is not None and not _SCHEDULER.match(scheduler):
+    if scheduler is not None and not _SCHEDULER.fullmatch(scheduler):
         _fail(f"error: --scheduler: must be tcp://HOST:PORT (got {scheduler!r})", EXIT_BAD_INPUT)
     if scheduler is not None and dask is not None:
         _fail("error: --scheduler and --dask are exclusive (connect to a cluster, or start a local one)",

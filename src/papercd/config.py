@@ -1009,11 +1009,12 @@ def normalised_config(config: dict[str, Any] | SimulationConfig) -> dict[str, An
 # writes [[disturbance]] arrays as inline tables; this short writer keeps the layout of the
 # documented schema (one [table] / [[array]] per section) so a saved config reads like an
 # input file. The tests round-trip it through tomllib.
-_BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
 
 
 def _key(k: str) -> str:
-    return k if _BARE_KEY.match(k) else _string(k)
+    # fullmatch, not match with "$": "$" also matches before a trailing newline, and "0\n" is no bare key
+    return k if _BARE_KEY.fullmatch(k) else _string(k)
 
 
 def _string(s: str) -> str:
