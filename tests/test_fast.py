@@ -103,6 +103,21 @@ def test_batch_signals_limits_and_sample_time(kind):
     assert np.atleast_1d(a.nan_count).sum() > 0
 
 
+@pytest.mark.parametrize("kind", ["pi", "mpadrc", "smith_pi"])
+def test_read_only_signals(kind):
+    # the kernels index their four signals as one tuple, which needs one array type: a
+    # read-only setpoint and noise (e.g. memory-mapped data) next to writeable internal ones
+    n_b, dt, t_end = 3, 0.05, 20.0
+    n = int(round(t_end / dt)) + 1
+    setpoint = np.ones((n, n_b))
+    noise = 0.01 * np.random.default_rng(2).standard_normal((n, n_b))
+    for a in (setpoint, noise):
+        a.setflags(write=False)
+    a, b = _both(pc.FOPDT(K, T, L), lambda: _controllers(0.05, n_b)[kind], t_end, dt, setpoint=setpoint,
+                 noise=noise, disturbance=pc.Step(10.0, -0.5))
+    _same(a, b)
+
+
 @pytest.mark.parametrize("kind", ["pi", "ladrc", "delayed", "padrc", "mpadrc", "mpadrc_weighted", "smith_pi",
                                   "fuzzy_pid_smith"])
 def test_state_continues_across_backends(kind):

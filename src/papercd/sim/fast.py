@@ -119,6 +119,12 @@ def _wrap(j, size):
 # also stops SIMD); the variants are selected per element, not branched on. The delay
 # lines are blocked too (block bi's ring contiguous, position-major), so a block's ring
 # traffic stays within its own pages.
+#
+# The per-step gathers and signal copies are written out in each kernel instead of being
+# calls to a helper: a numba call with array arguments costs about 20 ns (each array is
+# passed as 7 values), and numba's inline="always" with array arguments measured no
+# faster. Out of 200 ns per step of the ADRC kernel at batch 1, 130 ns were these calls
+# (six per block and step); at batch 1000 they were ~2 ns per loop-step.
 #: Loops per block (a compile-time constant of the kernels).
 BLK = 64
 #: Steps per time tile (measured: 16 and 32 best, 64 and 128 slower at batch 1000).
@@ -130,35 +136,27 @@ def _u(i):
     return np.uint64(i)
 
 
+@_inline
+def _ring_row(bi, size, j):
+    # Offset of ring position j mod size (j in (-size, size)) in block bi's part of a blocked ring.
+    return _u((bi * size + _wrap(j, size)) * BLK)
+
+
 @_njit
 def _gather(G, gi, ring, size, pos, I, ib, ii, lag, bi, nb, uniform):
     # G[gi] = the delay-line read of block bi's loops at ring position (pos - delay - lag) mod
     # size. Rings are blocked: block bi's ring is ring[bi * size * BLK:(bi + 1) * size * BLK],
     # position-major, so a step's write is one contiguous row of BLK values (SIMD, in the main
     # loop) and, with one delay for the whole block (`uniform` >= 0), so is the read; other
-    # blocks take a scalar gather within their own ring.
+    # blocks take a scalar gather within their own ring. Called once per run (the reads
+    # before the first step); the kernels' per-step reads are the same loops written out.
     if uniform >= 0:
-        o = _u((bi * size + _wrap(pos - uniform - lag, size)) * BLK)
+        o = _ring_row(bi, size, pos - uniform - lag)
         for j in range(nb):
             G[gi * BLK + j] = ring[o + _u(j)]
         return
     for j in range(nb):
-        G[gi * BLK + j] = ring[_u((bi * size + _wrap(pos - I[ib + ii * BLK + j] - lag, size)) * BLK + j)]
-
-
-@_njit
-def _signal_fill(sig, k, W, i, b0, nb):
-    # W[i] = row k of an (N, 1) or (N, B) signal (block columns); (1, 1) is an absent
-    # signal and W[i] stays zeros (every run has N >= 2).
-    if sig.shape[0] == 1:
-        return
-    if sig.shape[1] == 1:
-        v = sig[k, 0]
-        for j in range(nb):
-            W[i * BLK + j] = v
-    else:
-        for j in range(nb):
-            W[i * BLK + j] = sig[k, _u(b0 + j)]
+        G[gi * BLK + j] = ring[_ring_row(bi, size, pos - I[ib + ii * BLK + j] - lag) + _u(j)]
 
 
 # ---------------------------------------------------------------------------
@@ -189,6 +187,7 @@ def _pi_kernel(n_run, m, phase0, S_all, P_all, I_all, U_all, buf, k0, r, d_in, d
     # time tiles of TT steps, blocks inside, steps of the tile inside that: a block's states
     # stay in L1 for TT steps, and the TT rows of the records the tile writes stay in L2
     # until every block has written its part (blocks are independent loops)
+    sigs = (d_in, d_out, nz, r)
     for kt in range(0, n_run, TT):
         for bi in range(nblk):
             for k in range(kt, min(kt + TT, n_run)):
@@ -197,11 +196,25 @@ def _pi_kernel(n_run, m, phase0, S_all, P_all, I_all, U_all, buf, k0, r, d_in, d
                 b0 = bi * BLK
                 nb = min(BLK, B - b0)
                 sb, pb, ib = bi * _PI_NS * BLK, bi * _PI_NP * BLK, bi * BLK
-                _gather(G, 0, buf, size, row, I_all, ib, 0, 0, bi, nb, U_all[bi])
-                _signal_fill(d_in, k, W, 0, b0, nb)
-                _signal_fill(d_out, k, W, 1, b0, nb)
-                _signal_fill(nz, k, W, 2, b0, nb)
-                _signal_fill(r, k, W, 3, b0, nb)
+                # the step's delay-line read and signals (W rows: d_in, d_out, noise, r)
+                g = U_all[bi]
+                if g >= 0:
+                    o = _ring_row(bi, size, row - g)
+                    for j in range(nb):
+                        G[0 * BLK + j] = buf[o + _u(j)]
+                else:
+                    for j in range(nb):
+                        G[0 * BLK + j] = buf[_ring_row(bi, size, row - I_all[ib + 0 * BLK + j]) + _u(j)]
+                for i in range(4):
+                    s = sigs[i]
+                    if s.shape[0] > 1:  # a (1, 1) signal is absent: W row i stays zeros
+                        if s.shape[1] == 1:
+                            v = s[k, 0]
+                            for j in range(nb):
+                                W[i * BLK + j] = v
+                        else:
+                            for j in range(nb):
+                                W[i * BLK + j] = s[k, _u(b0 + j)]
                 orec = _u(k * B + b0)
                 obuf = _u((bi * size + row) * BLK)
                 for j in range(nb):
@@ -406,6 +419,7 @@ def _adrc_body(n_run, m, phase0, mode, first_tick, ts, S_all, P_all, I_all, U_al
     # time tiles of TT steps, blocks inside, steps of the tile inside that: a block's states
     # stay in L1 for TT steps, and the TT rows of the records the tile writes stay in L2
     # until every block has written its part (blocks are independent loops)
+    sigs = (d_in, d_out, nz, r)
     for kt in range(0, n_run, TT):
         for bi in range(nblk):
             for k in range(kt, min(kt + TT, n_run)):
@@ -416,10 +430,25 @@ def _adrc_body(n_run, m, phase0, mode, first_tick, ts, S_all, P_all, I_all, U_al
                 b0 = bi * BLK
                 nb = min(BLK, B - b0)
                 sb, pb, ib = bi * _NS * BLK, bi * _NP * BLK, bi * 3 * BLK
-                _gather(G, _G_NEW, buf, size, row, I_all, ib, _ND, 0, bi, nb, U_all[3 * bi])
-                _signal_fill(d_in, k, W, 0, b0, nb)
-                _signal_fill(d_out, k, W, 1, b0, nb)
-                _signal_fill(nz, k, W, 2, b0, nb)
+                # the step's delay-line read and signals (W rows: d_in, d_out, noise; r on samples)
+                g = U_all[3 * bi]
+                if g >= 0:
+                    o = _ring_row(bi, size, row - g)
+                    for j in range(nb):
+                        G[_G_NEW * BLK + j] = buf[o + _u(j)]
+                else:
+                    for j in range(nb):
+                        G[_G_NEW * BLK + j] = buf[_ring_row(bi, size, row - I_all[ib + _ND * BLK + j]) + _u(j)]
+                for i in range(4 if tick else 3):
+                    s = sigs[i]
+                    if s.shape[0] > 1:  # a (1, 1) signal is absent: W row i stays zeros
+                        if s.shape[1] == 1:
+                            v = s[k, 0]
+                            for j in range(nb):
+                                W[i * BLK + j] = v
+                        else:
+                            for j in range(nb):
+                                W[i * BLK + j] = s[k, _u(b0 + j)]
                 orec = _u(k * B + b0)
                 obuf = _u((bi * size + row) * BLK)
                 if not tick:
@@ -437,10 +466,23 @@ def _adrc_body(n_run, m, phase0, mode, first_tick, ts, S_all, P_all, I_all, U_al
                         S_all[sb + _XO * BLK + j] = new
                     continue
                 if use_m:
-                    _gather(G, _G_MNEW, bufM, sizeM, rowM, I_all, ib, _NM, 0, bi, nb, U_all[3 * bi + 1])
+                    g = U_all[3 * bi + 1]
+                    if g >= 0:
+                        o = _ring_row(bi, sizeM, rowM - g)
+                        for j in range(nb):
+                            G[_G_MNEW * BLK + j] = bufM[o + _u(j)]
+                    else:
+                        for j in range(nb):
+                            G[_G_MNEW * BLK + j] = bufM[_ring_row(bi, sizeM, rowM - I_all[ib + _NM * BLK + j]) + _u(j)]
                 if mode == _DELAYED:
-                    _gather(G, _G_U, ubuf, sizeU, rowU, I_all, ib, _NU, 0, bi, nb, U_all[3 * bi + 2])
-                _signal_fill(r, k, W, 3, b0, nb)
+                    g = U_all[3 * bi + 2]
+                    if g >= 0:
+                        o = _ring_row(bi, sizeU, rowU - g)
+                        for j in range(nb):
+                            G[_G_U * BLK + j] = ubuf[o + _u(j)]
+                    else:
+                        for j in range(nb):
+                            G[_G_U * BLK + j] = ubuf[_ring_row(bi, sizeU, rowU - I_all[ib + _NU * BLK + j]) + _u(j)]
                 obufM = _u((bi * sizeM + rowM) * BLK)
                 obufU = _u((bi * sizeU + rowU) * BLK)
                 if k == first_tick:
@@ -651,6 +693,7 @@ def _smith_kernel(n_run, m, phase0, fuzzy, first_tick, ts, S_all, P_all, I_all, 
     # time tiles of TT steps, blocks inside, steps of the tile inside that: a block's states
     # stay in L1 for TT steps, and the TT rows of the records the tile writes stay in L2
     # until every block has written its part (blocks are independent loops)
+    sigs = (d_in, d_out, nz, r)
     for kt in range(0, n_run, TT):
         for bi in range(nblk):
             for k in range(kt, min(kt + TT, n_run)):
@@ -661,15 +704,36 @@ def _smith_kernel(n_run, m, phase0, fuzzy, first_tick, ts, S_all, P_all, I_all, 
                 b0 = bi * BLK
                 nb = min(BLK, B - b0)
                 sb, pb, ib = bi * _SM_NS * BLK, bi * _SM_NP * BLK, bi * 2 * BLK
-                _gather(G, 0, buf, size, row, I_all, ib, 0, 0, bi, nb, U_all[2 * bi])
-                _signal_fill(d_in, k, W, 0, b0, nb)
-                _signal_fill(d_out, k, W, 1, b0, nb)
-                _signal_fill(nz, k, W, 2, b0, nb)
+                # the step's delay-line read and signals (W rows: d_in, d_out, noise; r on samples)
+                g = U_all[2 * bi]
+                if g >= 0:
+                    o = _ring_row(bi, size, row - g)
+                    for j in range(nb):
+                        G[0 * BLK + j] = buf[o + _u(j)]
+                else:
+                    for j in range(nb):
+                        G[0 * BLK + j] = buf[_ring_row(bi, size, row - I_all[ib + 0 * BLK + j]) + _u(j)]
+                for i in range(4 if tick else 3):
+                    s = sigs[i]
+                    if s.shape[0] > 1:  # a (1, 1) signal is absent: W row i stays zeros
+                        if s.shape[1] == 1:
+                            v = s[k, 0]
+                            for j in range(nb):
+                                W[i * BLK + j] = v
+                        else:
+                            for j in range(nb):
+                                W[i * BLK + j] = s[k, _u(b0 + j)]
                 orec = _u(k * B + b0)
                 obuf = _u((bi * size + row) * BLK)
                 if tick:
-                    _gather(G, 2, bufM, sizeM, rowM, I_all, ib, 1, 0, bi, nb, U_all[2 * bi + 1])
-                    _signal_fill(r, k, W, 3, b0, nb)
+                    g = U_all[2 * bi + 1]
+                    if g >= 0:
+                        o = _ring_row(bi, sizeM, rowM - g)
+                        for j in range(nb):
+                            G[2 * BLK + j] = bufM[o + _u(j)]
+                    else:
+                        for j in range(nb):
+                            G[2 * BLK + j] = bufM[_ring_row(bi, sizeM, rowM - I_all[ib + 1 * BLK + j]) + _u(j)]
                     obufM = _u((bi * sizeM + rowM) * BLK)
                 for j in range(nb):
                     # measure: y = x + d_out + noise (engine order)
@@ -856,11 +920,15 @@ def unsupported_reason(sim: Any, controller: Any) -> str | None:
 
 
 def _signal_2d(a: np.ndarray | None) -> np.ndarray:
-    """Engine signal as a C-contiguous ``(N, 1)`` or ``(N, B)`` array; ``(1, 1)`` zeros when absent."""
+    """Engine signal as a C-contiguous, writeable ``(N, 1)`` or ``(N, B)`` array; ``(1, 1)`` zeros when absent.
+
+    Writeable too, so that the four signals have one numba type: the kernels loop over
+    them as a homogeneous tuple (a read-only array is a different type).
+    """
     if a is None:
         return np.zeros((1, 1))
     a = np.asarray(a, dtype=float)
-    return np.ascontiguousarray(a[:, None] if a.ndim == 1 else a)
+    return np.require(a[:, None] if a.ndim == 1 else a, requirements=("C", "W"))
 
 
 def run_prefix(sim: Any, controller: Any, *, r: np.ndarray | None, d_in: np.ndarray | None,
