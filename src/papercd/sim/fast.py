@@ -363,8 +363,9 @@ def _pi_run(ctrl: Any, common: dict[str, Any]) -> int:
 # the rest with the mode a run-time value.
 _LADRC, _DELAYED, _PADRC, _MPADRC_FILTERED, _MPADRC_WEIGHTED = 0, 1, 2, 3, 4
 # rows of S (states)
-_X, _XP, _XM, _XP1, _XP2, _Z1, _Z2, _U, _YL, _XW, _XD, _NC, _UH, _XO, _XMO = range(15)
-_NS = 15
+# (no z2 row: after a sample z2 equals xp2, the ESO prediction's rate, written back from it)
+_X, _XP, _XM, _XP1, _XP2, _Z1, _U, _YL, _XW, _XD, _NC, _UH, _XO, _XMO = range(14)
+_NS = 14
 # rows of P (coefficients)
 (_PHI, _CN, _CO, _PHIP, _CNP, _PHIM, _CNM, _COM, _B0, _L1, _L2, _KR, _K2, _B0TS, _GW, _PHW, _CW, _PHD, _CD,
  _DU, _LO, _HI) = range(22)
@@ -452,11 +453,14 @@ def _adrc_body(n_run, m, phase0, mode, first_tick, ts, S_all, P_all, I_all, U_al
                 orec = _u(k * B + b0)
                 obuf = _u((bi * size + row) * BLK)
                 if not tick:
-                    # between samples: the command is held, only the plant moves
+                    # between samples: the command is held, only the plant moves. The held
+                    # command is the last sample's (row U) once this run has sampled: a sample
+                    # writes U only, one store fewer per loop than writing UH too
+                    uh = (_U if tb[k] > 0 else _UH) * BLK
                     for j in range(nb):
                         y = S_all[sb + _X * BLK + j] + W[BLK + j] + W[2 * BLK + j]
                         yf[orec + _u(j)] = y
-                        ub = S_all[sb + _UH * BLK + j]
+                        ub = S_all[sb + uh + j]
                         uf[orec + _u(j)] = ub
                         ui = ub + W[j]
                         buf[obuf + _u(j)] = ui
@@ -536,7 +540,8 @@ def _adrc_body(n_run, m, phase0, mode, first_tick, ts, S_all, P_all, I_all, U_al
                     # _commit: the internal models and the ESO prediction follow the applied command
                     S_all[sb + _XP * BLK + j] = P_all[pb + _PHIP * BLK + j] * xpv + P_all[pb + _CNP * BLK + j] * ub
                     bufM[obufM + _u(j)] = ub
-                    ubuf[obufU + _u(j)] = ub
+                    if mode == _DELAYED:  # a constant in the filtered M-PADRC's body: no store there
+                        ubuf[obufU + _u(j)] = ub
                     newm = ub if I_all[ib + _NM * BLK + j] == 0 else G[_G_MNEW * BLK + j]
                     S_all[sb + _XM * BLK + j] = (P_all[pb + _PHIM * BLK + j] * xmv + P_all[pb + _CNM * BLK + j] * newm
                                         + P_all[pb + _COM * BLK + j] * S_all[sb + _XMO * BLK + j])
@@ -545,11 +550,9 @@ def _adrc_body(n_run, m, phase0, mode, first_tick, ts, S_all, P_all, I_all, U_al
                     S_all[sb + _XP1 * BLK + j] = z1v + ts * z2v + P_all[pb + _B0TS * BLK + j] * ue
                     S_all[sb + _XP2 * BLK + j] = z2v
                     S_all[sb + _Z1 * BLK + j] = z1v
-                    S_all[sb + _Z2 * BLK + j] = z2v
                     S_all[sb + _XW * BLK + j] = xwv
                     S_all[sb + _XD * BLK + j] = xdv
                     S_all[sb + _U * BLK + j] = ub
-                    S_all[sb + _UH * BLK + j] = ub
                     S_all[sb + _YL * BLK + j] = yc
                     uf[orec + _u(j)] = ub
                     # plant: DiscreteFOPDT.advance at constant speed
@@ -612,7 +615,7 @@ def _adrc_run(ctrl: Any, common: dict[str, Any]) -> int:
     mp = mode >= _MPADRC_FILTERED
     pl = common["plant"]
     S = _blocked(_NS, b, ((_X, pl["x"]), (_XP, xP), (_XM, xM), (_XP1, ctrl._xp1), (_XP2, ctrl._xp2), (_Z1, ctrl._z1),
-                 (_Z2, ctrl._z2), (_U, ctrl._u_last), (_YL, ctrl._y_last), (_XW, ctrl._xw if mp else zero),
+                 (_U, ctrl._u_last), (_YL, ctrl._y_last), (_XW, ctrl._xw if mp else zero),
                  (_XD, ctrl._xd if mp else zero), (_NC, zero), (_UH, common["u"]), (_XO, zero), (_XMO, zero)))
     P = _blocked(_NP, b, ((_PHI, pl["phi"]), (_CN, pl["c_new"]), (_CO, pl["c_old"]), (_PHIP, phiP), (_CNP, cnP),
                  (_PHIM, phiM), (_CNM, cnM), (_COM, coM), (_B0, ctrl.b0), (_L1, ctrl._l1), (_L2, ctrl._l2),
@@ -631,10 +634,10 @@ def _adrc_run(ctrl: Any, common: dict[str, Any]) -> int:
     row = lambda i: _unblocked(S, _NS, i, b)  # noqa: E731
     # write everything back where the numpy objects keep it
     pl["x"] = row(_X)
-    common["u"] = row(_UH)
-    ctrl._xp1, ctrl._xp2, ctrl._z1, ctrl._z2 = (row(i) for i in (_XP1, _XP2, _Z1, _Z2))
+    common["u"] = row(_U if ticks else _UH)  # the kernel's held command (see its non-sample branch)
+    ctrl._xp1, ctrl._xp2, ctrl._z1 = (row(i) for i in (_XP1, _XP2, _Z1))
     if ticks:
-        ctrl._u_last, ctrl._y_last = row(_U), row(_YL)
+        ctrl._z2, ctrl._u_last, ctrl._y_last = row(_XP2), row(_U), row(_YL)
     ctrl.nan_count = ctrl.nan_count + row(_NC).astype(np.int64)
     if ticks and first_tick >= 0:
         ctrl._started = True
