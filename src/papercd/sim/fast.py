@@ -217,11 +217,13 @@ def _pi_kernel(n_run, m, phase0, S_all, P_all, I_all, U_all, buf, k0, r, d_in, d
                                 W[i * BLK + j] = s[k, _u(b0 + j)]
                 orec = _u(k * B + b0)
                 obuf = _u((bi * size + row) * BLK)
+                sampled = tb[k] > 0  # the held command is U once this run has sampled (as in _adrc_body)
                 for j in range(nb):
                     # measure: y = x + d_out + noise (engine order)
                     y = S_all[sb + _PI_X * BLK + j] + W[BLK + j] + W[2 * BLK + j]
                     yf[orec + _u(j)] = y
-                    ub = S_all[sb + _PI_UH * BLK + j]
+                    ua, uh = S_all[sb + _PI_U * BLK + j], S_all[sb + _PI_UH * BLK + j]  # both loaded: a select, no branch
+                    ub = ua if sampled else uh
                     if tick:
                         # hold a non-finite y, counted; PI._control, Controller._limit, PI._commit
                         bad = not _finite(y)
@@ -235,7 +237,6 @@ def _pi_kernel(n_run, m, phase0, S_all, P_all, I_all, U_all, buf, k0, r, d_in, d
                         S_all[sb + _PI_I * BLK + j] = ub + P_all[pb + _PI_CT * BLK + j] * e
                         S_all[sb + _PI_E * BLK + j] = e
                         S_all[sb + _PI_U * BLK + j] = ub
-                        S_all[sb + _PI_UH * BLK + j] = ub
                         S_all[sb + _PI_YL * BLK + j] = yc
                     uf[orec + _u(j)] = ub
                     # plant: DiscreteFOPDT.advance at constant speed
@@ -346,7 +347,7 @@ def _pi_run(ctrl: Any, common: dict[str, Any]) -> int:
                        *common["flat_rec"], b)
     pl["buffer"] = _ring_rows(ring, pl["buffer"])
     row = lambda i: _unblocked(S, _PI_NS, i, b)  # noqa: E731
-    pl["x"], common["u"] = row(_PI_X), row(_PI_UH)
+    pl["x"], common["u"] = row(_PI_X), row(_PI_U if ticks else _PI_UH)
     ctrl.integral, ctrl._e = row(_PI_I), row(_PI_E)
     if ticks:
         ctrl._u_last, ctrl._y_last = row(_PI_U), row(_PI_YL)
@@ -455,12 +456,15 @@ def _adrc_body(n_run, m, phase0, mode, first_tick, ts, S_all, P_all, I_all, U_al
                 if not tick:
                     # between samples: the command is held, only the plant moves. The held
                     # command is the last sample's (row U) once this run has sampled: a sample
-                    # writes U only, one store fewer per loop than writing UH too
-                    uh = (_U if tb[k] > 0 else _UH) * BLK
+                    # writes U only, one store fewer per loop than writing UH too. Both rows are
+                    # loaded and one selected: a row chosen at run time would be a load LLVM
+                    # cannot prove apart from the loop's stores, which stops SIMD
+                    sampled = tb[k] > 0
                     for j in range(nb):
                         y = S_all[sb + _X * BLK + j] + W[BLK + j] + W[2 * BLK + j]
                         yf[orec + _u(j)] = y
-                        ub = S_all[sb + uh + j]
+                        ua, uh = S_all[sb + _U * BLK + j], S_all[sb + _UH * BLK + j]  # both loaded: a select, no branch
+                        ub = ua if sampled else uh
                         uf[orec + _u(j)] = ub
                         ui = ub + W[j]
                         buf[obuf + _u(j)] = ui
@@ -738,11 +742,13 @@ def _smith_kernel(n_run, m, phase0, fuzzy, first_tick, ts, S_all, P_all, I_all, 
                         for j in range(nb):
                             G[2 * BLK + j] = bufM[_ring_row(bi, sizeM, rowM - I_all[ib + 1 * BLK + j]) + _u(j)]
                     obufM = _u((bi * sizeM + rowM) * BLK)
+                sampled = tb[k] > 0  # the held command is U once this run has sampled (as in _adrc_body)
                 for j in range(nb):
                     # measure: y = x + d_out + noise (engine order)
                     y = S_all[sb + _SM_X * BLK + j] + W[BLK + j] + W[2 * BLK + j]
                     yf[orec + _u(j)] = y
-                    ub = S_all[sb + _SM_UH * BLK + j]
+                    ua, uh = S_all[sb + _SM_U * BLK + j], S_all[sb + _SM_UH * BLK + j]  # both loaded: a select, no branch
+                    ub = ua if sampled else uh
                     if tick:
                         bad = not _finite(y)
                         S_all[sb + _SM_NC * BLK + j] += 1.0 if bad else 0.0
@@ -794,7 +800,6 @@ def _smith_kernel(n_run, m, phase0, fuzzy, first_tick, ts, S_all, P_all, I_all, 
                                                         + P_all[pb + _SM_COM * BLK + j] * S_all[sb + _SM_XMO * BLK + j])
                         S_all[sb + _SM_XMO * BLK + j] = newm
                         S_all[sb + _SM_U * BLK + j] = ub
-                        S_all[sb + _SM_UH * BLK + j] = ub
                         S_all[sb + _SM_YL * BLK + j] = yc
                     uf[orec + _u(j)] = ub
                     # plant: DiscreteFOPDT.advance at constant speed
@@ -851,7 +856,7 @@ def _smith_run(ctrl: Any, common: dict[str, Any]) -> int:
                           *common["signals"], *common["flat_rec"], b)
     pl["buffer"] = _ring_rows(ring, pl["buffer"])
     row = lambda i: _unblocked(S, _SM_NS, i, b)  # noqa: E731
-    pl["x"], common["u"] = row(_SM_X), row(_SM_UH)
+    pl["x"], common["u"] = row(_SM_X), row(_SM_U if ticks else _SM_UH)
     ctrl.integral, ctrl._e = row(_SM_I), row(_SM_E)
     if ticks:
         ctrl._u_last, ctrl._y_last = row(_SM_U), row(_SM_YL)
