@@ -159,6 +159,31 @@ def _gather(G, gi, ring, size, pos, I, ib, ii, lag, bi, nb, uniform):
         G[gi * BLK + j] = ring[_ring_row(bi, size, pos - I[ib + ii * BLK + j] - lag) + _u(j)]
 
 
+@_njit
+def _step_rows(n_run, m, phase0, k0, size, kM0, sizeM, ku0, sizeU):
+    # Row k (k <= n_run) of the run: the plant's delay-line row (k0 + k) mod size, the internal
+    # model's and the delayed input's rows (these advance once per sample), 1 if the controller
+    # samples at k ((k + phase0) mod m == 0), and the samples taken before k (row n_run: all of
+    # them). Once per run and by increments, not per block and step by division: four integer
+    # divisions per block and step were ~0.5 ns per loop-step at batch 1000.
+    RW = np.empty((n_run + 1, 5), dtype=np.int64)
+    row, rowM, rowU, ph, t = k0 % size, kM0 % sizeM, ku0 % sizeU, phase0 % m, 0
+    for k in range(n_run + 1):
+        tick = ph == 0
+        RW[k, 0] = row
+        RW[k, 1] = rowM
+        RW[k, 2] = rowU
+        RW[k, 3] = 1 if tick else 0
+        RW[k, 4] = t
+        row = row + 1 if row + 1 < size else 0
+        ph = ph + 1 if ph + 1 < m else 0
+        if tick:
+            t += 1
+            rowM = rowM + 1 if rowM + 1 < sizeM else 0
+            rowU = rowU + 1 if rowU + 1 < sizeU else 0
+    return RW
+
+
 # ---------------------------------------------------------------------------
 # PI (control/pi.py)
 # ---------------------------------------------------------------------------
@@ -180,10 +205,7 @@ def _pi_kernel(n_run, m, phase0, S_all, P_all, I_all, U_all, buf, k0, r, d_in, d
         _gather(G, 1, buf, size, k0 % size, I_all, bi * BLK, 0, 1, bi, nb, U_all[bi])
         for j in range(nb):
             S_all[bi * _PI_NS * BLK + _PI_XO * BLK + j] = G[BLK + j]
-    # tb[k]: samples taken before step k (the internal models' step counters)
-    tb = np.zeros(n_run + 1, dtype=np.int64)
-    for k in range(n_run):
-        tb[k + 1] = tb[k] + (1 if (k + phase0) % m == 0 else 0)
+    RW = _step_rows(n_run, m, phase0, k0, size, 0, 1, 0, 1)
     # time tiles of TT steps, blocks inside, steps of the tile inside that: a block's states
     # stay in L1 for TT steps, and the TT rows of the records the tile writes stay in L2
     # until every block has written its part (blocks are independent loops)
@@ -191,8 +213,7 @@ def _pi_kernel(n_run, m, phase0, S_all, P_all, I_all, U_all, buf, k0, r, d_in, d
     for kt in range(0, n_run, TT):
         for bi in range(nblk):
             for k in range(kt, min(kt + TT, n_run)):
-                row = (k0 + k) % size
-                tick = (k + phase0) % m == 0
+                row, tick, sampled = RW[k, 0], RW[k, 3] == 1, RW[k, 4] > 0
                 b0 = bi * BLK
                 nb = min(BLK, B - b0)
                 sb, pb, ib = bi * _PI_NS * BLK, bi * _PI_NP * BLK, bi * BLK
@@ -217,7 +238,6 @@ def _pi_kernel(n_run, m, phase0, S_all, P_all, I_all, U_all, buf, k0, r, d_in, d
                                 W[i * BLK + j] = s[k, _u(b0 + j)]
                 orec = _u(k * B + b0)
                 obuf = _u((bi * size + row) * BLK)
-                sampled = tb[k] > 0  # the held command is U once this run has sampled (as in _adrc_body)
                 for j in range(nb):
                     # measure: y = x + d_out + noise (engine order)
                     y = S_all[sb + _PI_X * BLK + j] + W[BLK + j] + W[2 * BLK + j]
@@ -247,7 +267,7 @@ def _pi_kernel(n_run, m, phase0, S_all, P_all, I_all, U_all, buf, k0, r, d_in, d
                                                    + P_all[pb + _PI_CN * BLK + j] * new
                                                    + P_all[pb + _PI_CO * BLK + j] * S_all[sb + _PI_XO * BLK + j])
                     S_all[sb + _PI_XO * BLK + j] = new
-    return tb[n_run]
+    return RW[n_run, 4]
 
 def _blocked(rows: int, batch: int, values: tuple, dtype: Any = float) -> np.ndarray:
     """Flat block layout: element (row i, loop b) at ``((b // BLK) * rows + i) * BLK + b % BLK``.
@@ -414,10 +434,7 @@ def _adrc_body(n_run, m, phase0, mode, first_tick, ts, S_all, P_all, I_all, U_al
         for j in range(nb):
             S_all[sb + _XO * BLK + j] = G[_G_OLD * BLK + j]
             S_all[sb + _XMO * BLK + j] = G[_G_MOLD * BLK + j]
-    # tb[k]: samples taken before step k (the internal models' step counters)
-    tb = np.zeros(n_run + 1, dtype=np.int64)
-    for k in range(n_run):
-        tb[k + 1] = tb[k] + (1 if (k + phase0) % m == 0 else 0)
+    RW = _step_rows(n_run, m, phase0, k0, size, kM0, sizeM, ku0, sizeU)
     # time tiles of TT steps, blocks inside, steps of the tile inside that: a block's states
     # stay in L1 for TT steps, and the TT rows of the records the tile writes stay in L2
     # until every block has written its part (blocks are independent loops)
@@ -425,10 +442,7 @@ def _adrc_body(n_run, m, phase0, mode, first_tick, ts, S_all, P_all, I_all, U_al
     for kt in range(0, n_run, TT):
         for bi in range(nblk):
             for k in range(kt, min(kt + TT, n_run)):
-                row = (k0 + k) % size
-                rowM = (kM0 + tb[k]) % sizeM
-                rowU = (ku0 + tb[k]) % sizeU
-                tick = (k + phase0) % m == 0
+                row, rowM, rowU, tick, sampled = RW[k, 0], RW[k, 1], RW[k, 2], RW[k, 3] == 1, RW[k, 4] > 0
                 b0 = bi * BLK
                 nb = min(BLK, B - b0)
                 sb, pb, ib = bi * _NS * BLK, bi * _NP * BLK, bi * 3 * BLK
@@ -459,7 +473,6 @@ def _adrc_body(n_run, m, phase0, mode, first_tick, ts, S_all, P_all, I_all, U_al
                     # writes U only, one store fewer per loop than writing UH too. Both rows are
                     # loaded and one selected: a row chosen at run time would be a load LLVM
                     # cannot prove apart from the loop's stores, which stops SIMD
-                    sampled = tb[k] > 0
                     for j in range(nb):
                         y = S_all[sb + _X * BLK + j] + W[BLK + j] + W[2 * BLK + j]
                         yf[orec + _u(j)] = y
@@ -566,7 +579,7 @@ def _adrc_body(n_run, m, phase0, mode, first_tick, ts, S_all, P_all, I_all, U_al
                     S_all[sb + _X * BLK + j] = (P_all[pb + _PHI * BLK + j] * S_all[sb + _X * BLK + j] + P_all[pb + _CN * BLK + j] * new
                                        + P_all[pb + _CO * BLK + j] * S_all[sb + _XO * BLK + j])
                     S_all[sb + _XO * BLK + j] = new
-    return tb[n_run]
+    return RW[n_run, 4]
 
 def _last_ticks(n_run: int, m: int, phase0: int, count: int) -> list[int]:
     """The last ``count`` steps ``k < n_run`` at which the controller sampled, latest first."""
@@ -693,10 +706,7 @@ def _smith_kernel(n_run, m, phase0, fuzzy, first_tick, ts, S_all, P_all, I_all, 
         for j in range(nb):
             S_all[sb + _SM_XO * BLK + j] = G[BLK + j]
             S_all[sb + _SM_XMO * BLK + j] = G[3 * BLK + j]
-    # tb[k]: samples taken before step k (the internal models' step counters)
-    tb = np.zeros(n_run + 1, dtype=np.int64)
-    for k in range(n_run):
-        tb[k + 1] = tb[k] + (1 if (k + phase0) % m == 0 else 0)
+    RW = _step_rows(n_run, m, phase0, k0, size, kM0, sizeM, 0, 1)
     # time tiles of TT steps, blocks inside, steps of the tile inside that: a block's states
     # stay in L1 for TT steps, and the TT rows of the records the tile writes stay in L2
     # until every block has written its part (blocks are independent loops)
@@ -704,9 +714,7 @@ def _smith_kernel(n_run, m, phase0, fuzzy, first_tick, ts, S_all, P_all, I_all, 
     for kt in range(0, n_run, TT):
         for bi in range(nblk):
             for k in range(kt, min(kt + TT, n_run)):
-                row = (k0 + k) % size
-                rowM = (kM0 + tb[k]) % sizeM
-                tick = (k + phase0) % m == 0
+                row, rowM, tick, sampled = RW[k, 0], RW[k, 1], RW[k, 3] == 1, RW[k, 4] > 0
                 first = k == first_tick
                 b0 = bi * BLK
                 nb = min(BLK, B - b0)
@@ -742,7 +750,6 @@ def _smith_kernel(n_run, m, phase0, fuzzy, first_tick, ts, S_all, P_all, I_all, 
                         for j in range(nb):
                             G[2 * BLK + j] = bufM[_ring_row(bi, sizeM, rowM - I_all[ib + 1 * BLK + j]) + _u(j)]
                     obufM = _u((bi * sizeM + rowM) * BLK)
-                sampled = tb[k] > 0  # the held command is U once this run has sampled (as in _adrc_body)
                 for j in range(nb):
                     # measure: y = x + d_out + noise (engine order)
                     y = S_all[sb + _SM_X * BLK + j] + W[BLK + j] + W[2 * BLK + j]
@@ -810,7 +817,7 @@ def _smith_kernel(n_run, m, phase0, fuzzy, first_tick, ts, S_all, P_all, I_all, 
                                                    + P_all[pb + _SM_CN * BLK + j] * new
                                                    + P_all[pb + _SM_CO * BLK + j] * S_all[sb + _SM_XO * BLK + j])
                     S_all[sb + _SM_XO * BLK + j] = new
-    return tb[n_run]
+    return RW[n_run, 4]
 
 def _smith_run(ctrl: Any, common: dict[str, Any]) -> int:
     from ..control.fuzzy_pid_smith import FuzzyPIDSmith
