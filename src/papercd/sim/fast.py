@@ -222,10 +222,10 @@ def _pi_kernel(n_run, m, phase0, S_all, P_all, I_all, U_all, buf, k0, r, d_in, d
                 if g >= 0:
                     o = _ring_row(bi, size, row - g)
                     for j in range(nb):
-                        G[0 * BLK + j] = buf[o + _u(j)]
+                        G[j] = buf[o + _u(j)]
                 else:
                     for j in range(nb):
-                        G[0 * BLK + j] = buf[_ring_row(bi, size, row - I_all[ib + 0 * BLK + j]) + _u(j)]
+                        G[j] = buf[_ring_row(bi, size, row - I_all[ib + j]) + _u(j)]
                 for i in range(4):
                     s = sigs[i]
                     if s.shape[0] > 1:  # a (1, 1) signal is absent: W row i stays zeros
@@ -724,10 +724,10 @@ def _smith_kernel(n_run, m, phase0, fuzzy, first_tick, ts, S_all, P_all, I_all, 
                 if g >= 0:
                     o = _ring_row(bi, size, row - g)
                     for j in range(nb):
-                        G[0 * BLK + j] = buf[o + _u(j)]
+                        G[j] = buf[o + _u(j)]
                 else:
                     for j in range(nb):
-                        G[0 * BLK + j] = buf[_ring_row(bi, size, row - I_all[ib + 0 * BLK + j]) + _u(j)]
+                        G[j] = buf[_ring_row(bi, size, row - I_all[ib + j]) + _u(j)]
                 for i in range(4 if tick else 3):
                     s = sigs[i]
                     if s.shape[0] > 1:  # a (1, 1) signal is absent: W row i stays zeros
@@ -748,7 +748,7 @@ def _smith_kernel(n_run, m, phase0, fuzzy, first_tick, ts, S_all, P_all, I_all, 
                             G[2 * BLK + j] = bufM[o + _u(j)]
                     else:
                         for j in range(nb):
-                            G[2 * BLK + j] = bufM[_ring_row(bi, sizeM, rowM - I_all[ib + 1 * BLK + j]) + _u(j)]
+                            G[2 * BLK + j] = bufM[_ring_row(bi, sizeM, rowM - I_all[ib + BLK + j]) + _u(j)]
                     obufM = _u((bi * sizeM + rowM) * BLK)
                 for j in range(nb):
                     # measure: y = x + d_out + noise (engine order)
