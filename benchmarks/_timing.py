@@ -1,4 +1,4 @@
-"""Timing helper shared by the benchmarks (not a benchmark: ``run_all.py`` runs only ``bench_*.py``)."""
+"""Helpers shared by the benchmarks (not a benchmark: ``run_all.py`` runs only ``bench_*.py``)."""
 
 from __future__ import annotations
 
@@ -14,3 +14,24 @@ def best_of(fn: Callable[[], object], repeat: int = 3) -> float:
         fn()
         times.append(time.perf_counter() - t0)
     return min(times)
+
+
+def kernel_args(call: Callable[[], object]) -> list:
+    """The arguments :func:`papercd.sim.fast._adrc_kernel` receives while ``call()`` runs (its last call).
+
+    For timing or counting the ADRC kernel alone: call it again with (copies of) these.
+    """
+    from papercd.sim import fast
+
+    orig, args = fast._adrc_kernel, []
+
+    def capture(*a):
+        args[:] = a
+        return orig(*a)
+
+    fast._adrc_kernel = capture
+    try:
+        call()
+    finally:
+        fast._adrc_kernel = orig
+    return args

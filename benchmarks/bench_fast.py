@@ -35,7 +35,7 @@ import numpy as np
 import papercd as pc
 from papercd.control.mpadrc import MPADRC
 from papercd.sim import fast
-from _timing import best_of
+from _timing import best_of, kernel_args
 
 K, T, L = 1.14, 2.43, 8.0
 T_END, DT = 160.0, 0.01
@@ -59,18 +59,7 @@ def run(batch: int, backend: str, out=None) -> pc.SimResult:
 def kernel_time(batch: int, repeat: int = 3) -> tuple[float, float]:
     """(fresh records, pre-faulted records) seconds of the ADRC kernel alone."""
     orig = fast._adrc_kernel
-    args: list = []
-
-    def capture(*a):
-        args[:] = a
-        return orig(*a)
-
-    fast._adrc_kernel = capture
-    try:
-        t0 = time.perf_counter()
-        run(batch, "numba")
-    finally:
-        fast._adrc_kernel = orig
+    args = kernel_args(lambda: run(batch, "numba"))
     fresh = []
     warm = []
     for _ in range(repeat):

@@ -34,6 +34,7 @@ import numpy as np
 
 from papercd.sim import fast
 
+from _timing import kernel_args
 from bench_fast import N_STEPS, run
 
 #: variant name -> source replacements in ``_adrc_kernel`` (each must occur)
@@ -72,18 +73,7 @@ def variant(changes: tuple) -> object:
 
 def captured_args() -> list:
     """The arguments ``simulate`` passes to the kernel for the benchmark loop."""
-    orig, args = fast._adrc_kernel, []
-
-    def capture(*a):
-        args[:] = a
-        return orig(*a)
-
-    fast._adrc_kernel = capture
-    try:
-        run(1000, "numba")
-    finally:
-        fast._adrc_kernel = orig
-    return args
+    return kernel_args(lambda: run(1000, "numba"))
 
 
 def main(rounds: int = 7) -> None:

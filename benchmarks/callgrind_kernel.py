@@ -47,27 +47,18 @@ def child(n_steps: int, generic: bool) -> None:
     from papercd.sim import fast
 
     sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from _timing import kernel_args
     from bench_fast import DT, K, L, T, controller
 
-    orig, args = fast._adrc_kernel, []
-
-    def capture(*a):
-        args[:] = a
-        return orig(*a)
-
-    fast._adrc_kernel = capture
-    try:
-        ctrl = (pc.PADRC(b0=2 * K / T, wc=np.full(BATCH, 0.3), wo=1.6, model=pc.FOPDT(K, T, L), ts=DT) if generic
-                else controller(BATCH))
-        pc.simulate(pc.FOPDT(K, T, L), ctrl, 1.0, DT, disturbance=pc.Step(0.5, -0.5), backend="numba")
-    finally:
-        fast._adrc_kernel = orig
-    a = list(args)
+    ctrl = (pc.PADRC(b0=2 * K / T, wc=np.full(BATCH, 0.3), wo=1.6, model=pc.FOPDT(K, T, L), ts=DT) if generic
+            else controller(BATCH))
+    a = kernel_args(lambda: pc.simulate(pc.FOPDT(K, T, L), ctrl, 1.0, DT, disturbance=pc.Step(0.5, -0.5),
+                                        backend="numba"))
     a[0] = n_steps
     # setpoint and input disturbance as (N, 1) signals of the new length; fresh records
     a[16], a[17] = np.ones((n_steps + 1, 1)), np.zeros((n_steps + 1, 1))
     a[-3], a[-2] = np.zeros((n_steps + 1) * BATCH), np.zeros((n_steps + 1) * BATCH)
-    orig(*a)
+    fast._adrc_kernel(*a)
 
 
 def counted(n_steps: int, generic: bool, env: dict[str, str], work: Path) -> int:
