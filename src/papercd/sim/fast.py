@@ -401,9 +401,10 @@ _G_NEW, _G_OLD, _G_MNEW, _G_MOLD, _G_U = range(5)
 def _adrc_kernel(n_run, m, phase0, mode, first_tick, ts, S_all, P_all, I_all, U_all, buf, k0, bufM, kM0, ubuf,
                  ku0, r, d_in, d_out, nz, yf, uf, B):
     # M-PADRC (filtered), the paper's controller, gets its own copy of the body with the mode
-    # a constant: LLVM then drops the other variants' selects and branches: 39.8 instead of
-    # 47.1 instructions per loop-step under callgrind (haswell codegen, batch 1000);
-    # benchmarks/bench_kernel_anatomy.py times the two (its "generic body" row).
+    # a constant: LLVM then drops the other variants' selects and branches (33.7 instructions
+    # per loop-step at batch 1000, against 39.1 for PADRC through the generic body:
+    # benchmarks/callgrind_kernel.py [--generic]); benchmarks/bench_kernel_anatomy.py times
+    # the two (its "generic body" row).
     if mode == _MPADRC_FILTERED:
         return _adrc_body(n_run, m, phase0, _MPADRC_FILTERED, first_tick, ts, S_all, P_all, I_all, U_all, buf, k0,
                           bufM, kM0, ubuf, ku0, r, d_in, d_out, nz, yf, uf, B)
