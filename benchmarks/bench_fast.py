@@ -3,8 +3,10 @@
 Measures in one run, and prints as tables with ratios:
 
 * papercd's compiled path (``backend="numba"``) at batch 1000 (ns per
-  loop-step: the whole ``simulate`` call with fresh records, with its records
-  reused through ``out=``, and the kernel alone), at batch 1,
+  loop-step: the whole ``simulate`` call as a loop calls it, each result
+  dropped before the next, so its records come from the record cache; the
+  same with the cache off, so every record is fresh pages; with its records
+  reused through ``out=``; and the kernel alone), at batch 1,
   and the other batch layout ("batch outside, time inside": 16 calls of 64
   loops, each running the whole horizon);
 * the numpy path at batch 1 and 1000;
@@ -161,6 +163,12 @@ def main() -> None:
         sec = best_of(lambda: run(batch, "numba"), 3)
         per[f"numba {batch}"] = sec / (N_STEPS * batch)
         rows.append((f"papercd numba, batch {batch}: simulate()", sec, per[f"numba {batch}"]))
+    # every record on fresh pages: the first touch that the record cache saves
+    old = pc.sim.set_record_cache(0)
+    sec = best_of(lambda: run(1000, "numba"), 3)
+    pc.sim.set_record_cache(old)
+    per["numba 1000 nocache"] = sec / (N_STEPS * 1000)
+    rows.append(("papercd numba, batch 1000: simulate(), record cache off", sec, per["numba 1000 nocache"]))
     # records reused across runs (simulate's out=, what the sweep and the tuner do)
     rec = (np.empty((N_STEPS + 1, 1000)), np.empty((N_STEPS + 1, 1000)))
     sec = best_of(lambda: run(1000, "numba", out=rec), 3)
@@ -202,7 +210,8 @@ def main() -> None:
     print(f"  memory, records + both delay lines (48 B per loop-step):       {both / n_ls * 1e9:6.2f} ns/loop-step")
     print(f"  kernel (records in place):                                      {k_ns:6.2f} ns/loop-step "
           f"= {k_ns / (both / n_ls * 1e9):.1f}x the memory floor")
-    for key, what in (("numba 1000", "simulate() with fresh records"), ("numba 1000 out", "simulate(out=records)")):
+    for key, what in (("numba 1000", "simulate()"), ("numba 1000 nocache", "simulate(), record cache off"),
+                      ("numba 1000 out", "simulate(out=records)")):
         ns = per[key] * 1e9
         print(f"  target: <= 10 ns/loop-step -> {'met' if ns <= 10 else 'NOT met'} by {what} ({ns:.2f} ns); "
               f">= 10,000x input_output_response -> {per['io'] / per[key]:.0f}x "
@@ -216,20 +225,25 @@ def rounds(loop, t, u_in, n_pc: int, count: int = 5) -> None:
 
     Why: this host's speed moves by 2x within minutes, and python-control's
     with it, so one best-of says little about a ratio of two timings taken
-    seconds apart. Each round times papercd (fresh records, and ``out=``) and
-    python-control back to back, each once.
+    seconds apart. Each round times papercd (``simulate()`` as a loop calls
+    it, the same with the record cache off, and ``out=``) and python-control
+    back to back, each once.
     """
     rec = (np.empty((N_STEPS + 1, 1000)), np.empty((N_STEPS + 1, 1000)))
-    res: dict[str, list[float]] = {"fresh": [], "out": [], "io": []}
+    res: dict[str, list[float]] = {"cached": [], "fresh": [], "out": [], "io": []}
     for _ in range(count):
+        old = pc.sim.set_record_cache(0)  # this also empties the cache
         res["fresh"].append(best_of(lambda: run(1000, "numba"), 1) / (N_STEPS * 1000))
+        pc.sim.set_record_cache(old)
+        run(1000, "numba")  # untimed: leaves what a loop's previous iteration leaves, one dropped result
+        res["cached"].append(best_of(lambda: run(1000, "numba"), 1) / (N_STEPS * 1000))
         res["out"].append(best_of(lambda: run(1000, "numba", out=rec), 1) / (N_STEPS * 1000))
         res["io"].append(best_of(lambda: control.input_output_response(loop, t, u_in), 1) / n_pc)
     io = np.array(res["io"])
     print()
     print(f"{count} interleaved rounds at batch 1000 (each path once per round; min / median / max):")
     print(f"  python-control: {io.min() * 1e6:.0f} / {np.median(io) * 1e6:.0f} / {io.max() * 1e6:.0f} us per step")
-    for key, what in (("fresh", "simulate(), fresh records"), ("out", "simulate(out=records)")):
+    for key, what in (("cached", "simulate()"), ("fresh", "simulate(), cache off"), ("out", "simulate(out=records)")):
         ns = np.array(res[key]) * 1e9
         ratio = io / np.array(res[key])
         print(f"  {what:27s} {ns.min():6.2f} / {np.median(ns):6.2f} / {ns.max():6.2f} ns, <= 10 ns in "

@@ -11,6 +11,7 @@ from ..control.base import Controller
 from ..plant.disturbances import Signal, as_signal
 from ..plant.fopdt import FOPDT
 from .result import SimResult
+from ._records import empty_record
 
 __all__ = ["simulate", "time_grid"]
 
@@ -65,7 +66,8 @@ def _signal_batch(sig: Any) -> int:
 def _records(out: Any, n: int, batch: int) -> tuple[np.ndarray, np.ndarray]:
     """The ``(n, batch)`` records for y and u: fresh, or the caller's ``out`` pair after checking it."""
     if out is None:
-        return np.empty((n, batch)), np.empty((n, batch))
+        # large records reuse the pages of dropped results (papercd.sim._records says why)
+        return empty_record((n, batch)), empty_record((n, batch))
     if not isinstance(out, (tuple, list)) or len(out) != 2:
         raise TypeError(f"out must be a pair of arrays (y, u), got {type(out).__name__}")
     for name, a in zip(("out[0] (y)", "out[1] (u)"), out):
@@ -145,6 +147,9 @@ def simulate(
         Carlo, sweeps, tuning) reusing them saves the first touch of fresh
         memory: 10-40 % of a compiled run's time at batch 1000, depending on
         the machine (``benchmarks/bench_fast.py``, ``docs/performance.md``).
+        Without ``out``, records of 4 MiB and more reuse the pages of
+        earlier results once those (and every view of them) are dropped,
+        within a budget set by :func:`papercd.sim.set_record_cache`.
 
     Returns
     -------
