@@ -27,6 +27,7 @@ Run: ``python benchmarks/bench_fast.py``
 
 from __future__ import annotations
 
+import resource
 import time
 import warnings
 
@@ -150,6 +151,28 @@ def memory_floor(batch: int) -> tuple[float, float]:
 FLOPS_PER_STEP = 49
 
 
+def first_touch(count: int = 3) -> dict[str, tuple[int, float]]:
+    """Minor page faults and system (kernel) seconds per ``simulate()`` call, record cache on and off.
+
+    Why: these barely depend on the host's load, unlike wall time, so they show what the
+    record cache saves on any day.
+    """
+    out = {}
+    for key, budget in (("on", None), ("off", 0)):
+        old = pc.sim.set_record_cache(pc.sim.record_cache_info().max_bytes if budget is None else budget)
+        run(1000, "numba")  # a loop's previous iteration
+        faults, sys_s = [], []
+        for _ in range(count):
+            r0 = resource.getrusage(resource.RUSAGE_SELF)
+            run(1000, "numba")
+            r1 = resource.getrusage(resource.RUSAGE_SELF)
+            faults.append(r1.ru_minflt - r0.ru_minflt)
+            sys_s.append(r1.ru_stime - r0.ru_stime)
+        pc.sim.set_record_cache(old)
+        out[key] = (int(np.median(faults)), float(np.median(sys_s)))
+    return out
+
+
 def multiply_us() -> float:
     a = np.ones(1000)
     return best_of(lambda: [a * a for _ in range(1000)], 5) * 1e3
@@ -217,6 +240,10 @@ def main() -> None:
               f">= 10,000x input_output_response -> {per['io'] / per[key]:.0f}x "
               f"({'met' if per['io'] / per[key] >= 1e4 else 'NOT met'})")
     print(f"  machine: one 1000-element numpy multiply takes {multiply_us():.2f} us (0.64 us on a quiet day)")
+    ft = first_touch()
+    print("  first touch per simulate() call at batch 1000 (median of 3): "
+          f"record cache on {ft['on'][0]} page faults, {ft['on'][1] * 1e3:.1f} ms system time; "
+          f"off {ft['off'][0]} page faults, {ft['off'][1] * 1e3:.1f} ms")
     rounds(loop, t, u_in, n_pc)
 
 

@@ -145,3 +145,19 @@ def test_pages_are_private_after_fork(cache):
     c = _records.empty_record(SHAPE)
     assert cache.hits == 1
     assert np.all(c == 7.0)
+
+
+def test_a_loop_that_reassigns_its_result_hits_from_the_third_call(cache):
+    # `res = simulate(...)` keeps the previous result alive during the call, so the first two
+    # calls take new pages; from then on each call takes the pages of the result two calls back.
+    # This also checks that a SimResult is freed by reference counting (no cycle waiting for gc).
+    plant = pc.FOPDT(1.14, 2.43, 8.0)
+    c = MPADRC(b0=2 * 1.14 / 2.43, wc=np.full(SHAPE[1], 0.3), wo=1.0, model=plant, pm=4.0, tf=8.0, ts=0.1)
+    gc.disable()
+    try:
+        for _ in range(4):
+            res = pc.simulate(plant, c, 100.0, 0.1)
+    finally:
+        gc.enable()
+    assert res.y.shape == SHAPE
+    assert (cache.misses, cache.hits) == (4, 4)
