@@ -158,8 +158,8 @@ def first_touch(count: int = 3) -> dict[str, tuple[int, float]]:
     record cache saves on any day.
     """
     out = {}
-    for key, budget in (("on", None), ("off", 0)):
-        old = pc.sim.set_record_cache(pc.sim.record_cache_info().max_bytes if budget is None else budget)
+    for key in ("on", "off"):
+        old = pc.sim.set_record_cache(0 if key == "off" else pc.sim.record_cache_info().max_bytes)
         run(1000, "numba")  # a loop's previous iteration
         faults, sys_s = [], []
         for _ in range(count):
