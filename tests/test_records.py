@@ -161,3 +161,33 @@ def test_a_loop_that_reassigns_its_result_hits_from_the_third_call(cache):
         gc.enable()
     assert res.y.shape == SHAPE
     assert (cache.misses, cache.hits) == (4, 4)
+
+
+def test_threads_never_share_a_buffer(monkeypatch):
+    # Dask workers run simulate() on threads: each must get pages no other live array has
+    import threading
+
+    c = _records._RecordCache(3 * NBYTES)
+    monkeypatch.setattr(_records, "_cache", c)
+    errors = []
+    start = threading.Barrier(4)
+
+    def work(tag: float) -> None:
+        start.wait()
+        for _ in range(40):
+            a = _records.empty_record(SHAPE)
+            a[::50] = tag  # every 50th row: enough to see a second owner, cheap enough to loop
+            for _ in range(3):
+                threading.Event().wait(0)  # let the others run
+                if not np.all(a[::50] == tag):
+                    errors.append(tag)
+            del a
+
+    threads = [threading.Thread(target=work, args=(float(i),)) for i in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert errors == []
+    assert c.hits > 0  # the pages did go round
+    assert c.free_bytes() <= c.max_bytes + NBYTES  # at most one buffer over, from a race of two releases
