@@ -191,3 +191,13 @@ def test_threads_never_share_a_buffer(monkeypatch):
     assert errors == []
     assert c.hits > 0  # the pages did go round
     assert c.free_bytes() <= c.max_bytes + NBYTES  # at most one buffer over, from a race of two releases
+
+
+def test_a_failed_mapping_falls_back_to_numpy(cache, monkeypatch):
+    def no_map(*args, **kwargs):
+        raise OSError(12, "Cannot allocate memory")
+
+    monkeypatch.setattr(_records.mmap, "mmap", no_map)
+    a = _records.empty_record(SHAPE)
+    assert a.flags.owndata and a.shape == SHAPE
+    assert cache.misses == 0

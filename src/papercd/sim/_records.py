@@ -65,8 +65,11 @@ class _RecordCache:
             return np.empty(shape)
         raw = self._take(nbytes)
         if raw is None:
+            try:
+                raw = mmap.mmap(-1, nbytes, **_MAP_FLAGS)
+            except OSError:  # no mapping to be had: numpy's own allocator decides (MemoryError if none)
+                return np.empty(shape)
             self.misses += 1
-            raw = mmap.mmap(-1, nbytes, **_MAP_FLAGS)
             if hasattr(mmap, "MADV_HUGEPAGE"):
                 raw.madvise(mmap.MADV_HUGEPAGE)  # fewer faults and TLB misses, as numpy asks for its own
         else:
