@@ -147,3 +147,41 @@ def test_the_error_survives_a_process_pool():
     err = RunTooLargeError("simulate(): too big", ("plant.delay", "dt"))
     back = pickle.loads(pickle.dumps(err))
     assert type(back) is RunTooLargeError and str(back) == str(err) and back.parameters == err.parameters
+
+
+# ------------------------------------------------ after the run: metrics of a large batch
+def test_numpy_metrics_of_a_large_batch_take_a_bounded_block_not_the_batch_again(monkeypatch):
+    # was: compute_metrics' numpy path (the default install has no numba) made (N, B) temporaries, twice
+    # the records: a batch that fit for its run could be killed computing its metrics. The block size is
+    # made small here so that a small record stands for a large one.
+    from papercd.sim import metrics as M
+
+    rng = np.random.default_rng(0)
+    n, b = 2001, 160
+    t = np.arange(n) * 0.04
+    y = 1.0 - np.exp(-t[:, None] / rng.uniform(1.0, 5.0, b)) + 0.01 * rng.standard_normal((n, b))
+    u = np.cumsum(rng.standard_normal((n, b)), axis=0) * 0.01
+    y[5, 7], u[100, 20] = np.nan, 1e9  # two unstable loops in different blocks
+    r = np.ones((n, 1))
+    one_pass = M.compute_metrics(t, r, y, u, windows=[(0.0, 40.0), (40.0, 80.0)], backend="numpy")
+    unstable = M.is_unstable(y, u, r)
+    monkeypatch.setattr(M, "_NUMPY_BLOCK", 4 * n)  # blocks of 4 loops
+    tracemalloc.start()
+    try:
+        blocked = M.compute_metrics(t, r, y, u, windows=[(0.0, 40.0), (40.0, 80.0)], backend="numpy")
+        peak_metrics = tracemalloc.get_traced_memory()[1]
+        tracemalloc.reset_peak()
+        unstable_blocked = M.is_unstable(y, u, r)
+        peak_unstable = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    record = y.nbytes  # 2.6 MB; the result table itself is about 40 kB
+    assert peak_metrics < 0.2 * record and peak_unstable < 0.1 * record  # one pass: 2x and 1.1x the record
+    np.testing.assert_array_equal(unstable_blocked, unstable)
+    assert unstable.sum() == 2 and unstable[[7, 20]].all()
+    assert blocked[["loop", "window", "t0", "t1", "unstable"]].equals(
+        one_pass[["loop", "window", "t0", "t1", "unstable"]])
+    exact = ["overshoot_pct", "peak_dev", "max_abs_u", "max_abs_du", "rise_time"]  # no sums: the same bits
+    np.testing.assert_array_equal(blocked[exact].to_numpy(), one_pass[exact].to_numpy())
+    np.testing.assert_allclose(blocked[list(M.METRIC_NAMES)].to_numpy(), one_pass[list(M.METRIC_NAMES)].to_numpy(),
+                               rtol=1e-12, atol=1e-15)  # the sums, to their rounding

@@ -115,6 +115,20 @@ _BACKENDS = ("auto", "numpy", "numba")
 #: start-up; above, every call saves 50 ms or more. Single loops always take the numpy path.
 _AUTO_MIN_SIZE = 2**21
 
+#: The numpy path works on blocks of whole loops of at most this many samples (32 MiB of float64
+#: per temporary): its few (window x loops) temporaries then cost a bounded amount whatever the
+#: batch, instead of twice the records (a 100,000-loop batch's metrics would need as much memory
+#: again as its run). Loops are independent: a block's metrics are those of one pass, to the
+#: rounding of the BLAS sums (whose order depends on the matrix's width, as between a batch and
+#: one loop).
+_NUMPY_BLOCK = 2**22
+
+
+def _loop_blocks(rows: int, b: int) -> list[slice]:
+    """Slices of whole loops (columns) with at most :data:`_NUMPY_BLOCK` samples each (one loop at least)."""
+    per = max(1, _NUMPY_BLOCK // max(1, rows))
+    return [slice(lo, min(b, lo + per)) for lo in range(0, b, per)]
+
 
 # ---------------------------------------------------------------------------
 # validation helpers
@@ -194,8 +208,9 @@ def _threshold(
     if use_numba:
         rmax, finite = _fast().column_abs_max(r2)  # one pass, no (N, B) temporary
     else:
-        finite = bool(np.isfinite(r2).all())
-        rmax = np.abs(r2).max(axis=0) if finite else None
+        blocks = _loop_blocks(r2.shape[0], r2.shape[1])
+        finite = all(bool(np.isfinite(r2[:, k]).all()) for k in blocks)
+        rmax = np.concatenate([np.abs(r2[:, k]).max(axis=0) for k in blocks]) if finite else None
     if not finite:
         raise ValueError("r must be finite")
     thr = bound * np.maximum(1.0, rmax)
@@ -378,6 +393,11 @@ def _metrics_one_window(
     if use_numba:
         return _metrics_one_window_numba(t, R, Y, U, thr, i0, i1, t0, band, k_ss)
     b = Y.shape[1]
+    blocks = _loop_blocks(i1 - i0, b)
+    if len(blocks) > 1:  # bounded temporaries: one block of loops at a time
+        parts = [_metrics_one_window(t, dt, R[:, k], Y[:, k], U[:, k], thr[k], i0, i1, t0, t1, band, ss_span)
+                 for k in blocks]
+        return {name: np.concatenate([p[name] for p in parts]) for name in parts[0]}
     rw, yw, uw = R[i0:i1], Y[i0:i1], U[i0:i1]
     with np.errstate(all="ignore"):
         # max/min propagate NaN, so one comparison each catches NaN, +/-inf
@@ -713,6 +733,8 @@ def is_unstable(
     r2 = _as_columns("r", r, n)
     (R, Y, U), b = _broadcast_signals(n, [("r", r2), ("y", y_arr), ("u", u)])
     thr = _threshold(r2, bound, b)
+    good = np.empty(b, dtype=bool)
     with np.errstate(all="ignore"):
-        good = (np.abs(Y) <= thr).all(axis=0) & (np.abs(U) <= thr).all(axis=0)
+        for k in _loop_blocks(n, b):  # bounded temporaries, one block of loops at a time
+            good[k] = (np.abs(Y[:, k]) <= thr[k]).all(axis=0) & (np.abs(U[:, k]) <= thr[k]).all(axis=0)
     return ~good
