@@ -141,9 +141,16 @@ def load_history(path: str | Path):
             raise ValueError(f"{p}: no history parts")
         df = pd.concat([pd.read_parquet(x) for x in parts], ignore_index=True)
     else:
-        df = pd.read_csv(p, dtype={"faults": str, "mode": str, "status": str})
+        text_cols = ("faults", "mode", "status")
+        with open(p, newline="", encoding="utf-8") as f:
+            cols = next(csv.reader(f), [])
+        # the fault named "nan" is text, not a missing value: the usual NA strings count in the other columns only
+        na = ["", "nan", "NaN", "NA", "null"]
+        df = pd.read_csv(p, dtype={c: str for c in text_cols}, keep_default_na=False,
+                         na_values={c: na for c in cols if c not in text_cols})
         for c in ("scan", "cd", "u"):
-            if c in df and df[c].dtype == object:
+            # profiles are JSON lists in their cells (text: object dtype, or str from pandas 3 on)
+            if c in df and not pd.api.types.is_numeric_dtype(df[c]):
                 df[c] = df[c].map(lambda s: np.asarray(json.loads(s), dtype=float))
     df["faults"] = df["faults"].fillna("").astype(str)
     return df.drop_duplicates("seq", keep="last").sort_values("seq").reset_index(drop=True)

@@ -22,7 +22,9 @@ first, so a killed runtime continues exactly.
 ``Runtime.Limits``         JSON of the actuator limits
 ``Runtime.ComputeTime``    controller time of the last interval, s
 methods                    ``SetMode(mode)``, ``ReleaseHold()``, ``SetSetpoint(json)``, ``SetManualOutput(json)``,
-                           ``SetParams(json)`` -- users only, each through :meth:`ControlLoop.command`
+                           ``SetParams(json)`` -- users only, each through :meth:`ControlLoop.command`; each takes
+                           an optional last argument ``Operator``, the person the audit log records
+                           (default ``opcua``)
 =========================  ===============================================================
 """
 
@@ -357,6 +359,7 @@ class Runtime:
         nout = self.loop.n_out
         init = {"Mode": ("", vt.String), "PreviousMode": ("", vt.String), "Status": ("", vt.String),
                 "Faults": ("[]", vt.String), "Audit": ("[]", vt.String), "Sequence": (-1, vt.Int64),
+                "Time": (math.nan, vt.Double),
                 "Measurement": ([math.nan] if cd else math.nan, vt.Double),
                 "Output": ([0.0] * nout if cd else 0.0, vt.Double),
                 "ManualOutput": ([0.0] * nout if cd else 0.0, vt.Double), "ComputeTime": (0.0, vt.Double),
@@ -369,17 +372,26 @@ class Runtime:
             self._snodes[name] = await root.add_variable(ua.NodeId(f"Runtime.{name}", ns),
                                                          ua.QualifiedName(name, ns), ua.Variant(v, t))
 
-        def method(action: str, parse: Any) -> Any:
+        def method(action: str, parse: Any, n_args: int) -> Any:
             async def handler(parent: Any, *args: Any) -> list[Any]:
                 args = tuple(a.Value if isinstance(a, ua.Variant) else a for a in args)
+                # asyncua does not hand the session's user to a method: a caller that acts for a
+                # person (the operator view) names them in the optional last argument
+                user = "opcua"
+                if len(args) == n_args + 1:
+                    user = str(args[-1] or "").strip() or "opcua"
+                    args = args[:-1]
                 try:
-                    self.command(action, parse(*args), user="opcua")
+                    self.command(action, parse(*args), user=user)
                 except (ValueError, TypeError) as exc:
-                    self.loop.audit.write("refused", action=action, error=str(exc))
+                    self.loop.audit.write("refused", action=action, error=str(exc), user=user)
                     raise ua.UaStatusCodeError(ua.StatusCodes.BadInvalidArgument) from exc
                 return [ua.Variant(True, vt.Boolean)]
             return handler
 
+        operator = ua.Argument(Name="Operator", DataType=ua.NodeId(vt.String.value), ValueRank=-1,
+                               Description=ua.LocalizedText("who asks, for the audit log (optional; "
+                                                            "default: opcua)"))
         js = lambda s: json.loads(s)  # noqa: E731
         for name, action, parse, args in (("SetMode", "mode", lambda s: s, [vt.String]),
                                           ("ReleaseHold", "release_hold", lambda: None, []),
@@ -387,7 +399,7 @@ class Runtime:
                                           ("SetManualOutput", "manual_output", js, [vt.String]),
                                           ("SetParams", "params", js, [vt.String])):
             await root.add_method(ua.NodeId(f"Runtime.{name}", ns), ua.QualifiedName(name, ns),
-                                  method(action, parse), args, [vt.Boolean])
+                                  method(action, parse, len(args)), args + [operator], [vt.Boolean])
         await self._publish()
 
     def _limits(self) -> dict[str, Any]:
@@ -416,6 +428,7 @@ class Runtime:
             "ComputeTime": ua.Variant(float(self.loop.compute_time), vt.Double)}
         if s is not None:
             vals["Measurement"] = ua.Variant(s.value.tolist() if cd else float(s.value[0]), vt.Double)
+            vals["Time"] = ua.Variant(float(s.t), vt.Double)
         if cd:
             if self.loop.last_cd is not None:
                 vals["CDProfile"] = ua.Variant(np.asarray(self.loop.last_cd, dtype=float).tolist(), vt.Double)
