@@ -17,6 +17,7 @@ from papercd.app import _schema
 from papercd.app.cd import CDConfig, build_cd
 from papercd.app.config import ConfigError, SimulationConfig, build_simulation, load_config, validate_config
 from papercd.app.sweep import SweepTable, sweep_runs, sweep_table
+from papercd.app.view import load_view_config
 from papercd.runtime.config import (CDRunConfig, CDTwinConfig, LoopRunConfig, LoopTwinConfig, load_run_config,
                                     load_twin_config)
 from papercd.tuning.robust import DEFAULT_UNCERTAINTY
@@ -175,6 +176,8 @@ def test_every_example_is_valid(path):
         assert load_twin_config(data).twin.endpoint.startswith("opc.tcp://127.0.0.1:")
     elif path.name.startswith("run_"):
         assert load_run_config(data).server.user
+    elif path.name.startswith("view_"):
+        assert load_view_config(data).view.host == "127.0.0.1"
     elif path.name.startswith("sweep_"):
         assert sweep_table(data).params
         names, values = sweep_runs(data)

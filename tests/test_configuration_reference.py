@@ -13,6 +13,7 @@ ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "configuration.md"
 # The OPC UA twin/runtime files (twin_*, run_*) have their own models (papercd.runtime.config), checked
 # by tests/test_config_strict.py and described in docs/runtime.md; this reference does not cover them yet.
+# The operator view's files (view_*) are covered: their keys are under "View configuration".
 EXAMPLES = sorted(p for p in (ROOT / "examples").glob("*.toml") if not p.name.startswith(("twin_", "run_")))
 
 
@@ -41,6 +42,15 @@ def _expected(path: str, data: dict, kind: str) -> list[tuple[str, str]]:
     pairs = []
     for key, value in data.items():
         where = f"{path}.{key}" if path else key
+        if kind == "view":  # [view], [[view.users]], [source], [replay]
+            if isinstance(value, dict):
+                pairs += _expected(where, value, kind)
+            elif isinstance(value, list) and value and isinstance(value[0], dict):
+                for item in value:
+                    pairs += [(f"view: `[[{where}]]`", k) for k in item]
+            else:
+                pairs.append((f"view: `[{path}]`" if path else "view: Top level", key))
+            continue
         if kind == "cd":
             if isinstance(value, dict):
                 pairs += _expected(where, value, kind)
@@ -81,7 +91,7 @@ def _expected(path: str, data: dict, kind: str) -> list[tuple[str, str]]:
 def test_every_key_of_a_shipped_example_is_in_the_reference(example):
     sections = _sections(DOC.read_text())
     data = tomllib.loads(example.read_text())
-    kind = "cd" if "machine" in data or "scanner" in data else "simulation"
+    kind = "view" if "view" in data else "cd" if "machine" in data or "scanner" in data else "simulation"
     pairs = _expected("", data, kind)
     assert pairs
     missing = []

@@ -575,6 +575,23 @@ def run(config: Path = _CONFIG_ARG,
         runner(config, max_intervals=max_intervals)
 
 
+@app.command("view")
+def view(config: Path = _CONFIG_ARG,
+         replay: Optional[Path] = typer.Option(None, "--replay", help="Replay a runtime history (.csv/.parquet) "
+                                               "or a `papercd cd` output folder instead of the live source.")
+         ) -> None:
+    """Serve the operator view: a local web page of a running `papercd run` (or a twin), or of a recording.
+
+    Listens on 127.0.0.1 (examples/view_cd_64.toml). Operator actions need a
+    login whose password the configuration names (an environment variable or
+    a file); there is no default password. Ctrl-C stops.
+    """
+    _config_exists(config)
+    with _one_line_errors():
+        runner = _load_runner("view", lambda: __import__("papercd.view.commands", fromlist=["view"]).view)
+        runner(config, replay=replay)
+
+
 @app.command("browse")
 def browse(endpoint: str = typer.Argument(..., help="opc.tcp://HOST:PORT/path"),
            user: Optional[str] = typer.Option(None, "--user", help="User name (anonymous without)."),

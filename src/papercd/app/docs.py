@@ -273,7 +273,7 @@ def configuration_reference() -> str:
     -------
     str
         Markdown: every key of every configuration (``papercd simulate``,
-        ``analyze``, ``tune``, ``sweep``, ``cd``) with its type, unit, default,
+        ``analyze``, ``tune``, ``sweep``, ``cd``, ``view``) with its type, unit, default,
         allowed values and meaning.
     """
     from .cd import CDConfig
@@ -332,7 +332,24 @@ def configuration_reference() -> str:
     for key, field in CDConfig.model_fields.items():
         if field.annotation is not str:
             out += _section(f"`[{key}]`", field.annotation)
+    out += _view_reference()
     return "\n".join(out).rstrip() + "\n"
+
+
+def _view_reference() -> list[str]:
+    """The operator view's configuration (``papercd view``; the models of :mod:`papercd.app.view`)."""
+    from .view import ReplayTable, SourceTable, ViewConfig, ViewTable, ViewUserTable
+
+    out = ["## View configuration", "",
+           "`papercd view CONFIG.toml [--replay HISTORY]`: the operator view, a web page on the loopback "
+           "interface (see [the operator view](view.md)). `[view]` and exactly one of `[source]` (live) or "
+           "`[replay]` (a recording); `--replay` replaces the file's source and turns operator actions off.", ""]
+    out += _section("Top level", ViewConfig, skip=("view", "source", "replay"))
+    out += _section("`[view]`", ViewTable, skip=("users",))
+    out += _section("`[[view.users]]`", ViewUserTable)
+    out += _section("`[source]`", SourceTable)
+    out += _section("`[replay]`", ReplayTable)
+    return out
 
 
 def write_api_reference(out: str | Path = "docs/api") -> Path:
