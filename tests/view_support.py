@@ -72,7 +72,7 @@ class Machine:
         os.environ.setdefault(OPERATOR_ENV, OPERATOR_PASSWORD)
         os.environ.setdefault(VIEW_ENV, VIEW_PASSWORD)
         self.thread.start()
-        self.call(self._start())
+        self.call(self._start(), timeout=180)
         return self
 
     async def _start(self) -> None:

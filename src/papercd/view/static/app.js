@@ -205,23 +205,70 @@
     }), CONFIG);
   }
 
+  // The MD x CD map is drawn as an image: the page colours the rows into a canvas (one pixel per bin and scan)
+  // and hands plotly a PNG of it (an "image" trace, with plotly's axes). A plotly heatmap trace of 200 x 2000
+  // cells takes seconds to draw; the image a few tens of milliseconds (benchmarks/bench_view.py).
+  const LUT = (() => {
+    const hex = (h) => [1, 3, 5].map((i) => parseInt(h.slice(i, i + 2), 16));
+    const out = new Uint8ClampedArray(256 * 3);
+    for (let k = 0; k < 256; k++) {
+      const f = k / 255;
+      let j = 0;
+      while (j < HEAT.length - 2 && f > HEAT[j + 1][0]) j++;
+      const [f0, c0] = HEAT[j], [f1, c1] = HEAT[j + 1];
+      const a = hex(c0), b = hex(c1), w = Math.min(Math.max((f - f0) / (f1 - f0), 0), 1);
+      for (let c = 0; c < 3; c++) out[3 * k + c] = a[c] + w * (b[c] - a[c]);
+    }
+    return out;
+  })();
+  const heatCanvas = document.createElement("canvas");
+
+  function heatImage(rows, zr) {
+    const h = rows.length, w = rows[0].length;
+    if (heatCanvas.width !== w || heatCanvas.height !== h) { heatCanvas.width = w; heatCanvas.height = h; }
+    const ctx = heatCanvas.getContext("2d");
+    const img = ctx.createImageData(w, h), px = img.data, scale = 127.5 / zr;
+    for (let i = 0; i < h; i++) {
+      // pixel row i is scan i of the window; plotly puts row 0 at y0 on an upward axis: the newest at the top
+      const row = rows[i], o = i * w * 4;
+      for (let j = 0; j < w; j++) {
+        const v = row[j], q = o + 4 * j;
+        if (v !== v) { px[q] = 60; px[q + 1] = 60; px[q + 2] = 60; px[q + 3] = 255; continue; }  // NaN: grey
+        let k = Math.round(127.5 + v * scale);
+        k = k < 0 ? 0 : k > 255 ? 255 : k;
+        px[q] = LUT[3 * k]; px[q + 1] = LUT[3 * k + 1]; px[q + 2] = LUT[3 * k + 2]; px[q + 3] = 255;
+      }
+    }
+    ctx.putImageData(img, 0, 0);
+    return heatCanvas.toDataURL("image/png");
+  }
+
   function drawHeatmap() {
     if (!D.heat.length) return;
-    // colour range: 1.5 x the largest 2-sigma of the rows shown (about 3 sigma), symmetric about the target
+    // colour range: 1.5 x the largest 2-sigma of the rows shown (about 3 sigma), symmetric about 0
     let mx = 0;
-    const first = D.heatSeq[0];
+    const first = D.heatSeq[0], last = D.heatSeq[D.heatSeq.length - 1];
     for (const r of D.trend) if (r.seq >= first && r.two_sigma !== null && isFinite(r.two_sigma)) mx = Math.max(mx, r.two_sigma);
-    const zr = mx > 0 ? 1.5 * mx : undefined;
-    const x = D.meta.heat_x ? D.meta.heat_x.map((v) => v + 1) : range(D.heat[0].length, 1);
-    const data = [{ type: "heatmap", z: D.heat, x, y: D.heatSeq, zmid: 0, zmin: zr && -zr, zmax: zr,
-      zauto: zr === undefined, colorscale: HEAT,
-      colorbar: { title: { text: "g/m²", side: "right" }, thickness: 12, outlinewidth: 0, tickfont: { color: C.muted } },
-      hovertemplate: "bin %{x:.0f} · scan %{y}: %{z:.3f}<extra></extra>" }];
+    const zr = mx > 0 ? 1.5 * mx : 1;
+    const hx = D.meta.heat_x, w = D.heat[0].length;
+    const x0 = hx ? hx[0] + 1 : 1, dx = hx && hx.length > 1 ? hx[1] - hx[0] : 1;
+    const nb = D.meta.n_bins || w;
+    // rows are drawn at their position, newest at the top (a gap in the sequence numbers is not squeezed out)
+    const data = [
+      { type: "image", source: heatImage(D.heat, zr), x0, dx, y0: first, dy: (last - first) / Math.max(D.heat.length - 1, 1) || 1,
+        hovertemplate: "bin %{x:.0f} · scan %{y:.0f}<extra></extra>" },
+      // the colour scale (the image has none): an invisible heatmap that only carries the colour bar
+      { type: "heatmap", z: [[-zr, zr]], x: [x0, x0], y: [last, last], opacity: 0, hoverinfo: "skip",
+        colorscale: HEAT, zmin: -zr, zmax: zr, showscale: true,
+        colorbar: { title: { text: "g/m²", side: "right" }, thickness: 12, outlinewidth: 0, tickfont: { color: C.muted } } },
+    ];
     Plotly.react("heatmap", data, layout(`MD × CD map · last ${D.heat.length} scans · newest at the top`, {
       showlegend: false, margin: { l: 60, r: 10, t: 34, b: 40 },
-      xaxis: { title: { text: "bin", standoff: 4 }, color: C.muted, showgrid: false },
-      yaxis: { title: { text: "scan", standoff: 4 }, color: C.muted, showgrid: false },
+      xaxis: { title: { text: "bin", standoff: 4 }, color: C.muted, showgrid: false, range: [0.5, nb + 0.5] },
+      yaxis: { title: { text: "scan", standoff: 4 }, color: C.muted, showgrid: false, autorange: false,
+        range: [first - 0.5, last + 0.5] },
     }), CONFIG);
+    PCD.heat = { rows: D.heat.length, cols: w, first, last, zr, seqs: D.heatSeq.slice(), newest: Array.from(D.heat[D.heat.length - 1]) };
   }
 
   function cursorShapes() {
@@ -520,6 +567,8 @@
     return r;
   }
   PCD.command = command;
+  PCD.heatData = () => D.heat;  // the rows of the map (benchmarks/bench_view.py redraws them)
+  PCD.heatImage = heatImage;
 
   function wire() {
     const dlg = $("login-dialog");
@@ -556,6 +605,7 @@
     try {
       const info = await (await fetch("/api/info", { cache: "no-store" })).json();
       document.title = `papercd view · ${info.title}`;
+      $("title").textContent = info.title;
       await loadSession();
       if (info.source === "replay") await replay();
       else await live();
