@@ -40,6 +40,17 @@ def factories(delay: float = DELAY, ts: float = TS) -> dict:
         "PADRC": lambda **kw: pc.PADRC(b0, 0.4, 1.3, model, ts, **kw),
         "MPADRC-filtered": lambda **kw: pc.MPADRC(b0, 0.4, 1.3, model, 3.0, 2.0, ts, **kw),
         "MPADRC-weighted": lambda **kw: pc.MPADRC(b0, 0.4, 1.3, model, 3.0, 2.0, ts, feedback="weighted", **kw),
+        # second-order ADRC: b0 = K / (T l) of the second-order model (docs/controllers.md, "LADRC2")
+        "LADRC2": lambda **kw: pc.LADRC2(K / (T * delay), 0.4, 1.3, ts, **kw),
+        "LADRC2-predictive": lambda **kw: pc.LADRC2(K / (T * delay), 0.4, 1.3, ts, discretization="predictive",
+                                                    **kw),
+        "LADRC2-euler": lambda **kw: pc.LADRC2(K / (T * delay), 0.4, 1.3, ts, discretization="euler", **kw),
+        "NLADRC": lambda **kw: pc.NLADRC(b0, 0.4, 1.3, ts, delta=0.1, **kw),
+        "NLADRC-current-td": lambda **kw: pc.NLADRC(b0, 0.4, 1.3, ts, delta=0.1, td=True, discretization="current",
+                                                    **kw),
+        "NLADRC2-td": lambda **kw: pc.NLADRC(K / (T * delay), 0.4, 1.3, ts, order=2, delta=0.5, td=True, r0=0.1,
+                                             **kw),
+        "PNLADRC": lambda **kw: pc.PNLADRC(b0, 0.4, 1.3, model, ts, delta=0.1, **kw),
     }
 
 
@@ -56,6 +67,10 @@ def test_discrete_linear_form_is_the_step(name):
     r = rng.normal(size=n)
     y = rng.normal(size=n)
     y[0] = 0.0  # the ADRC observers start from the first measurement; 0 = the linear form's zero state
+    if "NLADRC" in name:
+        # the linear form of Han's controller is its linearisation at the origin, exact while every
+        # error stays inside the linear zones of fal (|e| <= delta) and of the TD's fhan: small signals
+        r, y = 1e-6 * r, 1e-6 * y
     ctrl = factories()[name]()
     u = np.array([ctrl.step(r[k], y[k]) for k in range(n)])
     lf = ctrl.linear_form()
@@ -67,8 +82,9 @@ def test_discrete_linear_form_is_the_step(name):
 def test_linear_form_ports(name):
     lf = factories()[name]().linear_form()
     m = len(lf.delays)
-    expect = {"PI": 0, "LADRC": 0, "DelayedInputADRC": 1, "PADRC": 1, "MPADRC-filtered": 1, "MPADRC-weighted": 0}
-    assert m == expect[name]
+    expect = {"PI": 0, "LADRC": 0, "DelayedInputADRC": 1, "PADRC": 1, "MPADRC-filtered": 1, "MPADRC-weighted": 0,
+              "PNLADRC": 1}
+    assert m == expect.get(name, 0)
     for sys in (lf.continuous, lf.discrete):
         assert sys.ninputs == 2 + m and sys.noutputs == 1 + m
     assert lf.discrete.dt == TS
@@ -99,7 +115,7 @@ finite_or_not = st.one_of(
 
 #: every controller class papercd.control exports, by the names the strategy below draws
 HYPOTHESIS_KINDS = ["PI", "LADRC", "DelayedInputADRC", "PADRC", "MPADRC-filtered", "MPADRC-weighted",
-                    "FuzzyPIDSmith", "FilteredSmithPI"]
+                    "FuzzyPIDSmith", "FilteredSmithPI", "LADRC2", "NLADRC", "PNLADRC"]
 
 
 def test_hypothesis_covers_every_exported_controller():
@@ -140,6 +156,17 @@ def controller_case(draw):
         c = pc.DelayedInputADRC(b0, wc, wo, n_delay * ts, ts, **common)
     elif kind == "PADRC":
         c = pc.PADRC(b0, wc, wo, model, ts, **common)
+    elif kind == "LADRC2":
+        c = pc.LADRC2(b0, wc, wo, ts, discretization=draw(st.sampled_from(["current", "predictive", "euler"])),
+                      **common)
+    elif kind in ("NLADRC", "PNLADRC"):
+        order = draw(st.sampled_from([1, 2]))
+        alpha = tuple(draw(st.floats(min_value=0.05, max_value=2.0)) for _ in range(order + 1))
+        nl = dict(order=order, alpha=alpha, delta=draw(st.floats(min_value=1e-4, max_value=1e3)),
+                  td=draw(st.booleans()), r0=draw(st.one_of(st.none(), pos)),
+                  discretization=draw(st.sampled_from(["current", "predictive", "euler"])))
+        c = pc.NLADRC(b0, wc, wo, ts, **nl, **common) if kind == "NLADRC" else \
+            pc.PNLADRC(b0, wc, wo, model, ts, **nl, **common)
     else:
         c = pc.MPADRC(b0, wc, wo, model, draw(st.floats(min_value=1, max_value=1e4)),
                       draw(st.floats(min_value=0, max_value=100)), ts, feedback=kind.split("-")[1], **common)
@@ -274,8 +301,9 @@ def test_bumpless_manual_to_auto(name):
     naive_jump = abs(naive[300] - naive[299])
     assert naive_jump > 0.1  # the naive switch does kick (wc (r - y) / b0 ~ 0.43)
     assert jump < 1e-3 * naive_jump
-    # and no delayed kick on the sample after (only the observer's small correction for y)
-    assert abs(u[301] - u[300]) < 0.05 * naive_jump
+    # and no delayed kick on the sample after (only the observer's small correction for y; an order-2
+    # ESO also corrects its rate estimate, whose model predicted the acceleration f + b0 u = wc^2 e)
+    assert abs(u[301] - u[300]) < (0.1 if "2" in name else 0.05) * naive_jump
 
 
 @pytest.mark.parametrize("name", ADRC)

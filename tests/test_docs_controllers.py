@@ -117,6 +117,74 @@ def reference_adrc(kind: str, r, y, b0=0.94, wc=0.6, wo=2.0, pm=4.0, tf=1.5):
     return np.array(out)
 
 
+def _nfal(e: float, alpha: float, delta: float) -> float:
+    """docs/controllers.md, "NLADRC": nfal(e) = e max(|e| / delta, 1)^(alpha - 1)."""
+    return e * max(abs(e) / delta, 1.0) ** (alpha - 1.0) if alpha != 1.0 else e
+
+
+def _fhan(x1: float, x2: float, r: float, h: float) -> float:
+    d = r * h * h
+    a0 = h * x2
+    yy = x1 + a0
+    a = a0 + yy if abs(yy) <= d else a0 + math.copysign(1.0, yy) * (math.sqrt(d * (d + 8 * abs(yy))) - d) / 2
+    return -r * a / d if abs(a) <= d else -r * math.copysign(1.0, a)
+
+
+def reference_eso(r, y, order=2, disc="current", b0=0.5, wc=0.6, wo=2.0, alpha=None, alpha_law=None,
+                  delta=0.3, td=False, r0=1.0, h0=TS, smith=False):
+    """LADRC2 / NLADRC / PNLADRC: the order-n ESO in one of the three discretisations, the TD, the law."""
+    sh = _Shared()
+    n = order + 1
+    alpha = alpha or (1.0,) * n
+    alpha_law = alpha_law or (1.0,) * order
+    beta = math.exp(-wo * TS)
+    if disc == "euler":
+        gains = [TS * g for g in ((2 * wo, wo**2) if order == 1 else (3 * wo, 3 * wo**2, wo**3))]
+    elif order == 1:
+        gains = [1 - beta**2, (1 - beta) ** 2 / TS]
+    else:
+        gains = [1 - beta**3, 3 * (1 - beta) ** 2 * (1 + beta) / (2 * TS), (1 - beta) ** 3 / TS**2]
+    free, delayed = _Model(0.0), _Model(LM)
+    xp = None
+    v1 = v2 = None
+    out = []
+    for rk, yk in zip(r, y):
+        yk = sh.measurement(yk)
+        yfb = free.x + (yk - delayed.x) if smith else yk
+        if xp is None:
+            xp = [yfb, -b0 * sh.u_prev] if order == 1 else [yfb, 0.0, -b0 * sh.u_prev]
+            v1, v2 = yfb, 0.0
+        if td:
+            fh = _fhan(v1 - rk, v2, r0, h0)
+            v1, v2 = v1 + TS * v2, v2 + TS * fh
+            ref1, ref2 = v1, v2
+        else:
+            ref1, ref2 = rk, 0.0
+        e = yfb - xp[0]
+        big_e = [_nfal(e, a, delta) for a in alpha]
+        z = [xp[i] + gains[i] * big_e[i] for i in range(n)]
+        zh = z if disc == "current" else xp
+        if order == 1:
+            u = sh.limit(wc / b0 * _nfal(ref1 - zh[0], alpha_law[0], delta) - zh[1] / b0)
+        else:
+            u = sh.limit(wc**2 / b0 * _nfal(ref1 - zh[0], alpha_law[0], delta)
+                         + 2 * wc / b0 * _nfal(ref2 - zh[1], alpha_law[1], delta) - zh[2] / b0)
+        free.advance(u)
+        delayed.advance(u)
+        if disc == "euler":
+            if order == 1:
+                xp = [xp[0] + gains[0] * big_e[0] + TS * xp[1] + b0 * TS * u, xp[1] + gains[1] * big_e[1]]
+            else:
+                xp = [xp[0] + gains[0] * big_e[0] + TS * xp[1], xp[1] + gains[1] * big_e[1] + TS * xp[2] + b0 * TS * u,
+                      xp[2] + gains[2] * big_e[2]]
+        elif order == 1:
+            xp = [z[0] + TS * z[1] + b0 * TS * u, z[1]]
+        else:
+            xp = [z[0] + TS * z[1] + TS**2 / 2 * z[2] + b0 * TS**2 / 2 * u, z[1] + TS * z[2] + b0 * TS * u, z[2]]
+        out.append(u)
+    return np.array(out)
+
+
 def reference_pi(r, y, kp=0.8, ki=0.4, smith_tf=None):
     """PI with tracking anti-windup; with ``smith_tf`` on the filtered Smith prediction."""
     sh = _Shared()
@@ -178,6 +246,24 @@ CASES = {
                         lambda r, y: reference_adrc("MPADRC-filtered", r, y)),
     "MPADRC-weighted": (lambda: pc.MPADRC(0.94, 0.6, 2.0, MODEL, 4.0, 1.5, TS, feedback="weighted", **LIMITS),
                         lambda r, y: reference_adrc("MPADRC-weighted", r, y)),
+    "LADRC2": (lambda: pc.LADRC2(0.5, 0.6, 2.0, TS, **LIMITS), lambda r, y: reference_eso(r, y)),
+    "LADRC2-predictive": (lambda: pc.LADRC2(0.5, 0.6, 2.0, TS, discretization="predictive", **LIMITS),
+                          lambda r, y: reference_eso(r, y, disc="predictive")),
+    "LADRC2-euler": (lambda: pc.LADRC2(0.5, 0.6, 2.0, TS, discretization="euler", **LIMITS),
+                     lambda r, y: reference_eso(r, y, disc="euler")),
+    "NLADRC": (lambda: pc.NLADRC(0.94, 0.6, 2.0, TS, delta=0.3, **LIMITS),
+               lambda r, y: reference_eso(r, y, order=1, disc="euler", b0=0.94, alpha=(1.0, 0.5),
+                                          alpha_law=(0.5,))),
+    "NLADRC-td-current": (lambda: pc.NLADRC(0.94, 0.6, 2.0, TS, delta=0.3, td=True, r0=100.0,
+                                            discretization="current", **LIMITS),
+                          lambda r, y: reference_eso(r, y, order=1, disc="current", b0=0.94, alpha=(1.0, 0.5),
+                                                     alpha_law=(0.5,), td=True, r0=100.0)),
+    "NLADRC2-td": (lambda: pc.NLADRC(0.5, 0.6, 2.0, TS, order=2, delta=0.3, td=True, r0=1.0, **LIMITS),
+                   lambda r, y: reference_eso(r, y, disc="euler", alpha=(1.0, 0.5, 0.25), alpha_law=(0.75, 1.5),
+                                              td=True)),
+    "PNLADRC": (lambda: pc.PNLADRC(0.94, 0.6, 2.0, MODEL, TS, delta=0.3, discretization="predictive", **LIMITS),
+                lambda r, y: reference_eso(r, y, order=1, disc="predictive", b0=0.94, alpha=(1.0, 0.5),
+                                           alpha_law=(0.5,), smith=True)),
     "PI": (lambda: pc.PI(0.8, 0.4, TS, **LIMITS), reference_pi),
     "FilteredSmithPI": (lambda: pc.FilteredSmithPI(0.8, 0.4, MODEL, TS, 1.2, **LIMITS),
                         lambda r, y: reference_pi(r, y, smith_tf=1.2)),

@@ -14,7 +14,7 @@ controller's equations.
 
 from . import analysis, control, ident, plant, sim, tuning
 from .control import LADRC, MPADRC, PADRC, PI, Controller, DelayedInputADRC, LinearForm
-from .control import FilteredSmithPI, FuzzyPIDSmith
+from .control import LADRC2, NLADRC, PNLADRC, FilteredSmithPI, FuzzyPIDSmith
 from .plant import FOPDT, Constant, FilteredNoise, Ramp, Sine, Step, WhiteNoise
 from .sim import SimResult, simulate
 from .control.cd import ActuatorLimits, DecentralisedCD, SteadyStateCDMPC, ZoneMapper
@@ -43,7 +43,7 @@ def __getattr__(name: str):
 
 __all__ = ["FOPDT", "Step", "Ramp", "Sine", "Constant", "WhiteNoise", "FilteredNoise", "Controller",
            "LinearForm", "PI", "LADRC", "DelayedInputADRC", "PADRC", "MPADRC",
-           "FuzzyPIDSmith", "FilteredSmithPI", "tuning", "analysis", "tune",
+           "FuzzyPIDSmith", "FilteredSmithPI", "LADRC2", "NLADRC", "PNLADRC", "tuning", "analysis", "tune",
            "CDProcess", "CDDisturbance", "SpatialResponse", "ScanningGauge", "MDCDSeparator", "ActuatorLimits",
            "ZoneMapper", "DecentralisedCD", "SteadyStateCDMPC", "simulate_cd", "CDResult", "run_cd_config",
            "simulate", "SimResult", "control", "plant", "sim", "ident", "identify", "__version__"]

@@ -178,6 +178,8 @@ class Controller(ABC):
     model_args: ClassVar[tuple[str, ...]] = ()
     #: constructor arguments the tuner holds at these values unless the caller fixes them
     fixed_defaults: ClassVar[Mapping[str, Any]] = MappingProxyType({})
+    #: names of the observer's estimates :meth:`observer_record` gives (``()``: the controller has no observer)
+    observer_names: ClassVar[tuple[str, ...]] = ()
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -408,6 +410,24 @@ class Controller(ABC):
 
     def set_speed(self, speed: Any) -> None:
         """Receive the measured relative machine speed (ignored unless :attr:`uses_speed`)."""
+
+    # --------------------------------------------------------- observer
+    def observer_record(self) -> np.ndarray:
+        """What the controller's observer computed at the last sample, shape ``(len(observer_names) + 2, B)``.
+
+        For the ADRC family: the estimates the control law used (named
+        :attr:`observer_names`, the last one the total-disturbance estimate),
+        then the ESO's measurement ``y_fb`` and the input ``u_eso`` its
+        prediction used; NaN before the first sample.
+        ``simulate(..., observer=True)`` records it every sample
+        (:attr:`papercd.SimResult.observer`).
+
+        Raises
+        ------
+        TypeError
+            If the controller has no observer (:attr:`observer_names` is empty).
+        """
+        raise TypeError(f"{type(self).__name__} has no observer to record (only the ADRC family has one)")
 
     # --------------------------------------------------------- state
     def state(self) -> dict[str, Any]:

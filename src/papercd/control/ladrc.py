@@ -66,6 +66,7 @@ class _ADRCCore(Controller):
     """
 
     param_names = ("b0", "wc", "wo")
+    observer_names = ("z1", "z2")
 
     @classmethod
     def search_space(cls, K: float, T: float, l: float) -> list[tuple[str, float, float]]:
@@ -114,6 +115,7 @@ class _ADRCCore(Controller):
         self._xp2 = np.zeros(batch_size)
         self._z1 = np.zeros(batch_size)
         self._z2 = np.zeros(batch_size)
+        self._yfb = self._ue = np.full(batch_size, np.nan)  # for observer_record(): no sample yet
         self._started = False
         self._reset_models(batch_size)
 
@@ -173,10 +175,12 @@ class _ADRCCore(Controller):
         z2 = self._xp2 + self._l2 * e
         self._z1 = z1
         self._z2 = z2
+        self._yfb = yfb
         return self._kr * (r - z1) - self._k2 * z2
 
     def _commit(self, u: np.ndarray) -> None:
         ue = self._advance_models(u)
+        self._ue = ue
         # Prediction with the applied (limited) command: observer anti-windup.
         z2 = self._z2
         self._xp1 = self._z1 + self.ts * z2 + self._b0ts * ue
@@ -196,6 +200,17 @@ class _ADRCCore(Controller):
         yfb = np.array(np.broadcast_to(self._feedback(y, False), (b,)), dtype=float)
         self._xp1 = yfb
         self._xp2 = np.broadcast_to(self.wc * (r - yfb) - self.b0 * u, (b,)).astype(float)
+
+    def observer_record(self) -> np.ndarray:
+        """``[z1, z2, y_fb, u_eso]`` of the last sample, shape ``(4, B)`` (NaN before the first sample).
+
+        ``z1, z2`` is the corrected estimate the law used, ``z2`` the
+        total-disturbance estimate (see :meth:`Controller.observer_record`).
+        """
+        b = self.batch_size
+        if not self._started:
+            return np.full((4, b), np.nan)
+        return np.array([np.broadcast_to(v, (b,)) for v in (self._z1, self._z2, self._yfb, self._ue)], dtype=float)
 
     # ------------------------------------------------------------ linear form
     def _eso_blocks(self, index: int):

@@ -118,6 +118,7 @@ def simulate(
     u0: Any = 0.0,
     backend: str = "auto",
     out: tuple[np.ndarray, np.ndarray] | None = None,
+    observer: bool = False,
     **kwargs: Any,
 ) -> SimResult:
     """Simulate a closed loop of a FOPDT process and a discrete controller.
@@ -169,6 +170,14 @@ def simulate(
         Without ``out``, records of 4 MiB and more reuse the pages of
         earlier results once those (and every view of them) are dropped,
         within a budget set by :func:`papercd.sim.set_record_cache`.
+    observer : bool
+        Record the controller's observer at every step (the ADRC family:
+        its ESO estimates, the ESO's measurement and input;
+        :mod:`papercd.sim.observer`) into :attr:`SimResult.observer`, read
+        through ``res.eso``, ``res.disturbance_estimate`` and
+        ``res.total_disturbance``, drawn by ``res.plot(observer=True)``. Off by
+        default: it costs ``8 (n + 3)`` bytes per loop-step and the time to
+        write them.
 
     Returns
     -------
@@ -186,13 +195,19 @@ def simulate(
     True
     """
     check_no_kwargs("simulate()", kwargs, ("setpoint", "disturbance", "output_disturbance", "speed", "noise",
-                                           "t_start", "state", "u0", "backend", "out"))
+                                           "t_start", "state", "u0", "backend", "out", "observer"))
     if backend not in ("auto", "numpy", "numba"):
         raise ValueError(f"backend must be 'auto', 'numpy' or 'numba', got {backend!r}")
     if not isinstance(plant, FOPDT):
         raise TypeError(f"plant must be a papercd FOPDT, got {type(plant).__name__}")
     if not isinstance(controller, Controller):
         raise TypeError(f"controller must be a papercd Controller, got {type(controller).__name__}")
+    if not isinstance(observer, (bool, np.bool_)):
+        raise TypeError(f"observer must be True or False, got {observer!r}")
+    n_obs = len(controller.observer_names) + 2 if observer else 0
+    if observer and n_obs == 2:
+        raise ValueError(f"observer=True: {type(controller).__name__} has no observer to record (the ADRC "
+                         "family has one)")
     # Sizes first, memory next, allocation last: a run too large for the machine fails here
     # with one line naming what makes it large (papercd.sim.memory), not in the OOM killer.
     dt = check_scalar_positive("dt", dt)
@@ -219,7 +234,7 @@ def simulate(
     signals = {"setpoint": setpoint, "disturbance": disturbance, "output_disturbance": output_disturbance,
                "noise": noise}
     check_memory(estimate_memory(plant, controller, n, batch, dt=dt, signals=signals, speed=speed,
-                                 records=out is None, compiled=backend != "numpy"))
+                                 records=out is None, compiled=backend != "numpy", observer=n_obs))
     t = time_grid(t_end, dt, t_start)
 
     r = _sampled(setpoint, t, "setpoint", batch)
@@ -236,7 +251,7 @@ def simulate(
         if not isinstance(speed_arg, float):
             # the lowest speed of a function or Signal (it sizes the delay line) is known only now
             check_memory(estimate_memory(plant, controller, n, batch, dt=dt, signals=signals, speed=v,
-                                         records=out is None, compiled=backend != "numpy"))
+                                         records=out is None, compiled=backend != "numpy", observer=n_obs))
 
     if state is not None:
         _check_state(state)
@@ -253,6 +268,8 @@ def simulate(
         return a[k]
 
     y_rec, u_rec = _records(out, n, batch)
+    # observer rows (n_obs per loop) held between samples, NaN before the run's first sample
+    obs_rec = np.empty((n, batch, n_obs)) if n_obs else None
     if state is None:
         u = np.broadcast_to(np.asarray(u0, dtype=float), (batch,)).astype(float)
         phase0 = 0
@@ -269,14 +286,17 @@ def simulate(
 
         if backend == "numba":
             fast.require_numba()
-        why = fast.unsupported_reason(sim, controller)
+        why = fast.unsupported_reason(sim, controller, observer=bool(n_obs))
         if why is not None and backend == "numba":
             raise ValueError(f"backend='numba' cannot run this loop: {why}")
         if why is None:
+            kw_obs = {"obs_rec": obs_rec} if n_obs else {}
             u = fast.run_prefix(sim, controller, r=r, d_in=d_in, d_out=d_out, noise=nz, u=u, phase0=phase0,
-                                m=m, n_run=n - 1, y_rec=y_rec, u_rec=u_rec, speed=v)
+                                m=m, n_run=n - 1, y_rec=y_rec, u_rec=u_rec, speed=v, **kw_obs)
             k_first = n - 1
     # --- end of compiled path
+    if obs_rec is not None:
+        held = obs_rec[k_first - 1].copy() if k_first > 0 else np.full((batch, n_obs), np.nan)
     with np.errstate(over="ignore", invalid="ignore"):
         for k in range(k_first, n):
             if k == n - 1:
@@ -293,8 +313,12 @@ def simulate(
                 if speed_ctrl:
                     controller.set_speed(1.0 if v is None else v[k])
                 u = controller.step_array(col(r, k), y)
+                if obs_rec is not None:
+                    held = controller.observer_record().T
             y_rec[k] = y
             u_rec[k] = u
+            if obs_rec is not None:
+                obs_rec[k] = held
             if k < n - 1:
                 ui = u + d_in[k] if d_in is not None else u
                 sim.advance(ui, None if v is None else v[k])
@@ -305,9 +329,17 @@ def simulate(
             return np.broadcast_to(np.full((n, 1), default), (n, batch))
         return np.broadcast_to(a if a.ndim == 2 else a[:, None], (n, batch))
 
+    obs = None
+    if obs_rec is not None:
+        from .observer import ObserverRecord
+
+        samples = np.flatnonzero((np.arange(n) + phase0) % m == 0)
+        obs = ObserverRecord(obs_rec, tuple(controller.observer_names),
+                             np.broadcast_to(np.asarray(controller.b0, dtype=float), (batch,)).copy(), samples,
+                             float(controller.ts))
     return SimResult(
         t=t, r=full(r), y=y_rec, u=u_rec, disturbance=full(d_in), speed=full(v, 1.0),
         nan_count=controller.nan_count.copy(), dt=dt, ts=controller.ts,
         squeeze=batch == 1, final_state=final_state,
-        meta={"plant": repr(plant), "controller": repr(controller)},
+        meta={"plant": repr(plant), "controller": repr(controller)}, observer=obs,
     )

@@ -904,6 +904,8 @@ def _smith_run(ctrl: Any, common: dict[str, Any]) -> int:
 # ---------------------------------------------------------------------------
 #: Compiled controller families: controller class -> runner(controller, common arrays).
 KERNELS: dict[type, Callable[[Any, dict[str, Any]], int]] = {}
+#: Classes whose runner also records the observer (``common["obs"]``, ``simulate(..., observer=True)``).
+OBSERVER_KERNELS: set[type] = set()
 
 
 def register_kernel(runner: Callable[[Any, dict[str, Any]], int], *classes: type) -> None:
@@ -937,7 +939,7 @@ def _kernel_for(controller: Any) -> Callable | None:
     return KERNELS.get(type(controller))
 
 
-def unsupported_reason(sim: Any, controller: Any) -> str | None:
+def unsupported_reason(sim: Any, controller: Any, *, observer: bool = False) -> str | None:
     """Why a loop cannot run compiled (``None`` if it can).
 
     Parameters
@@ -946,6 +948,8 @@ def unsupported_reason(sim: Any, controller: Any) -> str | None:
         The discretised plant the engine built.
     controller : Controller
         The controller, already reset or loaded with its state.
+    observer : bool
+        Whether the run records the controller's observer (``simulate(..., observer=True)``).
 
     Returns
     -------
@@ -954,10 +958,12 @@ def unsupported_reason(sim: Any, controller: Any) -> str | None:
     """
     if not _HAVE_NUMBA:
         return "numba is not installed (pip install papercd[fast])"
-    if _kernel_for(controller) is None:
-        return f"no compiled kernel for controller {type(controller).__name__}"
     if controller.limit_hook is not None:
         return "controller has a joint limit hook (set_limit_hook)"
+    if _kernel_for(controller) is None:
+        return f"no compiled kernel for controller {type(controller).__name__}"
+    if observer and type(controller) not in OBSERVER_KERNELS:
+        return f"the compiled kernel of {type(controller).__name__} does not record the observer"
     if getattr(sim, "transport", None) is not None or getattr(controller, "uses_speed", False):
         from . import fast_transport  # varying speed / speed-scheduled: its own kernels
 

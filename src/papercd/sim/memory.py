@@ -162,7 +162,7 @@ def _speed_info(speed: Any) -> tuple[float | None, bool]:
 
 def estimate_memory(plant: Any, controller: Any, n_steps: int | float, batch: int, *, dt: float,
                     signals: dict[str, Any] | None = None, speed: Any = None, records: bool = True,
-                    compiled: bool = True) -> MemoryEstimate:
+                    compiled: bool = True, observer: int = 0) -> MemoryEstimate:
     """Estimate the bytes a run of :func:`papercd.simulate` allocates.
 
     Parameters
@@ -188,6 +188,8 @@ def estimate_memory(plant: Any, controller: Any, n_steps: int | float, batch: in
         Count the two records (``False`` when the caller passes ``out``).
     compiled : bool
         Count the compiled kernel's per-step table.
+    observer : int
+        Values per loop-step of the observer record (``simulate(..., observer=True)``; 0: none).
 
     Returns
     -------
@@ -227,6 +229,9 @@ def estimate_memory(plant: Any, controller: Any, n_steps: int | float, batch: in
                   f" + {_fmt_bytes(max(held - per_loop * cb, 0.0))} shared", ("controller", "batch")))
     if compiled:
         parts.append(("compiled step table", 5 * 8 * n, f"5 x {_count(n)} steps", ("t_end", "dt")))
+    if observer:
+        parts.append(("observer record", 8 * n * b * observer, f"{observer} x {_count(n)} steps x {_loops(b)}",
+                      ("t_end", "dt", "batch", "observer")))
     parts.sort(key=lambda p: -p[1])
     return MemoryEstimate(float(sum(p[1] for p in parts)), tuple(parts))
 

@@ -31,6 +31,11 @@ class SimResult:
         State to pass as ``simulate(..., state=...)`` to continue from ``t[-1]``.
     meta : dict
         Descriptions of the plant and controller.
+    observer : ObserverRecord or None
+        The ESO record of ``simulate(..., observer=True)``
+        (:class:`papercd.sim.observer.ObserverRecord`); ``None`` otherwise. Read it
+        through :attr:`eso`, :attr:`disturbance_estimate`, :attr:`eso_measurement`,
+        :attr:`eso_input` and :attr:`total_disturbance`.
     """
 
     t: np.ndarray
@@ -45,6 +50,7 @@ class SimResult:
     squeeze: bool = True
     final_state: dict[str, Any] = field(default_factory=dict, repr=False)
     meta: dict[str, Any] = field(default_factory=dict)
+    observer: Any = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         if self.squeeze:
@@ -69,7 +75,60 @@ class SimResult:
         pick = lambda a: np.array(self._2d(a)[:, i])  # noqa: E731
         return SimResult(t=self.t, r=pick("r"), y=pick("y"), u=pick("u"), disturbance=pick("disturbance"),
                          speed=pick("speed"), nan_count=np.atleast_1d(self.nan_count)[[i]], dt=self.dt,
-                         ts=self.ts, squeeze=True, meta=dict(self.meta))
+                         ts=self.ts, squeeze=True, meta=dict(self.meta),
+                         observer=None if self.observer is None else self.observer.loop(i))
+
+    # ------------------------------------------------------------ the observer record
+    def _observer(self) -> Any:
+        if self.observer is None:
+            raise ValueError("this run has no observer record: simulate(..., observer=True) records it "
+                             "(for a controller with an observer, the ADRC family)")
+        return self.observer
+
+    def _obs(self, a: np.ndarray) -> np.ndarray:
+        # (N, B[, m]) -> (N[, m]) for a single loop, as y and u are squeezed
+        return a[:, 0] if self.squeeze and a.shape[1] == 1 else a
+
+    @property
+    def eso(self) -> np.ndarray:
+        """ESO estimates ``z1 .. z_{n+1}`` the law used, shape ``(N, n + 1)`` (``(N, B, n + 1)`` for a batch).
+
+        Held between samples, NaN before the first; ``z1`` estimates the ESO's
+        measurement (:attr:`eso_measurement`, the output ``y`` unless a
+        predictor builds it), the last column the total disturbance.
+        """
+        rec = self._observer()
+        return self._obs(rec.values[:, :, :rec.order + 1])
+
+    @property
+    def disturbance_estimate(self) -> np.ndarray:
+        """The ESO's total-disturbance estimate (its last state), shape ``(N,)`` or ``(N, B)``."""
+        rec = self._observer()
+        return self._obs(rec.values[:, :, rec.order])
+
+    @property
+    def eso_measurement(self) -> np.ndarray:
+        """The ESO's measurement ``y_fb`` at each sample (held), shape ``(N,)`` or ``(N, B)``."""
+        rec = self._observer()
+        return self._obs(rec.values[:, :, rec.order + 1])
+
+    @property
+    def eso_input(self) -> np.ndarray:
+        """The input ``u_eso`` of the ESO's prediction at each sample (held), shape ``(N,)`` or ``(N, B)``."""
+        rec = self._observer()
+        return self._obs(rec.values[:, :, rec.order + 2])
+
+    @property
+    def total_disturbance(self) -> np.ndarray:
+        """The true total disturbance the ESO estimates, shape ``(N,)`` or ``(N, B)``.
+
+        The exact average of ``f = y_fb^(n) - b0 u_eso`` over each sample
+        interval (:func:`papercd.sim.observer.total_disturbance`), held;
+        compare with :attr:`disturbance_estimate`.
+        """
+        from .observer import total_disturbance
+
+        return self._obs(total_disturbance(self._observer()))
 
     @property
     def unstable(self) -> np.ndarray:
@@ -151,8 +210,17 @@ class SimResult:
             data[name] = self._2d(name)[:, lo:hi].T.reshape(-1)
         return pd.DataFrame(data)
 
-    def plot(self, ax: Any = None, **kwargs: Any):
-        """Output and command against time (see :func:`papercd.sim.plots.plot_response`)."""
+    def plot(self, ax: Any = None, *, observer: bool = False, **kwargs: Any):
+        """Output and command against time (:func:`papercd.sim.plots.plot_response`).
+
+        With ``observer=True``: the ESO's estimates against the true output and
+        the true total disturbance instead (:func:`papercd.sim.plots.plot_observer`;
+        needs ``simulate(..., observer=True)``).
+        """
+        if observer:
+            from .plots import plot_observer
+
+            return plot_observer(self, ax=ax, **kwargs)
         from .plots import plot_response
 
         return plot_response(self, ax=ax, **kwargs)

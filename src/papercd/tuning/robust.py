@@ -36,6 +36,9 @@ Problem (the same for every kind in the registry)::
 * **FuzzyPID-FSmith** is nonlinear: its frequency-domain checks use the
   frozen-gain linear form (its initial gains, as ``linear_form`` gives it);
   the online gain adaptation acts only in the simulation (IAE, TV, bounded).
+  Han's NLADRC and PNLADRC likewise: their ``linear_form`` is the small-signal
+  linearisation (errors inside ``fal``'s linear zones), and ``fal`` acts only in
+  the simulation.
 * **Deterministic** for a given ``seed`` (numpy ``default_rng``); the budget
   counts simulated candidates and is the same for every kind.
 * **Infeasible** (no candidate meets every constraint on every plant): the
