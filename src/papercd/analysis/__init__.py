@@ -13,9 +13,11 @@ from .loop import (LoopResponse, PadeAccuracyWarning, loop, loop_response, pade_
 from .margins import Margins, margins
 from .plots import bode_plot, nyquist_plot, robustness_heatmap
 from .robustness import RobustnessMap, grid_plants, robustness_map, robustness_map_simulated
+from .simulated import SimulatedMargins, simulated_margins
 from .stability import Stability, closed_loop_stable, stability
 
 __all__ = ["loop", "loop_response", "setpoint_path", "LoopResponse", "pade_loop", "pade_controller", "pade_delay",
            "PadeAccuracyWarning", "margins", "Margins", "stability", "Stability", "closed_loop_stable",
-           "robustness_map", "robustness_map_simulated", "RobustnessMap", "grid_plants", "bode_plot",
+           "robustness_map", "robustness_map_simulated", "RobustnessMap", "grid_plants", "simulated_margins",
+           "SimulatedMargins", "bode_plot",
            "nyquist_plot", "robustness_heatmap", "claims"]
