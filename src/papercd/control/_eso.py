@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from .._jit import HAVE_NUMBA
+from .._jit import HAVE_NUMBA, njit
 
 __all__ = ["DISCRETIZATIONS", "shared", "select", "power", "sign", "nfal", "fal", "fhan", "td_step", "eso_gains",
            "check_discretization"]
@@ -103,7 +103,6 @@ def _safe_pow(x: float, a: float) -> float:
 
 
 if HAVE_NUMBA:
-    import numba
     from numba.extending import overload
 
     @overload(select, inline="always")
@@ -113,13 +112,20 @@ if HAVE_NUMBA:
 
         return impl
 
-    @numba.vectorize(["float64(float64, float64)"], cache=True)
-    def _pow_ufunc(x, a):  # pragma: no cover - compiled
-        return x ** a
+    @njit
+    def _pow_loop(x, a, out):  # pragma: no cover - compiled
+        for i in range(x.size):
+            out[i] = x[i] ** a[i]
 
     def power(x, a):
         """``x ** a`` with the C library's ``pow`` on every element (the bits a compiled kernel gets)."""
-        return _pow_ufunc(x, a)
+        x, a = np.asarray(x, dtype=float), np.asarray(a, dtype=float)
+        shape = np.broadcast_shapes(x.shape, a.shape)
+        # C-contiguous, writeable copies at the common shape (a broadcast view is neither)
+        xb, ab = (np.array(np.broadcast_to(v, shape), dtype=float, order="C") for v in (x, a))
+        out = np.empty(shape)
+        _pow_loop(xb.reshape(-1), ab.reshape(-1), out.reshape(-1))
+        return out
 
     @overload(power, inline="always")
     def _power_scalar(x, a):  # pragma: no cover - compiled
