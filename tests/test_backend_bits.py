@@ -15,7 +15,7 @@ import pytest
 import papercd as pc
 
 KINDS = ["PI", "LADRC", "DelayedInputADRC", "PADRC", "MPADRC-filtered", "MPADRC-weighted", "FilteredSmithPI",
-         "FuzzyPIDSmith"]
+         "FuzzyPIDSmith", "LADRC2", "NLADRC", "PNLADRC"]
 N_CASES = 25
 
 
@@ -52,6 +52,12 @@ def _case(kind: str, rng: np.random.Generator):
                       feedback=kind.split("-")[1], **common)
     elif kind == "FilteredSmithPI":
         c = pc.FilteredSmithPI(gain(), gain(), model, ts, float(rng.choice([0.0, 1.0])), **common)
+    elif kind == "LADRC2":
+        c = pc.LADRC2(b0, wc, wo, ts, discretization=str(rng.choice(["current", "predictive", "euler"])), **common)
+    elif kind in ("NLADRC", "PNLADRC"):
+        nl = dict(order=int(rng.choice([1, 2])), delta=float(rng.choice([0.05, 0.5])), td=bool(rng.random() < 0.5),
+                  discretization=str(rng.choice(["current", "predictive", "euler"])), **common)
+        c = pc.NLADRC(b0, wc, wo, ts, **nl) if kind == "NLADRC" else pc.PNLADRC(b0, wc, wo, model, ts, **nl)
     else:
         c = pc.FuzzyPIDSmith(gain(), gain(), float(rng.choice([0.0, 0.1])), model, ts, backend="numpy",
                              fuzzy=str(rng.choice(["table", "exact"])), **common)

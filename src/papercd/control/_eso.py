@@ -105,7 +105,9 @@ def _safe_pow(x: float, a: float) -> float:
 if HAVE_NUMBA:
     from numba.extending import overload
 
-    @overload(select, inline="always")
+    # not inline="always": numba's IR inlining of the conditional expression warns
+    # (NumbaIRAssumptionWarning, 'not in scope') at every use; LLVM inlines it anyway
+    @overload(select)
     def _select_scalar(c, a, b):  # pragma: no cover - compiled
         def impl(c, a, b):
             return a if c else b

@@ -29,7 +29,9 @@ included, since they may change the arithmetic). A time-varying machine
 speed and the speed-scheduled M-PADRC run in :mod:`papercd.sim.fast_transport`
 (every family registered here). FuzzyPIDSmith runs compiled with either
 ``fuzzy`` mode, the exact inference through
-:func:`~papercd.control.fuzzy.infer_one` (same bits as numpy's).
+:func:`~papercd.control.fuzzy.infer_one` (same bits as numpy's). LADRC2,
+NLADRC and PNLADRC run in :mod:`papercd.sim.fast_eso` (at constant speed),
+which also records their observer (:data:`OBSERVER_KERNELS`).
 
 Batch layout: the batch is cut into blocks of :data:`BLK` loops and time
 into tiles of :data:`TT` steps; for each tile, each block runs the tile's
@@ -922,6 +924,12 @@ def register_kernel(runner: Callable[[Any, dict[str, Any]], int], *classes: type
         KERNELS[cls] = runner
 
 
+def _eso_run(ctrl: Any, common: dict[str, Any]) -> int:
+    from .fast_eso import run_eso  # imported at the first run: fast_eso imports this module
+
+    return run_eso(ctrl, common)
+
+
 def _register_builtin() -> None:
     from ..control import (PI, LADRC, MPADRC, PADRC, DelayedInputADRC, FilteredSmithPI,  # noqa: I001
                            FuzzyPIDSmith)
@@ -929,6 +937,10 @@ def _register_builtin() -> None:
     register_kernel(_pi_run, PI)
     register_kernel(_adrc_run, LADRC, DelayedInputADRC, PADRC, MPADRC)
     register_kernel(_smith_run, FilteredSmithPI, FuzzyPIDSmith)
+    from ..control import LADRC2, NLADRC, PNLADRC
+
+    register_kernel(_eso_run, LADRC2, NLADRC, PNLADRC)
+    OBSERVER_KERNELS.update((LADRC2, NLADRC, PNLADRC))
 
 
 _register_builtin()
@@ -987,7 +999,8 @@ def _signal_2d(a: np.ndarray | None) -> np.ndarray:
 
 def run_prefix(sim: Any, controller: Any, *, r: np.ndarray | None, d_in: np.ndarray | None,
                d_out: np.ndarray | None, noise: np.ndarray | None, u: np.ndarray, phase0: int, m: int,
-               n_run: int, y_rec: np.ndarray, u_rec: np.ndarray, speed: np.ndarray | None = None) -> np.ndarray:
+               n_run: int, y_rec: np.ndarray, u_rec: np.ndarray, speed: np.ndarray | None = None,
+               obs_rec: np.ndarray | None = None) -> np.ndarray:
     """Run the first ``n_run`` engine steps compiled, updating ``sim`` and ``controller`` in place.
 
     Parameters
@@ -1011,6 +1024,10 @@ def run_prefix(sim: Any, controller: Any, *, r: np.ndarray | None, d_in: np.ndar
         The engine's sampled relative speed (``None`` at constant speed); a
         varying-speed plant or a speed-reading controller runs in
         :mod:`papercd.sim.fast_transport`.
+    obs_rec : numpy.ndarray or None
+        The observer record ``(N, B, n_obs)`` of ``simulate(..., observer=True)``
+        (C-contiguous); rows ``0 .. n_run-1`` are filled. Only for the classes in
+        :data:`OBSERVER_KERNELS`.
 
     Returns
     -------
@@ -1038,7 +1055,7 @@ def run_prefix(sim: Any, controller: Any, *, r: np.ndarray | None, d_in: np.ndar
         "head": (int(n_run), int(m), int(phase0)),
         "plant": {"x": sim.x, "phi": lag.phi, "c_new": lag.c_new, "c_old": c_old,
                   "n": np.ascontiguousarray(np.broadcast_to(sim.n, (batch,)), dtype=np.int64).copy(),
-                  "buffer": buf, "k": int(sim.k)},
+                  "buffer": buf, "k": int(sim.k), "fractional": bool(sim._fractional)},
         "signals": tuple(_signal_2d(a) for a in (r, d_in, d_out, noise)),
         "u": u,
         "du": inf if controller.rate_limit is None else controller.rate_limit * controller.ts,
@@ -1047,6 +1064,8 @@ def run_prefix(sim: Any, controller: Any, *, r: np.ndarray | None, d_in: np.ndar
         "rec": (yr, ur),
         "flat_rec": (yr.reshape(-1), ur.reshape(-1)),
     }
+    if obs_rec is not None:
+        common["obs"] = obs_rec
     ticks = run(controller, common)
     if yr is not y_rec:
         y_rec[:n_run] = yr[:n_run]
