@@ -158,3 +158,15 @@ def test_the_documented_discretisation_table_is_what_the_code_computes():
         iae = np.trapezoid(np.abs(res.r - res.y), dx=ts)
         expect = [f"{m.gm:.2f}", f"{m.pm:.1f}", f"{m.dm:.1f}", f"{m.ms:.2f}", f"{iae:.2f}"]
         assert cells == expect, (disc, ts)
+
+
+@pytest.mark.parametrize("make", [lambda: pc.LADRC2(0.06, 0.3, 1.0, 0.1), lambda: pc.NLADRC(0.94, 0.3, 1.0, 0.1),
+                                  lambda: pc.PNLADRC(0.94, 0.3, 1.0, pc.FOPDT(1.14, 2.43, 8.0), 0.1)])
+def test_code_export_refuses_the_order_n_kinds_by_name(make):
+    # papercd.export writes code for the first-order family only: the refusal names the class
+    # and what it exports
+    from papercd.export import to_c
+
+    c = make()
+    with pytest.raises(TypeError, match=f"controller must be one of .*MPADRC.*got {type(c).__name__}$"):
+        to_c(c)
