@@ -6,7 +6,9 @@ wall time is reported as nanoseconds per loop-step (one loop advanced by one
 step, plant simulation and engine included). The speed-scheduled M-PADRC
 runs on a plant whose speed varies (+-10 %), so its plant and its internal
 model both use the position-indexed transport delay line; "PI, varying
-speed" is the same plant with PI, to separate the plant's cost. Run::
+speed" is the same plant with PI, to separate the plant's cost. The rows
+"observer recorded" run ``simulate(..., observer=True)``: the cost of
+recording the ESO beside the same controller without it. Run::
 
     python3 benchmarks/bench_controllers.py [--batch 1 1000] [--repeat 3] [--backend numpy]
 
@@ -42,6 +44,14 @@ def controllers(batch: int) -> dict[str, pc.Controller]:
         "PI, varying speed": pc.PI(np.full(batch, 0.133), 0.0547, TS, u_min=-5, u_max=5),
         "MPADRC speed-scheduled": pc.MPADRC(b0, 0.3, 0.96, model, 6.58, 8.0, TS, speed_scheduled=True,
                                             u_min=-5, u_max=5),
+        # the order-n family (issue 22): b0 of LADRC2 as its tests' 30 K / (T L)
+        "LADRC2": pc.LADRC2(np.full(batch, 30 * K / (T * L)), 0.3, 2.4, TS, u_min=-5, u_max=5),
+        "LADRC2, observer recorded": pc.LADRC2(np.full(batch, 30 * K / (T * L)), 0.3, 2.4, TS, u_min=-5, u_max=5),
+        "NLADRC": pc.NLADRC(np.full(batch, 0.94), 0.3, 1.0, TS, delta=0.1, u_min=-5, u_max=5),
+        "NLADRC, observer recorded": pc.NLADRC(np.full(batch, 0.94), 0.3, 1.0, TS, delta=0.1, u_min=-5, u_max=5),
+        "NLADRC order 2 + TD": pc.NLADRC(np.full(batch, 30 * K / (T * L)), 0.3, 2.4, TS, order=2, delta=0.1,
+                                         td=True, u_min=-5, u_max=5),
+        "PNLADRC": pc.PNLADRC(np.full(batch, 0.94), 0.3, 1.0, model, TS, delta=0.2, u_min=-5, u_max=5),
     }
 
 
@@ -66,10 +76,12 @@ def main() -> None:
     # the machine's speed for numpy dispatch: the numpy path costs a few dozen such operations per step
     print(f"backend: {args.backend}; best of {args.repeat}; 160 s at dt = ts = 0.01 ({n} steps); "
           f"one 1000-element multiply: {mul:.2f} us")
-    print(f"{'controller':26s} {'batch':>6s} {'ns/loop-step':>13s} {'us/step':>9s}")
+    print(f"{'controller':28s} {'batch':>6s} {'ns/loop-step':>13s} {'us/step':>9s}")
     for batch in args.batch:
         for name, c in controllers(batch).items():
             kw = {"speed": speed} if "speed" in name else {}
+            if "observer" in name:
+                kw["observer"] = True
             kw.update(backend)
             best = np.inf
             for _ in range(args.repeat):
@@ -77,7 +89,7 @@ def main() -> None:
                 res = pc.simulate(plant, c, T_END, TS, **kw)
                 best = min(best, time.perf_counter() - t0)
             assert not np.any(res.unstable), name  # a diverging loop would time overflow handling
-            print(f"{name:26s} {batch:6d} {best / (n * batch) * 1e9:13.1f} {best / n * 1e6:9.2f}")
+            print(f"{name:28s} {batch:6d} {best / (n * batch) * 1e9:13.1f} {best / n * 1e6:9.2f}")
 
 
 if __name__ == "__main__":
