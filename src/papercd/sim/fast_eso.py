@@ -36,7 +36,7 @@ from .._jit import inline as _inline
 from .._jit import njit as _njit
 from ..control._eso import (EULER, eso1_correct, eso1_euler, eso1_zoh, eso2_correct, eso2_euler, eso2_zoh, law1,
                             law2, nfal, td_step)
-from .fast import _limit
+from .fast import _limit, _wrap
 
 __all__ = ["run_eso"]
 
@@ -75,9 +75,10 @@ def _eso_kernel(n_run, m, phase0, cfg, am, ts, ts2, S, P, nP, ring, k0, nMP, rin
     size, sizeMP, sizeMM = ring.shape[0], ringMP.shape[0], ringMM.shape[0]
     ph = phase0 % m
     ticks = 0
+    # ring positions of this step (plant) and of this sample (internal models), by increments
+    kp, kmp, kmm = k0 % size, kMP0 % sizeMP, kMM0 % sizeMM
     for k in range(n_run):
         tick = ph == 0
-        kp = (k0 + k) % size
         for j in range(B):
             # measure: y = x + d_out + noise (engine order; an absent signal adds nothing)
             y = S[_X, j]
@@ -140,19 +141,17 @@ def _eso_kernel(n_run, m, phase0, cfg, am, ts, ts2, S, P, nP, ring, k0, nMP, rin
                 ub = _limit(u_raw, S[_U, j], P[_DU, j], P[_LO, j], P[_HI, j])
                 # _commit: the internal models (PNLADRC), then the ESO prediction with the applied command
                 if smith:
-                    kq = (kMP0 + ticks) % sizeMP
-                    ringMP[kq, j] = ub
-                    new = ringMP[(kMP0 + ticks - nMP[j]) % sizeMP, j]
-                    x = P[_PHIP, j] * xpv + P[_CNP, j] * new
+                    ringMP[kmp, j] = ub
+                    q = _wrap(kmp - nMP[j], sizeMP)
+                    x = P[_PHIP, j] * xpv + P[_CNP, j] * ringMP[q, j]
                     if frac_mp:
-                        x = x + P[_COP, j] * ringMP[(kMP0 + ticks - nMP[j] - 1) % sizeMP, j]
+                        x = x + P[_COP, j] * ringMP[_wrap(q - 1, sizeMP), j]
                     S[_XP, j] = x
-                    kq = (kMM0 + ticks) % sizeMM
-                    ringMM[kq, j] = ub
-                    new = ringMM[(kMM0 + ticks - nMM[j]) % sizeMM, j]
-                    x = P[_PHIM, j] * xmv + P[_CNM, j] * new
+                    ringMM[kmm, j] = ub
+                    q = _wrap(kmm - nMM[j], sizeMM)
+                    x = P[_PHIM, j] * xmv + P[_CNM, j] * ringMM[q, j]
                     if frac_mm:
-                        x = x + P[_COM, j] * ringMM[(kMM0 + ticks - nMM[j] - 1) % sizeMM, j]
+                        x = x + P[_COM, j] * ringMM[_wrap(q - 1, sizeMM), j]
                     S[_XM, j] = x
                 ue = ub
                 b0ts = P[_B0TS, j]
@@ -195,13 +194,16 @@ def _eso_kernel(n_run, m, phase0, cfg, am, ts, ts2, S, P, nP, ring, k0, nMP, rin
             # plant: DiscreteFOPDT.advance at constant speed
             ui = ub + _sig(d_in, k, j) if h_din else ub
             ring[kp, j] = ui
-            new = ring[(k0 + k - nP[j]) % size, j]
-            x = P[_PHI, j] * S[_X, j] + P[_CN, j] * new
+            q = _wrap(kp - nP[j], size)
+            x = P[_PHI, j] * S[_X, j] + P[_CN, j] * ring[q, j]
             if frac_p:
-                x = x + P[_CO, j] * ring[(k0 + k - nP[j] - 1) % size, j]
+                x = x + P[_CO, j] * ring[_wrap(q - 1, size), j]
             S[_X, j] = x
         if tick:
             ticks += 1
+            kmp = kmp + 1 if kmp + 1 < sizeMP else 0
+            kmm = kmm + 1 if kmm + 1 < sizeMM else 0
+        kp = kp + 1 if kp + 1 < size else 0
         ph = ph + 1 if ph + 1 < m else 0
     return ticks
 
