@@ -71,12 +71,12 @@ def _config(**control):
 
 
 def test_builtin_controllers_are_cd_controllers():
-    for kind in ("mpadrc", "pi", "qp"):
+    for kind in ("mpadrc", "pi", "qp", "mpc"):
         ctrl = build_cd(_config(kind=kind)).controller
         assert isinstance(ctrl, cd.CDController), kind
     assert build_cd(_config(kind="none")).controller is None
     assert not isinstance(object(), cd.CDController)
-    assert sorted(cd.cd_kinds()) == ["mpadrc", "none", "pi", "qp"]
+    assert sorted(cd.cd_kinds()) == ["mpadrc", "mpc", "none", "pi", "qp"]
     assert set(cd.cd_kind_options("qp")) == {"scan_delay", "weight_u", "weight_bend", "move_filter"}
 
 
@@ -88,7 +88,7 @@ def test_a_cd_kind_in_one_module_is_known_to_the_configuration(new_kind):
     with pytest.raises(ConfigError, match=r"^config error: control\.gain: must be a number \(got '0.5'\)$"):
         build_cd(_config(kind="integral_cd", gain="0.5"))
     with pytest.raises(ConfigError, match=r"control\.horizon: unknown key \(allowed in \[control\]: kind, "
-                                          r"start_scan, .*move_filter, gain\)"):
+                                          r"start_scan, .*move_filter, .*, gain\)"):
         build_cd(_config(kind="integral_cd", horizon=3))
     with pytest.raises(ConfigError, match=r"control\.gain: unknown key"):
         build_cd(_config(kind="qp", gain=0.5))  # an option of another kind

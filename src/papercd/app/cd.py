@@ -25,7 +25,8 @@ from ._schema import (NonNegReal, NonZeroReal, PosReal, Real, Seed, Table, check
                       number, show, validate)
 from .config import SpeedProfile, Speed
 
-__all__ = ["CDConfig", "CDSetup", "ControllerModelConfig", "build_cd", "run_cd_config", "run_cd"]
+__all__ = ["CDConfig", "CDSetup", "ControllerModelConfig", "build_cd", "run_cd_config", "run_cd", "assess_cd",
+           "disturbance_profiles"]
 
 
 _PAD = Literal["none", "mean", "linear", "reflection"]
@@ -221,13 +222,20 @@ class ControlConfig(Table):
     # PI
     tau_c: PosReal | None = None
     """[s] PI: SIMC closed-loop time constant; none: the zone model's delay."""
-    # steady-state CD-MPC
+    # steady-state CD-MPC and dynamic CD-MPC
     weight_u: NonNegReal = 1e-3
     """[-] CD-MPC: weight of the actuators' deviation from their reference (dimensionless)."""
     weight_bend: NonNegReal = 1e-2
     """[-] CD-MPC: weight of the actuator profile's bending (dimensionless)."""
     move_filter: _Fraction = 0.5
     """[-] CD-MPC: move filter `alpha`, applied `u_now + alpha (u* - u_now)`."""
+    # two-dimensional robustness: the analysis of every run, and the robust tuning
+    tuning: Literal["design", "robust"] = "design"
+    gain_uncertainty: number(ge=0.0, lt=1.0) = 0.2
+    width_uncertainty: number(ge=0.0, lt=1.0) = 0.1
+    shift_uncertainty: number(ge=0.0, lt=10.0) = 0.2
+    robust_ms_max: number(gt=1.0) = 2.0
+    robust_margin_min: PosReal = 1.0
     #: options of the kind that are not keys above (a kind defined later)
     extra: dict[str, Any] = Field(default_factory=dict)
 
@@ -261,7 +269,9 @@ class ControlConfig(Table):
                                     + [k for k in options if k not in type(self).model_fields])
                 raise field_error(key, f"unknown key (allowed in [control]: {allowed})")
             default = options[key]
-            want = type(default) if isinstance(default, (bool, str)) else float
+            want = type(default) if isinstance(default, (bool, str, int)) else float
+            if want is int and (isinstance(v, bool) or not isinstance(v, int)):
+                raise field_error(key, f"must be an integer (got {show(v)})")
             if want is bool and not isinstance(v, bool):
                 raise field_error(key, f"must be true or false (got {show(v)})")
             if want is str and not isinstance(v, str):
@@ -298,6 +308,8 @@ class LimitsConfig(Table):
     """[unit of valve opening] Largest difference between neighbours; none: unlimited."""
     max_diff2: PosReal | None = None
     """[unit of valve opening] Largest second difference (bending); none: unlimited."""
+    average_min: Real | None = None
+    average_max: Real | None = None
 
     @model_validator(mode="after")
     def _check(self) -> "LimitsConfig":
@@ -305,7 +317,54 @@ class LimitsConfig(Table):
             raise field_error("u_min", f"must be < u_max = {self.u_max!r} (got {self.u_min!r})")
         if self.u_min is not None and self.u_min > 0 or self.u_max is not None and self.u_max < 0:
             raise ValueError("the limits must contain the operating point u = 0 (the runs start there)")
+        if self.average_min is not None and self.average_max is not None and self.average_min >= self.average_max:
+            raise field_error("average_min", f"must be < average_max = {self.average_max!r} "
+                                             f"(got {self.average_min!r})")
+        if self.average_min is not None and self.average_min > 0 or \
+                self.average_max is not None and self.average_max < 0:
+            raise ValueError("the average limits must contain the operating point's average 0 (the runs start there)")
         return self
+
+    def build(self):
+        """The :class:`~papercd.control.cd.ActuatorLimits`."""
+        from ..control.cd import ActuatorLimits
+
+        return ActuatorLimits(self.u_min, self.u_max, self.max_move, self.max_diff1, self.max_diff2,
+                              self.average_min, self.average_max)
+
+
+class BeamDynamicsConfig(Table):
+    """``[beam.dynamics]``: the FOPDT of one more beam's zones (the machine speed is ``[dynamics]``'s)."""
+
+    gain: NonZeroReal = 1.14
+    time_constant: PosReal = 2.43
+    delay: NonNegReal = 8.0
+
+
+class BeamConfig(Table):
+    """``[[beam]]``: one more actuator beam acting on the same profile (e.g. a steam box beside the dilution beam).
+
+    The first beam is ``[machine]``, ``[response]``, ``[dynamics]`` and
+    ``[limits]``; every ``[[beam]]`` adds one, with its own zones, response,
+    dynamics and limits (sub-tables ``[beam.response]``, ``[beam.dynamics]``,
+    ``[beam.limits]``), on the same bins and sheet. Only a kind for several
+    beams (``"mpc"``) controls them.
+    """
+
+    name: str = ""
+    n_zones: integer(ge=1, le=300) = 14
+    zone_width_mm: PosReal = 470.0
+    low_offset_mm: NonNegReal = 0.0
+    high_offset_mm: NonNegReal = 0.0
+    edge_shrinkage_ratio: number(ge=1.0) = 1.0
+    padding: _PAD = "none"
+    shift_mm: Real = 0.0
+    weight_move: NonNegReal | None = None
+    weight_u: NonNegReal | None = None
+    weight_bend: NonNegReal | None = None
+    response: ResponseConfig = Field(default_factory=ResponseConfig)
+    dynamics: BeamDynamicsConfig = Field(default_factory=BeamDynamicsConfig)
+    limits: LimitsConfig = Field(default_factory=LimitsConfig)
 
 
 class RunConfig(Table):
@@ -342,6 +401,7 @@ class CDConfig(Table):
     """Actuator limits."""
     run: RunConfig = Field(default_factory=RunConfig)
     """Run length and step."""
+    beam: list[BeamConfig] = Field(default_factory=list)
 
     @model_validator(mode="after")
     def _check(self) -> "CDConfig":
@@ -357,6 +417,25 @@ class CDConfig(Table):
         if cm is not None and len(cm.boundaries) != self.machine.n_zones + 1:
             raise ValueError(f"control.model.boundaries has {len(cm.boundaries)} values; machine.n_zones = "
                              f"{self.machine.n_zones} needs {self.machine.n_zones + 1}")
+        if self.beam:
+            from ..control.cd import cd_kind_multi_beam
+
+            if self.control.kind != "none" and not cd_kind_multi_beam(self.control.kind):
+                raise field_error("control.kind", f"{self.control.kind!r} controls one actuator beam; with "
+                                                  f"{1 + len(self.beam)} beams ([[beam]]) use a kind for several "
+                                                  "(\"mpc\") or \"none\"")
+            if self.control.tuning == "robust":
+                raise field_error("control.tuning", "the robust tuning is for one actuator beam; with [[beam]] "
+                                                    "tune the weights by hand (tuning = \"design\")")
+            if self.control.model is not None:
+                raise field_error("control.model", "an identified controller model is for one actuator beam; "
+                                                   "with [[beam]] the controller uses the beams' nominal models")
+            names = [b.name for b in self.beam if b.name]
+            if len(set(names)) != len(names):
+                raise field_error("beam", f"beam names must be distinct, got {names}")
+        if self.control.model is not None and self.control.tuning == "robust":
+            raise field_error("control.tuning", "the robust tuning analyses the nominal process model; with "
+                                                "[control.model] use tuning = \"design\"")
         if self.scanner.bidirectional and self.control.scan_delay == "per_zone" and self.control.kind != "none":
             raise ValueError("control.scan_delay='per_zone' assumes forward scans; with scanner.bidirectional = "
                              "true a zone's path delay alternates, use control.scan_delay = 'uniform'")
@@ -378,7 +457,7 @@ class CDSetup:
     """Objects built from a :class:`CDConfig` (see :func:`build_cd`)."""
 
     config: CDConfig
-    process: CDProcess
+    process: Any
     gauge: ScanningGauge
     separator: MDCDSeparator
     disturbance: CDDisturbance
@@ -392,8 +471,9 @@ class CDSetup:
 
 def build_cd(config: Any) -> CDSetup:
     """Validate a configuration (dict or :class:`CDConfig`) and build every object of the run."""
-    from ..control.cd import ActuatorLimits, design_cd
-    from ..plant.cd import SpatialResponse
+    from ..control.cd import design_cd
+    from ..plant.cd import MultiBeamCDProcess, SpatialResponse
+    from .config import ConfigError
     from ..plant.disturbances import FilteredNoise, Sine
     from ..plant.fopdt import FOPDT
 
@@ -421,15 +501,32 @@ def build_cd(config: Any) -> CDSetup:
                          streak_amplitude=d.streak_amplitude, streak_width_mm=d.streak_width_mm,
                          edge_amplitude=d.edge_amplitude, edge_width_mm=d.edge_width_mm, drift_std=d.drift_std,
                          drift_time_constant=d.drift_time_constant, md=md, seed=d.seed)
-    lc = cfg.limits
-    limits = ActuatorLimits(lc.u_min, lc.u_max, lc.max_move, lc.max_diff1, lc.max_diff2)
+    limits = cfg.limits.build()
+    if cfg.beam:
+        beams, names, lims = [proc], ["beam 1"], [limits]
+        for i, b in enumerate(cfg.beam):
+            try:
+                beams.append(CDProcess(n_zones=b.n_zones, n_bins=mc.n_bins, zone_width_mm=b.zone_width_mm,
+                                       sheet_width_mm=float(proc.sheet_width_mm), low_offset_mm=b.low_offset_mm,
+                                       high_offset_mm=b.high_offset_mm, edge_shrinkage_ratio=b.edge_shrinkage_ratio,
+                                       response=SpatialResponse(b.response.width, b.response.attenuation,
+                                                                b.response.divergence),
+                                       dynamics=FOPDT(b.dynamics.gain, b.dynamics.time_constant, b.dynamics.delay),
+                                       padding=b.padding, shift_mm=b.shift_mm))
+            except ValueError as exc:
+                raise ConfigError(f"beam.{i}", str(exc)) from None
+            names.append(b.name or f"beam {i + 2}")
+            lims.append(b.limits.build())
+        proc = MultiBeamCDProcess(beams, names)
+        limits = lims
     speed: Any = dc.speed
     if isinstance(speed, SpeedProfile):
         speed = speed.build()
     elif speed == 1.0:
         speed = None
     if cc.kind != "none":
-        _check_bins(proc, cc.cutoff, mc.n_bins, mc.n_zones)
+        for b in proc.beams:
+            _check_bins(b, cc.cutoff, mc.n_bins, b.n_zones)
     view: Any = proc
     if cc.model is not None:  # the controller's own (identified) model instead of the nominal one
         from ..plant.cd import ZoneMap, interaction_matrix
@@ -440,10 +537,48 @@ def build_cd(config: Any) -> CDSetup:
                                      padding=proc.model_padding)
         view = _ControllerModel(G_model=g_model, model_map=model_map,
                                 dynamics=FOPDT(cm.gain, cm.time_constant, cm.delay), model_padding=proc.model_padding)
-    ctrl, info = design_cd(cc.kind, view, limits, sc.scan_time, filter_factor=sc.filter_factor, **cc.options())
+    options = cc.options()
+    if cfg.beam:
+        # per-beam MPC weights: a [[beam]] table's own, else [control]'s
+        for key in ("weight_move", "weight_u", "weight_bend"):
+            if key in options:
+                options[key] = [options[key]] + [options[key] if getattr(b, key) is None else getattr(b, key)
+                                                 for b in cfg.beam]
+    if cc.tuning == "robust" and cc.kind != "none":
+        from ..analysis.cd_spatial import ModelUncertainty
+        from ..tuning.cd_tuning import Scenario, tune_cd
+
+        unc = ModelUncertainty(cc.gain_uncertainty, cc.width_uncertainty, cc.shift_uncertainty)
+        # the run's own disturbance (static profile and drift, known before the run) and scanner noise
+        profiles = disturbance_profiles(dist, proc, sc.scan_time, cfg.run.n_scans)[cc.start_scan:]
+        w0 = cfg.run.n_scans // 2 if cfg.run.eval_start_scan is None else cfg.run.eval_start_scan
+        scenario = Scenario(profiles, sc.noise_std, max(w0 - cc.start_scan, 0))
+        try:
+            ctrl, info = tune_cd(cc.kind, proc, limits, sc.scan_time, filter_factor=sc.filter_factor,
+                                 options=options, uncertainty=unc, ms_max=cc.robust_ms_max,
+                                 margin_min=cc.robust_margin_min, scenario=scenario)
+        except ValueError as exc:
+            raise ConfigError("control.tuning", str(exc)) from None
+        info = {"kind": cc.kind, **info}
+    else:
+        ctrl, info = design_cd(cc.kind, view, limits, sc.scan_time, filter_factor=sc.filter_factor, **options)
     if cc.model is not None:
         info["controller_model"] = "control.model"
     return CDSetup(cfg, proc, gauge, sep, dist, limits, ctrl, speed, info)
+
+
+def disturbance_profiles(disturbance: CDDisturbance, process: Any, scan_time: float, n_scans: int) -> np.ndarray:
+    """The true profile at the end of each scan with every actuator at 0: static part and drift (K, M).
+
+    This is what the open-loop run records as ``profile`` (the MD variation is
+    uniform across the sheet and not part of it).
+    """
+    d = disturbance.static_profile(process.true_map)
+    drift = disturbance.drift_profiles(process.true_map, scan_time * np.arange(n_scans + 1))
+    out = np.tile(d, (n_scans, 1))
+    if drift is not None:
+        out = out + drift[1:]
+    return out
 
 
 def _check_bins(proc: Any, cutoff: float, n_bins: int, n_zones: int) -> None:
@@ -513,6 +648,7 @@ def run_cd_config(config: dict, out_dir: str | Path) -> dict:
     import pandas as pd
 
     from ..sim import cd_plots as fig
+    from . import cd_figures as cdfig
 
     t0 = time.perf_counter()
     setup = build_cd(config)
@@ -531,6 +667,9 @@ def run_cd_config(config: dict, out_dir: str | Path) -> dict:
     proj = getattr(setup.controller, "projector", None)
     if proj is not None:
         metrics.update({f"projection_{k}": float(v) for k, v in proj.counts.items()})
+    w0 = int(metrics["window_start_scan"])
+    assessment = assess_cd(setup, open_run, closed_run, w0)
+    metrics.update(assessment["metrics"])
     metrics["wall_time_s"] = time.perf_counter() - t0
 
     with warnings.catch_warnings():
@@ -539,7 +678,13 @@ def run_cd_config(config: dict, out_dir: str | Path) -> dict:
                    "actuators.png": fig.plot_actuator_profile(closed_run),
                    "two_sigma.png": fig.plot_two_sigma_trend(open_run, closed_run,
                                                              basis_weight=cfg.machine.grade_basis_weight),
-                   "spectra.png": fig.plot_profile_spectra(open_run, closed_run, window_start=cfg.run.eval_start_scan)}
+                   "spectra.png": fig.plot_profile_spectra(open_run, closed_run, window_start=cfg.run.eval_start_scan),
+                   "best_achievable.png": cdfig.plot_best_achievable(
+                       open_run, closed_run, assessment["best"], w0, predicted=metrics.get("two_sigma_predicted"),
+                       basis_weight=cfg.machine.grade_basis_weight)}
+        if assessment["spatial"] is not None:
+            figures["spatial.png"] = cdfig.plot_spatial_analysis(
+                assessment["spatial"], title=f"two-dimensional analysis of the {cfg.control.kind!r} loop")
         for name, f in figures.items():
             f.savefig(out / name, dpi=110)
             fig.close(f)
@@ -559,7 +704,8 @@ def run_cd_config(config: dict, out_dir: str | Path) -> dict:
     dumped = cfg.model_dump()
     dumped["control"].update(dumped["control"].pop("extra"))  # a later kind's options beside the others
     summary = {"description": cfg.description, "config": dumped, "controller": setup.info,
-               "process": setup.process.to_dict(), "metrics": metrics}
+               "process": setup.process.to_dict(), "metrics": metrics,
+               "spatial_analysis": None if assessment["spatial"] is None else assessment["spatial"].summary()}
     (out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2))
     return metrics
 
@@ -584,6 +730,86 @@ def _with_model_file(data: dict[str, Any], config_path: Path) -> dict[str, Any]:
     if not isinstance(doc.get("model"), dict):
         raise ConfigError("control.model", f"{path} has no [model] table (write it with papercd identify-cd)")
     return {**data, "control": {**control, "model": doc["model"]}}
+
+
+def assess_cd(setup: CDSetup, open_run: Any, closed_run: Any, window_start: int) -> dict[str, Any]:
+    """The performance assessment of a run: best achievable, variance partition, band split, prediction, 2-D analysis.
+
+    Parameters
+    ----------
+    setup : CDSetup
+        What :func:`build_cd` built.
+    open_run, closed_run : CDResult
+        The runs of :func:`run_cd_config`.
+    window_start : int
+        First scan of the metrics window.
+
+    Returns
+    -------
+    dict
+        ``metrics`` (plain floats, added to ``metrics.csv``), ``best``
+        (:class:`~papercd.analysis.cd_performance.BestAchievable`), ``spatial``
+        (:class:`~papercd.analysis.cd_spatial.SpatialAnalysis` or None: several beams,
+        open loop, or a kind without one).
+    """
+    from ..analysis.cd_performance import band_split, best_achievable, variance_partition
+    from ..analysis.cd_spatial import ModelUncertainty, modal_model, predicted_variance, spatial_analysis
+    from ..control.cd import CDMPC, DecentralisedCD
+
+    cfg, proc, ctrl = setup.config, setup.process, setup.controller
+    w0 = window_start
+    noise = cfg.scanner.noise_std
+    best = best_achievable(open_run.profile[w0:], proc.G_true, proc.zone_gains, setup.limits,
+                           beam_sizes=proc.beam_sizes, noise_std=noise)
+    bw = cfg.machine.grade_basis_weight
+    m: dict[str, float] = {}
+    after = _pooled(closed_run.profile[w0:])
+    after_meas = _pooled(closed_run.cd_raw[w0:])
+    m["two_sigma_best_achievable"] = best.two_sigma
+    m["two_sigma_best_achievable_pct"] = 100.0 * best.two_sigma / bw
+    m["ratio_to_best"] = after / best.two_sigma if best.two_sigma > 0 else float("inf")
+    m["two_sigma_best_achievable_measured"] = best.two_sigma_measured
+    m["ratio_to_best_measured"] = (after_meas / best.two_sigma_measured if best.two_sigma_measured > 0
+                                   else float("inf"))
+    part = variance_partition(closed_run.scan[w0:])
+    m.update({f"scan_{k}": v for k, v in part.to_dict().items()})
+    for label, run in (("open", open_run), ("closed", closed_run)):
+        sp = band_split(run.profile[w0:], run.bin_width_mm, run.zone_spacing_mm)
+        m[f"{label}_variance_controllable"] = sp.controllable
+        m[f"{label}_variance_uncontrollable"] = sp.rest
+        m[f"{label}_controllable_fraction"] = sp.controllable_fraction
+    spatial = modal = None
+    alpha, ts = cfg.scanner.filter_factor, cfg.scanner.scan_time
+    if isinstance(ctrl, (CDMPC, DecentralisedCD)) and len(proc.beam_sizes) == 1:
+        cc = cfg.control
+        unc = ModelUncertainty(cc.gain_uncertainty, cc.width_uncertainty, cc.shift_uncertainty)
+        spatial = spatial_analysis(ctrl, proc, unc, filter_factor=alpha)
+        m.update({f"robust_{k}": float(v) for k, v in spatial.summary().items()})
+        modal = modal_model(ctrl, proc)
+        start = cfg.control.start_scan
+        dyn = predicted_variance(modal, open_run.profile[start:], ts, alpha, window_start=max(w0 - start, 0),
+                                 noise_std=noise)
+        m["two_sigma_predicted_dynamic"] = dyn["two_sigma"]
+        m["prediction_error_dynamic"] = dyn["two_sigma"] / after - 1.0 if after > 0 else float("nan")
+    if isinstance(ctrl, CDMPC):
+        # the steady state the CD-MPC reaches on each window scan's disturbance (exact, limits included),
+        # plus the scanner noise the loop passes on (mode by mode)
+        prob = ctrl.steady_state_problem()
+        var_ss = float(np.mean([prob.solve(d, ctrl.target).two_sigma ** 2 / 4.0 for d in open_run.profile[w0:]]))
+        var_noise = 0.0
+        if modal is not None and noise > 0:
+            var_noise = predicted_variance(modal, np.zeros((2, proc.n_bins)), ts, alpha, noise_std=noise)["noise"]
+        pred = 2.0 * math.sqrt(var_ss + var_noise)
+        m["two_sigma_predicted"] = pred
+        m["two_sigma_predicted_steady"] = 2.0 * math.sqrt(var_ss)
+        m["prediction_error"] = pred / after - 1.0 if after > 0 else float("nan")
+        m.update({f"mpc_{k}": float(v) for k, v in ctrl.counts.items()})
+    return {"metrics": m, "best": best, "spatial": spatial}
+
+
+def _pooled(rows: Any) -> float:
+    rows = np.asarray(rows, dtype=float)
+    return float(2.0 * math.sqrt(np.mean(np.var(rows, axis=1)))) if rows.size else float("nan")
 
 
 def run_cd(config_path: str | Path, out: str | Path) -> Any:

@@ -418,6 +418,9 @@ def _adrc(c: _Ctx, ctrl: Any, variant: str) -> dict:
 # ----------------------------------------------------------------------------- the program
 def _cd_part(cd: Any) -> CDPart:
     mapper, lim = cd.mapper, cd.limits
+    if getattr(lim, "has_average_limits", False):
+        raise ValueError("limits.average_min/average_max: the generated code does not honour the beam-average "
+                         "limit; export the controller without it")
     n = cd.n_zones
     m = np.array(mapper.matrix, dtype=float)
     off = ~np.all(np.isfinite(m), axis=1)

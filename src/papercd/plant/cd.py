@@ -25,6 +25,10 @@ Pieces, one topic each:
 * :class:`CDProcess` -- the whole process configuration: geometry, response,
   shared FOPDT, edge padding, misalignment; builds ``G_true`` and the
   controller's ``G_model``.
+* :class:`MultiBeamCDProcess` -- several actuator beams (each a
+  :class:`CDProcess` on the same bins, with its own zones, response and
+  dynamics) acting on one measured profile, e.g. a dilution beam and a steam
+  box; the actuators of all beams are one vector, beam after beam.
 
 Units: positions in mm, bin coordinates in bins (bin ``j`` covers
 ``[j, j + 1)``, its centre is ``j + 0.5``), basis weight in g/m^2, actuator
@@ -52,6 +56,7 @@ __all__ = [
     "pad_profile",
     "CDDisturbance",
     "CDProcess",
+    "MultiBeamCDProcess",
     "PADDING_MODES",
     "paper_fopdt",
 ]
@@ -741,6 +746,26 @@ class CDProcess:
         """The shared FOPDT's gain ``K`` (carried by each zone's response peak)."""
         return float(self.dynamics.gain[0])
 
+    @property
+    def beams(self) -> tuple["CDProcess", ...]:
+        """The actuator beams: this process alone (see :class:`MultiBeamCDProcess`)."""
+        return (self,)
+
+    @property
+    def beam_sizes(self) -> tuple[int, ...]:
+        """Zones per beam: ``(n_zones,)``."""
+        return (self.n_zones,)
+
+    @property
+    def zone_spacing_mm(self) -> float:
+        """Mean actuator spacing at the scanner (mm): the controllable band is below ``1 / (2 spacing)``."""
+        return self.model_map.mean_spacing * self.bin_width_mm
+
+    @property
+    def zone_gains(self) -> np.ndarray:
+        """Static gain ``K`` of each zone's dynamics (N,)."""
+        return np.full(self.n_zones, self.gain)
+
     def to_dict(self) -> dict[str, Any]:
         """Configuration as plain values."""
         return {"n_zones": self.n_zones, "n_bins": self.n_bins, "zone_width_mm": self.zone_width_mm,
@@ -752,3 +777,122 @@ class CDProcess:
                 "shrinkage_error": self.shrinkage_error, **{f"dynamics_{k}": v for k, v in
                                                             self.dynamics.to_dict().items()}}
 
+
+
+# --------------------------------------------------------------------------- several beams
+@dataclass
+class MultiBeamCDProcess:
+    """Several actuator beams acting on one measured profile.
+
+    Each beam is a :class:`CDProcess` on the same measurement bins and sheet
+    width, with its own zones, spatial response, dynamics, edge padding and
+    misalignment, e.g. a dilution beam of many narrow zones and a steam box of
+    fewer, wider ones. The profile is
+
+        ``y(t) = sum_b G_b h_b(s) u_b(t) + d(t)``
+
+    and the actuators of all beams form one vector, beam after beam
+    (:attr:`beam_slices`). The dynamics of each beam stay separable; the
+    process as a whole is a batch FOPDT with one set of parameters per zone
+    (:attr:`dynamics`), which is how :func:`papercd.simulate_cd` simulates it.
+
+    Parameters
+    ----------
+    beams : sequence of CDProcess
+        The beams (at least one). The first is the *primary* beam: disturbances
+        measure their correlation length in its actuator spacings.
+    names : sequence of str, optional
+        A name per beam (default ``"beam 1"``, ``"beam 2"``, ...).
+    """
+
+    beams: Any
+    names: Any = None
+
+    def __post_init__(self) -> None:
+        beams = tuple(self.beams)
+        if not beams:
+            raise ValueError("beams must hold at least one CDProcess")
+        for i, b in enumerate(beams):
+            if not isinstance(b, CDProcess):
+                raise TypeError(f"beams[{i}] must be a CDProcess, got {type(b).__name__}")
+        m0, w0 = beams[0].n_bins, float(beams[0].sheet_width_mm)
+        for i, b in enumerate(beams[1:], start=1):
+            if b.n_bins != m0:
+                raise ValueError(f"beams[{i}] has {b.n_bins} bins, beams[0] {m0}: every beam acts on the same bins")
+            if abs(float(b.sheet_width_mm) - w0) > 1e-9 * w0:
+                raise ValueError(f"beams[{i}] has sheet_width_mm={float(b.sheet_width_mm):g}, beams[0] {w0:g}: "
+                                 "every beam acts on the same sheet")
+        names = tuple(f"beam {i + 1}" for i in range(len(beams))) if self.names is None else tuple(self.names)
+        if len(names) != len(beams) or not all(isinstance(n, str) and n for n in names):
+            raise ValueError(f"names must be {len(beams)} non-empty strings, got {self.names!r}")
+        if len(set(names)) != len(names):
+            raise ValueError(f"names must be distinct, got {list(names)}")
+        self.beams, self.names = beams, names
+        sizes = [b.n_zones for b in beams]
+        self.n_bins = m0
+        self.n_zones = int(sum(sizes))
+        edges = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+        self.beam_slices = tuple(slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]))
+        rep = lambda f: np.concatenate([np.full(b.n_zones, float(f(b))) for b in beams])  # noqa: E731
+        self.dynamics = FOPDT(rep(lambda b: b.dynamics.gain[0]), rep(lambda b: b.dynamics.time_constant[0]),
+                              rep(lambda b: b.dynamics.delay[0]))
+        self._g_true: np.ndarray | None = None
+        self._g_model: np.ndarray | None = None
+
+    @property
+    def beam_sizes(self) -> tuple[int, ...]:
+        """Zones per beam."""
+        return tuple(b.n_zones for b in self.beams)
+
+    @property
+    def model_map(self) -> ZoneMap:
+        """The primary beam's map (controller side)."""
+        return self.beams[0].model_map
+
+    @property
+    def true_map(self) -> ZoneMap:
+        """The primary beam's true map (the disturbances' geometry)."""
+        return self.beams[0].true_map
+
+    @property
+    def bin_width_mm(self) -> float:
+        """Bin width at the scanner (mm)."""
+        return self.beams[0].bin_width_mm
+
+    @property
+    def sheet_width_mm(self) -> float:
+        """Scanned sheet width (mm)."""
+        return float(self.beams[0].sheet_width_mm)
+
+    @property
+    def zone_spacing_mm(self) -> float:
+        """The finest beam's mean actuator spacing at the scanner (mm): the controllable band."""
+        return min(b.zone_spacing_mm for b in self.beams)
+
+    @property
+    def zone_gains(self) -> np.ndarray:
+        """Static gain ``K`` of each zone's dynamics (N,), beam after beam."""
+        return np.asarray(self.dynamics.gain, dtype=float).copy()
+
+    @property
+    def G_true(self) -> np.ndarray:
+        """The process's interaction matrix (M, N): the beams' true matrices side by side."""
+        if self._g_true is None:
+            self._g_true = np.hstack([b.G_true for b in self.beams])
+        return self._g_true
+
+    @property
+    def G_model(self) -> np.ndarray:
+        """The controller's interaction matrix (M, N): the beams' model matrices side by side."""
+        if self._g_model is None:
+            self._g_model = np.hstack([b.G_model for b in self.beams])
+        return self._g_model
+
+    def replace(self, **changes: Any) -> "MultiBeamCDProcess":
+        """A copy with the same fields of every beam changed (e.g. ``shift_mm`` for a misalignment study)."""
+        return MultiBeamCDProcess([b.replace(**changes) for b in self.beams], self.names)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Configuration as plain values: one entry per beam."""
+        return {"n_bins": self.n_bins, "n_zones": self.n_zones,
+                "beams": [{"name": n, **b.to_dict()} for n, b in zip(self.names, self.beams)]}

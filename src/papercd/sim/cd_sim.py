@@ -31,11 +31,12 @@ from typing import Any
 import numpy as np
 
 from .._validation import check_multiple, check_no_kwargs, check_scalar_positive
-from ..plant.cd import CDDisturbance, CDProcess
+from ..plant.cd import CDDisturbance, CDProcess, MultiBeamCDProcess
 from ..plant.disturbances import as_signal
 from ..plant.scanner import MDCDSeparator, ScanningGauge
 
-__all__ = ["CDResult", "simulate_cd", "cd_metrics", "profile_spectrum", "two_sigma", "GRADE_BASIS_WEIGHT"]
+__all__ = ["CDResult", "simulate_cd", "cd_metrics", "max_limit_violation", "profile_spectrum", "two_sigma",
+           "GRADE_BASIS_WEIGHT"]
 
 #: The paper's grade (g/m^2), the reference of CD 2-sigma in percent.
 GRADE_BASIS_WEIGHT = 66.0
@@ -79,6 +80,10 @@ class CDResult:
         next one; ``u[-1]`` for an open-loop run).
     meta : dict
         Descriptions.
+    beam_sizes : tuple of int, optional
+        Zones per actuator beam when several beams act on the profile
+        (:class:`~papercd.plant.cd.MultiBeamCDProcess`); ``u`` holds them beam
+        after beam. None: one beam.
     """
 
     t: np.ndarray
@@ -95,6 +100,13 @@ class CDResult:
     control_start: int | None
     u_next: np.ndarray | None = None
     meta: dict[str, Any] = field(default_factory=dict)
+    beam_sizes: tuple[int, ...] | None = None
+
+    def beam_slices(self) -> list[slice]:
+        """The columns of ``u`` of each beam."""
+        sizes = self.beam_sizes or (self.u.shape[1],)
+        edges = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+        return [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
 
     @property
     def n_scans(self) -> int:
@@ -113,10 +125,15 @@ class CDResult:
         return two_sigma(self.profile if kind == "true" else self.cd_raw)
 
     def picketing(self) -> np.ndarray:
-        """Actuator picketing per scan: 2-sigma of the actuator profile's second difference."""
-        if self.u.shape[1] < 3:
+        """Actuator picketing per scan: 2-sigma of the actuator profile's second difference.
+
+        With several beams the second differences are taken within each beam
+        and pooled.
+        """
+        d2 = _second_differences(self.u, self.beam_slices())
+        if d2.shape[1] == 0:
             return np.zeros(self.n_scans)
-        return 2.0 * np.diff(self.u, 2, axis=1).std(axis=1)
+        return 2.0 * d2.std(axis=1)
 
     def to_pandas(self):
         """Per-scan trend table: time, 2-sigma (true, measured), picketing, MD estimate, actuator 2-sigma."""
@@ -201,6 +218,12 @@ class CDResult:
         return plot_result(self, kind=kind)
 
 
+def _second_differences(u: np.ndarray, slices: list[slice]) -> np.ndarray:
+    """Second differences of each row of ``u`` within each beam, side by side."""
+    parts = [np.diff(u[:, sl], 2, axis=1) for sl in slices if sl.stop - sl.start >= 3]
+    return np.hstack(parts) if parts else np.zeros((u.shape[0], 0))
+
+
 def _speed_samples(speed: Any, t: np.ndarray) -> tuple[Any, np.ndarray | None]:
     if speed is None:
         return None, None
@@ -222,8 +245,9 @@ def simulate_cd(process: CDProcess, controller: Any, n_scans: int, *, gauge: Sca
 
     Parameters
     ----------
-    process : CDProcess
-        The process (true map and ``G_true`` are used here).
+    process : CDProcess or MultiBeamCDProcess
+        The process (true map and ``G_true`` are used here); with several
+        beams, ``u`` holds every beam's actuators, beam after beam.
     controller : CDController or None
         A CD controller (:class:`~papercd.control.cd.CDController`:
         :class:`~papercd.control.cd.DecentralisedCD`,
@@ -254,8 +278,8 @@ def simulate_cd(process: CDProcess, controller: Any, n_scans: int, *, gauge: Sca
     """
     check_no_kwargs("simulate_cd()", kwargs, ("gauge", "separator", "disturbance", "dt", "speed", "u0",
                                               "control_start"))
-    if not isinstance(process, CDProcess):
-        raise TypeError(f"process must be a CDProcess, got {type(process).__name__}")
+    if not isinstance(process, (CDProcess, MultiBeamCDProcess)):
+        raise TypeError(f"process must be a CDProcess or a MultiBeamCDProcess, got {type(process).__name__}")
     if isinstance(n_scans, bool) or int(n_scans) != n_scans or int(n_scans) < 1:
         raise ValueError(f"n_scans must be an integer >= 1, got {n_scans!r}")
     k_scans = int(n_scans)
@@ -338,8 +362,9 @@ def simulate_cd(process: CDProcess, controller: Any, n_scans: int, *, gauge: Sca
         "dt": dt, "n_scans": k_scans}
     return CDResult(t=s * np.arange(1, k_scans + 1), u=rec_u, profile=rec_p, scan=rec_scan, cd_raw=rec_cdr,
                     cd=rec_cd, md_estimate=rec_md, zone=rec_zone, bin_width_mm=process.bin_width_mm,
-                    zone_spacing_mm=process.model_map.mean_spacing * process.bin_width_mm, scan_time=s,
-                    control_start=None if controller is None else control_start, u_next=u.copy(), meta=meta)
+                    zone_spacing_mm=process.zone_spacing_mm, scan_time=s,
+                    control_start=None if controller is None else control_start, u_next=u.copy(), meta=meta,
+                    beam_sizes=None if len(process.beam_sizes) == 1 else tuple(process.beam_sizes))
 
 
 # =========================================================================== metrics
@@ -410,8 +435,9 @@ def cd_metrics(open_loop: CDResult, closed_loop: CDResult, *, window_start: int 
         First scan of the window (default ``K // 2``).
     basis_weight : float
         Grade (g/m^2) for the percentages.
-    limits : ActuatorLimits, optional
-        Checked on every closed-loop profile (``max_limit_violation``).
+    limits : ActuatorLimits or sequence of ActuatorLimits, optional
+        Checked on every closed-loop profile (``max_limit_violation``); one per
+        beam when several beams act on the profile.
 
     Returns
     -------
@@ -434,7 +460,7 @@ def cd_metrics(open_loop: CDResult, closed_loop: CDResult, *, window_start: int 
     band = (f > 0) & (f < nu_c)
     above = f >= nu_c
     db = lambda a, b: float(10 * np.log10(a / b)) if b > 0 and a > 0 else float("nan")  # noqa: E731
-    d2 = lambda uu: np.diff(uu, 2, axis=1) if uu.shape[1] >= 3 else np.zeros((uu.shape[0], 0))  # noqa: E731
+    d2 = lambda uu: _second_differences(uu, closed_loop.beam_slices())  # noqa: E731
     out = {
         "two_sigma_before": before, "two_sigma_after": after,
         "two_sigma_before_pct": 100 * before / bw, "two_sigma_after_pct": 100 * after / bw,
@@ -449,8 +475,32 @@ def cd_metrics(open_loop: CDResult, closed_loop: CDResult, *, window_start: int 
         "window_start_scan": float(w0), "n_scans": float(k),
     }
     if limits is not None:
-        viol = 0.0
-        for i in range(k):
-            viol = max(viol, limits.max_violation(closed_loop.u[i], closed_loop.u[i - 1] if i else None))
-        out["max_limit_violation"] = viol
+        out["max_limit_violation"] = max_limit_violation(closed_loop, limits)
     return out
+
+
+def max_limit_violation(result: CDResult, limits: Any) -> float:
+    """Largest violation of any actuator limit over a run's profiles (0: every profile was feasible).
+
+    Parameters
+    ----------
+    result : CDResult
+        The run; the first profile is checked without a move limit (its predecessor is not recorded), every
+        later one against the one before it.
+    limits : ActuatorLimits or sequence of ActuatorLimits
+        The limits, one per beam when the run has several beams.
+
+    Returns
+    -------
+    float
+    """
+    slices = result.beam_slices()
+    lims = list(limits) if isinstance(limits, (list, tuple)) else [limits]
+    if len(lims) != len(slices):
+        raise ValueError(f"limits has {len(lims)} entries, the run has {len(slices)} beam(s)")
+    u = result.u
+    viol = 0.0
+    for i in range(u.shape[0]):
+        for lim, sl in zip(lims, slices):
+            viol = max(viol, lim.max_violation(u[i, sl], u[i - 1, sl] if i else None))
+    return viol

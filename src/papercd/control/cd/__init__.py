@@ -18,15 +18,21 @@ separated CD profile (bins, zero mean), maps it to zones with the
   SISO controller per zone on the batch axis (kinds ``"mpadrc"`` and ``"pi"``);
 * :mod:`~papercd.control.cd.steady_state_mpc` -- :class:`SteadyStateCDMPC`,
   the industrial-style steady-state QP (kind ``"qp"``);
+* :mod:`~papercd.control.cd.mpc` -- :class:`CDMPC`, the dynamic CD-MPC over
+  one or several beams, OSQP every scan (kind ``"mpc"``);
+* :mod:`~papercd.control.cd.steady_state` -- :class:`SteadyStateProblem`, the
+  steady state of a set of beams (best achievable, or under a tuning);
 * :mod:`~papercd.control.cd.base` -- the :class:`CDController` protocol and
   the kinds by name (:func:`cd_kind`): a new CD controller is one module with
   its class and its design function.
 """
 
-from .base import CD_KINDS, CDController, cd_kind, cd_kind_options, cd_kinds, design_cd
+from .base import CD_KINDS, CDController, cd_kind, cd_kind_multi_beam, cd_kind_options, cd_kinds, design_cd
 from .decentralised import DecentralisedCD, design_decentralised_mpadrc, design_decentralised_pi
 from .limits import ActuatorLimits, ConstraintProjector
 from .mapping import MAPPING_MODES, ZoneMapper
+from .mpc import CDMPC, design_cd_mpc, mpc_zone_model
+from .steady_state import SteadyState, SteadyStateProblem
 from .steady_state_mpc import SteadyStateCDMPC, design_steady_state_mpc
 from .zone_model import measurement_delay, whole_scan_delay, zone_model
 from .zone_tuning import design_zone_mpadrc, scan_loop_response, simc_zone_pi, tune_zone_mpadrc
@@ -37,6 +43,12 @@ __all__ = [
     "ZoneMapper",
     "DecentralisedCD",
     "SteadyStateCDMPC",
+    "CDMPC",
+    "SteadyStateProblem",
+    "SteadyState",
+    "mpc_zone_model",
+    "design_cd_mpc",
+    "cd_kind_multi_beam",
     "zone_model",
     "measurement_delay",
     "whole_scan_delay",

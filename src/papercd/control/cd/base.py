@@ -27,7 +27,7 @@ from typing import Any, Callable, Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["CDController", "CD_KINDS", "cd_kind", "cd_kinds", "design_cd", "cd_kind_options"]
+__all__ = ["CDController", "CD_KINDS", "cd_kind", "cd_kinds", "design_cd", "cd_kind_options", "cd_kind_multi_beam"]
 
 
 @runtime_checkable
@@ -67,13 +67,23 @@ _KIND = re.compile(r"[a-z][a-z0-9_]*")
 _COMMON = ("process", "limits", "scan_time", "filter_factor")
 
 
-def cd_kind(name: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+def cd_kind(name: str, *, multi_beam: bool = False,
+            search_space: dict[str, list[Any]] | None = None) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
     """Register a design function as the CD controller kind ``name`` (a decorator).
 
     Parameters
     ----------
     name : str
         Lower-case name (letters, digits, ``_``).
+    multi_beam : bool
+        The kind controls several actuator beams on one profile
+        (:class:`~papercd.plant.cd.MultiBeamCDProcess`, one limits object per
+        beam); otherwise it is refused for such a process (:func:`design_cd`).
+    search_space : dict, optional
+        Options of the kind and the values a robust tuning tries
+        (:func:`papercd.tuning.cd_tuning.tune_cd`), in order: for a kind
+        whose values run from aggressive to cautious the tuner may stop at the
+        first that meets its target. Stored as ``design.search_space``.
 
     Returns
     -------
@@ -97,6 +107,12 @@ def cd_kind(name: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
         old = CD_KINDS.get(name)
         if old is not None and (old.__module__, old.__qualname__) != (design.__module__, design.__qualname__):
             raise ValueError(f"CD kind {name!r} is already registered for {old.__module__}.{old.__qualname__}")
+        design.multi_beam = bool(multi_beam)
+        design.search_space = {k: list(v) for k, v in (search_space or {}).items()}
+        unknown = set(design.search_space) - set(params)
+        if unknown:
+            raise ValueError(f"the search space of CD kind {name!r} names {sorted(unknown)}, which are not "
+                             "options of its design function")
         CD_KINDS[name] = design
         return design
 
@@ -118,6 +134,11 @@ def cd_kind_options(name: str) -> dict[str, Any]:
     """
     design = _design(name)
     return {p.name: p.default for p in inspect.signature(design).parameters.values() if p.name not in _COMMON}
+
+
+def cd_kind_multi_beam(name: str) -> bool:
+    """Whether CD kind ``name`` controls several actuator beams (:func:`cd_kind`'s ``multi_beam``)."""
+    return bool(getattr(_design(name), "multi_beam", False))
 
 
 def _design(name: str) -> Callable[..., Any]:
@@ -156,6 +177,11 @@ def design_cd(name: str, process: Any, limits: Any, scan_time: float, *, filter_
         What the design chose (``kind`` first), for summaries.
     """
     design = _design(name)
+    n_beams = len(getattr(process, "beam_sizes", (1,)))
+    if n_beams > 1 and not getattr(design, "multi_beam", False):
+        multi = sorted(k for k, f in CD_KINDS.items() if getattr(f, "multi_beam", False))
+        raise ValueError(f"CD kind {name!r} controls one actuator beam, the process has {n_beams} "
+                         f"(kinds for several beams: {', '.join(multi) or 'none'})")
     allowed = cd_kind_options(name)
     unknown = sorted(set(options) - set(allowed))
     if unknown:

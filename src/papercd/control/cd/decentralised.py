@@ -161,7 +161,7 @@ def _mapper(process: Any, mapping: str, cutoff: float) -> tuple[ZoneMapper, dict
     return mapper, dict(mapping=mapping, rank=mapper.rank, mode_gains=[float(np.min(gains)), float(np.max(gains))])
 
 
-@cd_kind("mpadrc")
+@cd_kind("mpadrc", search_space={"ms_max": [2.2, 2.0, 1.8, 1.6, 1.5, 1.4, 1.3, 1.2, 1.1]})
 def design_decentralised_mpadrc(process: Any, limits: ActuatorLimits, scan_time: float, *, filter_factor: float,
                                 mapping: str = "average", cutoff: float = 0.8, scan_delay: str = "per_zone",
                                 project_moves: bool = True, feedback: str = "filtered", ms_max: float = 1.6,
@@ -193,7 +193,6 @@ def design_decentralised_mpadrc(process: Any, limits: ActuatorLimits, scan_time:
     wc_ts, wo_wc, pm, tf_ts, b0_factor : float, optional
         All five: explicit normalised tuning (``wc = wc_ts / ts``, ``wo = wo_wc wc``,
         ``tf = tf_ts ts``, ``b0 = b0_factor K / ts``) instead of the procedure.
-
     Returns
     -------
     DecentralisedCD, dict
@@ -217,11 +216,12 @@ def design_decentralised_mpadrc(process: Any, limits: ActuatorLimits, scan_time:
     return DecentralisedCD(zc, mapper, limits, project_moves=project_moves), info
 
 
-@cd_kind("pi")
+@cd_kind("pi", search_space={"tau_c_factor": [0.25, 0.35, 0.5, 0.7, 1.0, 1.4, 2.0, 2.8, 4.0, 5.6, 8.0, 11.0,
+                                              16.0]})
 def design_decentralised_pi(process: Any, limits: ActuatorLimits, scan_time: float, *, filter_factor: float,
                             mapping: str = "average", cutoff: float = 0.8, scan_delay: str = "per_zone",
-                            project_moves: bool = True, tau_c: float | None = None
-                            ) -> tuple[DecentralisedCD, dict[str, Any]]:
+                            project_moves: bool = True, tau_c: float | None = None,
+                            tau_c_factor: float | None = None) -> tuple[DecentralisedCD, dict[str, Any]]:
     """One SIMC PI per zone (:func:`~papercd.control.cd.simc_zone_pi`) on the zone models.
 
     Parameters
@@ -230,6 +230,10 @@ def design_decentralised_pi(process: Any, limits: ActuatorLimits, scan_time: flo
         As :func:`design_decentralised_mpadrc`.
     tau_c : float, optional
         SIMC closed-loop time constant (default: the zone model's delay).
+    tau_c_factor : float, optional
+        SIMC closed-loop time constant as a multiple of each zone model's delay
+        (with its half sample), instead of ``tau_c`` (the robust tuning's
+        search space).
 
     Returns
     -------
@@ -238,9 +242,15 @@ def design_decentralised_pi(process: Any, limits: ActuatorLimits, scan_time: flo
     from .zone_model import zone_model
     from .zone_tuning import simc_zone_pi
 
+    if tau_c is not None and tau_c_factor is not None:
+        raise ValueError("give tau_c or tau_c_factor, not both")
+    if tau_c_factor is not None and not (np.isfinite(tau_c_factor) and tau_c_factor > 0):
+        raise ValueError(f"tau_c_factor must be a finite number > 0, got {tau_c_factor!r}")
     mapper, info = _mapper(process, mapping, cutoff)
     model = zone_model(process.dynamics, mapper, process.model_map, scan_time, filter_factor=filter_factor,
                        scan_delay=scan_delay)
+    if tau_c_factor is not None:
+        tau_c = tau_c_factor * (model.delay + 0.5 * scan_time)  # SIMC's theta (sampled)
     zc = simc_zone_pi(model, scan_time, tau_c=tau_c)
     info.update(kp=[float(zc.kp.min()), float(zc.kp.max())], ki=[float(zc.ki.min()), float(zc.ki.max())],
                 model_delay=[float(model.delay.min()), float(model.delay.max())])
