@@ -87,9 +87,9 @@ def test_a_cd_kind_in_one_module_is_known_to_the_configuration(new_kind):
     assert build_cd(_config(kind="integral_cd")).controller.gain == 0.3  # the design function's default
     with pytest.raises(ConfigError, match=r"^config error: control\.gain: must be a number \(got '0.5'\)$"):
         build_cd(_config(kind="integral_cd", gain="0.5"))
-    with pytest.raises(ConfigError, match=r"control\.horizon: unknown key \(allowed in \[control\]: kind, "
+    with pytest.raises(ConfigError, match=r"control\.prediction: unknown key \(allowed in \[control\]: kind, "
                                           r"start_scan, .*move_filter, .*, gain\)"):
-        build_cd(_config(kind="integral_cd", horizon=3))
+        build_cd(_config(kind="integral_cd", prediction=3))
     with pytest.raises(ConfigError, match=r"control\.gain: unknown key"):
         build_cd(_config(kind="qp", gain=0.5))  # an option of another kind
 

@@ -97,6 +97,17 @@ def sampled_lag(time_constant: float, delay: float, ts: float) -> tuple[float, f
     ``(n + f) ts``; the pulse transfer function is
     ``h(z) = (c_new z^-n + c_old z^-n-1) / (z - phi)`` (the plant model
     :class:`~papercd.plant.fopdt.DiscreteFOPDT` simulates at ``dt = ts``).
+
+    Parameters
+    ----------
+    time_constant, delay : float
+        The lag ``T`` and the dead time ``l`` (s).
+    ts : float
+        Sample time (s).
+
+    Returns
+    -------
+    tuple of (float, float, float, int)
     """
     steps = float(delay) / ts
     n = int(math.floor(steps + 1e-9))
@@ -450,6 +461,19 @@ def true_mode_gains(controller: Any, process: Any, nu: np.ndarray, unc: ModelUnc
     model's ``g(nu)``; for a decentralised controller it is the symbol of
     ``W G_true K`` (the zone-space interaction through the mapping).
 
+    Parameters
+    ----------
+    controller : CDMPC or DecentralisedCD
+        The controller.
+    process : CDProcess
+        Its (nominal) process; the grid perturbs its response and map.
+    nu : numpy.ndarray (K,)
+        Spatial frequencies, cycles per actuator spacing.
+    unc : ModelUncertainty
+        The uncertainty set.
+    mc : ModeControllers
+        The controller's per-mode form (:func:`mode_controllers`; its model gains).
+
     Returns
     -------
     gains : numpy.ndarray (P, K), complex
@@ -517,7 +541,23 @@ def _closed_loop(mc: ModeControllers, plant_gain: np.ndarray, ts: float, filter_
 
 def mode_step_response(mc: ModeControllers, plant_gain: np.ndarray, ts: float, filter_factor: float,
                        n: int) -> np.ndarray:
-    """Profile of every mode's loop after a unit step disturbance of the mode, scans ``0 .. n - 1`` (K, n)."""
+    """Profile of every mode's loop after a unit step disturbance of the mode, scans ``0 .. n - 1`` (K, n).
+
+    Parameters
+    ----------
+    mc : ModeControllers
+        The per-mode controllers.
+    plant_gain : numpy.ndarray (K,)
+        Each mode's plant gain.
+    ts, filter_factor : float
+        Scan time and separation filter.
+    n : int
+        Scans.
+
+    Returns
+    -------
+    numpy.ndarray (K, n), complex
+    """
     a, b, c = _closed_loop(mc, plant_gain, ts, filter_factor)
     x = np.zeros(b.shape[:2], dtype=complex)
     out = np.empty((a.shape[0], n), dtype=complex)
@@ -538,6 +578,24 @@ def mode_loop(mc: ModeControllers, plant_gain: np.ndarray, z: np.ndarray, ts: fl
     radius of each closed loop (``< 1``: stable; an unstable loop's ``S``
     and ``T`` are not a response; ``radius=False`` leaves it out). Shapes
     ``(..., K, len(z))`` and ``(..., K)``.
+
+    Parameters
+    ----------
+    mc : ModeControllers
+        The per-mode controllers.
+    plant_gain : numpy.ndarray (K,) or (P, K)
+        Plant gains of the modes, for one or ``P`` processes.
+    z : numpy.ndarray
+        Points of the complex plane (``e^{j w ts}``).
+    ts, filter_factor : float
+        Scan time and separation filter.
+    radius : bool
+        Also the closed loops' spectral radii.
+
+    Returns
+    -------
+    dict
+        ``S``, ``T`` and (with ``radius``) ``radius``.
     """
     zz = np.asarray(z, dtype=complex)
     c = mc.frequency_response(zz)

@@ -189,7 +189,8 @@ class ControlConfig(Table):
 
     kind: str = "mpadrc"
     """[-] The CD controller kind: `mpadrc` (per-zone M-PADRC), `pi` (per-zone SIMC PI), `qp`
-    (steady-state CD-MPC), `none` (open loop), or a kind registered later."""
+    (steady-state CD-MPC), `mpc` (dynamic CD-MPC, one or several beams), `none` (open loop), or a kind registered
+    later."""
     start_scan: integer(ge=0) = 3
     """[scans] Scan at which control starts (`< run.n_scans`)."""
     mapping: Literal["average", "least_squares"] = "average"
@@ -228,14 +229,35 @@ class ControlConfig(Table):
     weight_bend: NonNegReal = 1e-2
     """[-] CD-MPC: weight of the actuator profile's bending (dimensionless)."""
     move_filter: _Fraction = 0.5
-    """[-] CD-MPC: move filter `alpha`, applied `u_now + alpha (u* - u_now)`."""
+    """[-] Steady-state CD-MPC (`qp`): move filter `alpha`, applied `u_now + alpha (u* - u_now)`."""
+    # dynamic CD-MPC
+    horizon: integer(ge=1, le=200) = 4
+    """[scans] Dynamic CD-MPC (`mpc`): prediction horizon after the dead time (the QP predicts the scans
+    `1 .. n_dead + horizon`)."""
+    control_horizon: integer(ge=1, le=200) = 1
+    """[scans] Dynamic CD-MPC: planned actuator profiles (`<= horizon`), held after the last."""
+    weight_move: NonNegReal = 0.02
+    """[-] Dynamic CD-MPC: weight of the actuator moves (dimensionless; the temporal tuning)."""
+    formulation: Literal["condensed", "sparse"] = "condensed"
+    """[-] Dynamic CD-MPC: QP formulation, `condensed` (the plan's profiles are the variables) or `sparse` (the
+    predicted zone outputs kept as variables with equality constraints)."""
     # two-dimensional robustness: the analysis of every run, and the robust tuning
     tuning: Literal["design", "robust"] = "design"
+    """[-] `design`: the kind's own design from the keys above; `robust`: the two-dimensional robust tuning picks
+    the kind's search-space parameters (`mpc`: `weight_move`, `weight_bend`; `pi`: the closed-loop time constant;
+    `mpadrc`: `ms_max`) for the least predicted 2-sigma of this run's disturbance that meets the robustness target
+    below over the uncertainty below (one beam)."""
     gain_uncertainty: number(ge=0.0, lt=1.0) = 0.2
+    """[fraction] Relative uncertainty of the response gain (the true gain is `1 +/- this` times the model's),
+    for the robustness analysis of every run and the robust tuning."""
     width_uncertainty: number(ge=0.0, lt=1.0) = 0.1
+    """[fraction] Relative uncertainty of the response width."""
     shift_uncertainty: number(ge=0.0, lt=10.0) = 0.2
+    """[actuator spacings] Misalignment uncertainty: the true map shifted by up to this either way."""
     robust_ms_max: number(gt=1.0) = 2.0
+    """[-] Robust tuning target: largest peak sensitivity over the uncertainty grid (every spatial mode)."""
     robust_margin_min: PosReal = 1.0
+    """[-] Robust tuning target: smallest small-gain robust stability margin (`>= 1`: stable over the whole set)."""
     #: options of the kind that are not keys above (a kind defined later)
     extra: dict[str, Any] = Field(default_factory=dict)
 
@@ -308,8 +330,12 @@ class LimitsConfig(Table):
     """[unit of valve opening] Largest difference between neighbours; none: unlimited."""
     max_diff2: PosReal | None = None
     """[unit of valve opening] Largest second difference (bending); none: unlimited."""
+    """[unit of valve opening] Largest second difference (bending); none: unlimited."""
     average_min: Real | None = None
+    """[unit of valve opening] Lowest average of the beam (`<= 0`); none: unlimited. Honoured by `mpc` (and the
+    projection of every kind); the exported beam code refuses it."""
     average_max: Real | None = None
+    """[unit of valve opening] Highest average of the beam (`>= 0`, `> average_min`); none: unlimited."""
 
     @model_validator(mode="after")
     def _check(self) -> "LimitsConfig":
@@ -337,8 +363,11 @@ class BeamDynamicsConfig(Table):
     """``[beam.dynamics]``: the FOPDT of one more beam's zones (the machine speed is ``[dynamics]``'s)."""
 
     gain: NonZeroReal = 1.14
+    """[g/m^2 per unit of the actuator] Gain of this beam's zones."""
     time_constant: PosReal = 2.43
+    """[s] Lag of this beam's zones."""
     delay: NonNegReal = 8.0
+    """[s] Dead time of this beam's zones at nominal speed."""
 
 
 class BeamConfig(Table):
@@ -352,19 +381,33 @@ class BeamConfig(Table):
     """
 
     name: str = ""
+    """[-] Name of the beam in the summary (default `beam 2`, `beam 3`, ...)."""
     n_zones: integer(ge=1, le=300) = 14
+    """[-] Actuator zones of this beam."""
     zone_width_mm: PosReal = 470.0
+    """[mm] Actuator spacing of this beam."""
     low_offset_mm: NonNegReal = 0.0
+    """[mm] Actuated width beyond the low sheet edge."""
     high_offset_mm: NonNegReal = 0.0
+    """[mm] Actuated width beyond the high sheet edge."""
     edge_shrinkage_ratio: number(ge=1.0) = 1.0
+    """[-] Edge over centre shrinkage of this beam's map."""
     padding: _PAD = "none"
+    """[-] Edge behaviour of this beam's true process (as `machine.padding`)."""
     shift_mm: Real = 0.0
+    """[mm] Misalignment of this beam's true map against the controller's."""
     weight_move: NonNegReal | None = None
+    """[-] CD-MPC move weight of this beam; none: `control.weight_move`."""
     weight_u: NonNegReal | None = None
+    """[-] CD-MPC setpoint weight of this beam; none: `control.weight_u`."""
     weight_bend: NonNegReal | None = None
+    """[-] CD-MPC bending weight of this beam; none: `control.weight_bend`."""
     response: ResponseConfig = Field(default_factory=ResponseConfig)
+    """This beam's spatial response."""
     dynamics: BeamDynamicsConfig = Field(default_factory=BeamDynamicsConfig)
+    """This beam's zone dynamics."""
     limits: LimitsConfig = Field(default_factory=LimitsConfig)
+    """This beam's actuator limits."""
 
 
 class RunConfig(Table):
@@ -402,6 +445,7 @@ class CDConfig(Table):
     run: RunConfig = Field(default_factory=RunConfig)
     """Run length and step."""
     beam: list[BeamConfig] = Field(default_factory=list)
+    """More actuator beams on the same profile (`[[beam]]`, e.g. a steam box beside the dilution beam)."""
 
     @model_validator(mode="after")
     def _check(self) -> "CDConfig":
@@ -572,6 +616,21 @@ def disturbance_profiles(disturbance: CDDisturbance, process: Any, scan_time: fl
 
     This is what the open-loop run records as ``profile`` (the MD variation is
     uniform across the sheet and not part of it).
+
+    Parameters
+    ----------
+    disturbance : CDDisturbance
+        The disturbance.
+    process : CDProcess or MultiBeamCDProcess
+        The process (its true map places the disturbance).
+    scan_time : float
+        Scan time.
+    n_scans : int
+        Scans.
+
+    Returns
+    -------
+    numpy.ndarray (n_scans, M)
     """
     d = disturbance.static_profile(process.true_map)
     drift = disturbance.drift_profiles(process.true_map, scan_time * np.arange(n_scans + 1))

@@ -277,6 +277,8 @@ def configuration_reference() -> str:
         allowed values and meaning.
     """
     from .cd import CDConfig
+    import typing
+
     from .config import (ConstantSignal, ControllerTable, FilteredNoiseSignal, NoiseTable, PlantTable, RampSignal,
                          SimulationConfig, SineSignal, SpeedProfile, StepSignal, WhiteNoiseSignal)
     from .sweep import NormalSpec, RangeSpec, SweepTable, ValuesSpec
@@ -330,7 +332,9 @@ def configuration_reference() -> str:
     out += _section("Top level", CDConfig, skip=tuple(k for k, f in CDConfig.model_fields.items()
                                                       if f.annotation is not str))
     for key, field in CDConfig.model_fields.items():
-        if field.annotation is not str:
+        if typing.get_origin(field.annotation) is list:  # an array of tables, [[key]]
+            out += _section(f"`[[{key}]]`", typing.get_args(field.annotation)[0])
+        elif field.annotation is not str:
             out += _section(f"`[{key}]`", field.annotation)
     out += _view_reference()
     return "\n".join(out).rstrip() + "\n"

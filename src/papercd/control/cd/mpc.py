@@ -51,7 +51,7 @@ import numpy as np
 from ..._validation import as_param, check_no_kwargs, check_scalar_positive
 from ...plant.fopdt import FOPDT
 from .base import cd_kind
-from .limits import ActuatorLimits, ConstraintProjector
+from .limits import ActuatorLimits, ConstraintProjector, _copy_warm, _osqp_rho
 from .steady_state import SteadyState, SteadyStateProblem, _per_beam, beam_scales
 
 __all__ = ["CDMPC", "design_cd_mpc", "FORMULATIONS", "step_response"]
@@ -66,6 +66,19 @@ def step_response(model: FOPDT, ts: float, n: int) -> np.ndarray:
     The input steps at ``t = 0`` and is held (zero-order hold); sample ``p``
     is the output at ``p ts``: ``1 - exp(-(p ts - l) / T)`` once the dead
     time ``l`` has passed, else 0 (exact, fractional delays included).
+
+    Parameters
+    ----------
+    model : FOPDT
+        The plants (their time constants and delays; the gain is not used).
+    ts : float
+        Sample time.
+    n : int
+        Last sample.
+
+    Returns
+    -------
+    numpy.ndarray (n + 1, B)
     """
     t = ts * np.arange(n + 1)[:, None] - np.asarray(model.delay, dtype=float)[None, :]
     tau = np.asarray(model.time_constant, dtype=float)[None, :]
@@ -358,8 +371,10 @@ class CDMPC:
         self._sim = FOPDT(self._k, np.broadcast_to(self.model.time_constant, (n,)),
                           np.broadcast_to(self.model.delay, (n,))).discretize(self.ts, batch_size=n, u0=u0)
         self._xf: np.ndarray | None = None
-        self._x_prev: np.ndarray | None = None
         self.last_plan: np.ndarray | None = None
+        self._dual: np.ndarray | None = None
+        self._rho: float | None = None
+        self._u_manual: np.ndarray | None = None
 
     @property
     def last_u(self) -> np.ndarray:
@@ -425,6 +440,15 @@ class CDMPC:
         n, hc = self.n_zones, self.control_horizon
         xm = self._sim.output()
         self._xf = xm.copy() if self._xf is None else self._xf + self.filter_factor * (xm - self._xf)
+        if self._u_manual is not None:
+            # manual: the operator's profile through the limits; the internal model follows it
+            u_new = self._u.copy()
+            for pr, sl in zip(self.projectors, self.slices):
+                u_new[sl] = pr.project(self._u_manual[sl], self._u[sl])
+            self._u = u_new
+            self._sim.advance(u_new)
+            self.last_plan = None
+            return u_new.copy()
         if not np.all(np.isfinite(y)):
             # a non-finite measurement: hold the profile (the model still follows what is applied)
             self.counts["held"] += 1
@@ -438,7 +462,11 @@ class CDMPC:
         t0 = time.perf_counter()
         self._solver.update(q=q, l=lo, u=hi)
         if self.last_plan is not None:
-            self._solver.warm_start(x=self._shifted(self.last_plan))
+            # The warm start (previous plan shifted by a scan, its multipliers, OSQP's adapted rho) is set
+            # explicitly, so a controller restored from state() continues bit for bit.
+            if self._rho is not None and _osqp_rho(self._solver) != self._rho:
+                self._solver.update_settings(rho=self._rho)
+            self._solver.warm_start(x=self._shifted(self.last_plan), y=self._dual)
         res = self._solver.solve(raise_error=False)
         self.last_solve_time = time.perf_counter() - t0
         status = int(res.info.status_val)
@@ -452,6 +480,9 @@ class CDMPC:
         else:
             self.counts["solved" if status == 1 else "inaccurate"] += 1
             self.last_plan = x
+            y_dual = None if res.y is None else np.asarray(res.y, dtype=float)
+            self._dual = y_dual.copy() if y_dual is not None and np.all(np.isfinite(y_dual)) else None
+            self._rho = _osqp_rho(self._solver)
             u_new = x[:n].copy()
             # The solver's tolerance can leave a limit a hair outside: the exact projection mends it.
             for pr, sl in zip(self.projectors, self.slices):
@@ -459,6 +490,45 @@ class CDMPC:
         self._u = u_new
         self._sim.advance(u_new)
         return u_new.copy()
+
+    def set_manual(self, u: Any) -> None:
+        """Manual: the applied profile follows ``u`` (through each beam's limits); the internal model follows it."""
+        self._u_manual = np.broadcast_to(as_param("u", u), (self.n_zones,)).astype(float)
+
+    def set_auto(self) -> None:
+        """Back to automatic: the QP starts from the applied profile (the move limit bounds the first move)."""
+        self._u_manual = None
+
+    @property
+    def manual(self) -> bool:
+        """Whether the beams are in manual."""
+        return self._u_manual is not None
+
+    def state(self) -> dict[str, Any]:
+        """Everything needed to continue exactly: applied profile, internal model, filter, the QP's warm start."""
+        cp = lambda a: None if a is None else np.array(a, dtype=float)  # noqa: E731
+        return {"u": self._u.copy(), "u_ref": self.u_ref.copy(), "sim": self._sim.state(), "xf": cp(self._xf),
+                "plan": cp(self.last_plan), "dual": cp(self._dual), "rho": self._rho,
+                "u_manual": cp(self._u_manual), "counts": dict(self.counts),
+                "projectors": [pr.state() for pr in self.projectors], "cls": type(self).__name__,
+                "n_zones": self.n_zones}
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state` of a controller built the same way."""
+        if state.get("cls") != type(self).__name__ or state.get("n_zones") != self.n_zones:
+            raise ValueError(f"state is of a {state.get('cls')} with {state.get('n_zones')} zones, not of this "
+                             f"{type(self).__name__} with {self.n_zones} zones")
+        cp = lambda a: None if a is None else np.array(a, dtype=float)  # noqa: E731
+        self._u = np.array(state["u"], dtype=float)
+        self.u_ref = np.array(state["u_ref"], dtype=float)
+        self._sim.load_state(state["sim"])
+        self._xf = cp(state["xf"])
+        self.last_plan, self._dual = cp(state["plan"]), cp(state["dual"])
+        self._rho = None if state["rho"] is None else float(state["rho"])
+        self._u_manual = cp(state["u_manual"])
+        self.counts = dict(state["counts"])
+        for pr, st in zip(self.projectors, state["projectors"]):
+            pr.load_state(st)
 
     def _shifted(self, x: np.ndarray) -> np.ndarray:
         """The previous plan one scan on: ``U_1 .. U_{Hc-1}, U_{Hc-1}`` (and the rest as it was)."""
@@ -532,12 +602,14 @@ def mpc_zone_model(process: Any, scan_time: float, *, scan_delay: str = "per_zon
     from .zone_model import measurement_delay
 
     gains, taus, delays = [], [], []
-    for beam in process.beams:
+    # a controller's own model (the app's [control.model]) is one beam without a ``beams`` attribute
+    for beam in getattr(process, "beams", (process,)):
         dyn = beam.dynamics
+        nz = np.asarray(beam.G_model).shape[1]
         d = measurement_delay(dyn, beam.model_map, scan_time, scan_delay=scan_delay)
-        gains.append(np.full(beam.n_zones, float(dyn.gain[0])))
-        taus.append(np.full(beam.n_zones, float(dyn.time_constant[0])))
-        delays.append(d)
+        gains.append(np.full(nz, float(dyn.gain[0])))
+        taus.append(np.full(nz, float(dyn.time_constant[0])))
+        delays.append(np.broadcast_to(np.asarray(d, dtype=float), (nz,)))
     return FOPDT(np.concatenate(gains), np.concatenate(taus), np.concatenate(delays))
 
 
@@ -577,7 +649,8 @@ def design_cd_mpc(process: Any, limits: Any, scan_time: float, *, filter_factor:
     CDMPC, dict
     """
     model = mpc_zone_model(process, scan_time, scan_delay=scan_delay)
-    ctrl = CDMPC(process.G_model, model, scan_time, limits, beam_sizes=process.beam_sizes, horizon=horizon,
+    sizes = getattr(process, "beam_sizes", (np.asarray(process.G_model).shape[1],))
+    ctrl = CDMPC(process.G_model, model, scan_time, limits, beam_sizes=sizes, horizon=horizon,
                  control_horizon=control_horizon, weight_move=weight_move, weight_u=weight_u,
                  weight_bend=weight_bend, filter_factor=filter_factor, formulation=formulation)
     return ctrl, dict(horizon=ctrl.horizon, control_horizon=ctrl.control_horizon, prediction_scans=ctrl.hp,

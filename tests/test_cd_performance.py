@@ -1,0 +1,110 @@
+"""CD performance assessment: variance partition, controllable band, best achievable 2-sigma, and their report."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+from scipy.optimize import lsq_linear
+
+from papercd.analysis.cd_performance import band_split, best_achievable, variance_partition
+from papercd.app.cd import run_cd_config
+from papercd.control.cd import ActuatorLimits
+
+
+@settings(max_examples=50, deadline=None)
+@given(arrays(np.float64, st.tuples(st.integers(1, 12), st.integers(1, 30)),
+              elements=st.floats(-1e3, 1e3, allow_nan=False)))
+def test_the_partition_parts_add_up_to_the_total_variance(y):
+    part = variance_partition(y)
+    assert part.md + part.cd + part.residual == pytest.approx(part.total, rel=1e-9, abs=1e-9)
+    # independent: the MD part is the variance of the scan means, the CD part that of the bin means
+    assert part.md == pytest.approx(np.var(y.mean(axis=1)), rel=1e-9, abs=1e-9)
+    assert part.cd == pytest.approx(np.var(y.mean(axis=0)), rel=1e-9, abs=1e-9)
+    assert part.total == pytest.approx(np.var(y), rel=1e-9, abs=1e-9)
+
+
+def test_partition_of_known_parts_and_refusals():
+    k, m = 7, 40
+    md = np.sin(np.arange(k))
+    cd = np.cos(np.arange(m) * 0.3)
+    y = 5.0 + md[:, None] + cd[None, :]
+    part = variance_partition(y)
+    assert part.residual == pytest.approx(0.0, abs=1e-24)
+    assert part.two_sigma["cd"] == pytest.approx(2 * np.std(cd), rel=1e-12)
+    with pytest.raises(ValueError, match="scans must be finite"):
+        variance_partition(np.array([[1.0, np.nan]]))
+    with pytest.raises(ValueError, match=r"scans must be a 2-D array"):
+        variance_partition(np.ones(3))
+
+
+def test_band_split_is_parseval_and_puts_a_sine_on_its_side_of_the_band_edge():
+    bw, spacing = 10.0, 60.0  # mm; the band edge is 1 / (2 * 60 mm) = 8.33 cycles/m
+    x = (np.arange(200) + 0.5) * bw / 1000.0
+    low, high = np.sin(2 * np.pi * 4.0 * x), 0.5 * np.sin(2 * np.pi * 20.0 * x)
+    sp = band_split(low + high, bw, spacing)
+    assert sp.controllable + sp.rest == pytest.approx(sp.total, rel=1e-12)
+    assert sp.total == pytest.approx(np.var(low + high), rel=1e-12)
+    assert sp.controllable == pytest.approx(np.var(low), rel=1e-3)
+    assert sp.rest == pytest.approx(np.var(high), rel=1e-3)
+    assert sp.band_edge == pytest.approx(1000.0 / 120.0)
+
+
+def test_best_achievable_is_the_bounded_least_squares_residual():
+    """Range limits only: the QP against scipy's bounded least squares with a free mean column."""
+    rng = np.random.default_rng(3)
+    m, n = 60, 12
+    g = np.maximum(0.0, 1.0 - np.abs(np.arange(m)[:, None] / 5.0 - np.arange(n)[None, :] - 0.5) / 1.2)
+    gain = 1.4
+    d = rng.normal(size=(3, m)) * 2.0
+    lim = ActuatorLimits(-0.4, 0.7)
+    best = best_achievable(d, g, gain, lim, noise_std=0.1)
+    res = []
+    for row in d:
+        sol = lsq_linear(np.column_stack([g * gain, -np.ones(m)]), -row,
+                         bounds=(np.r_[np.full(n, -0.4), -np.inf], np.r_[np.full(n, 0.7), np.inf]), tol=1e-12)
+        r = g @ sol.x[:n] * gain + row
+        res.append(np.var(r))
+    assert best.two_sigma == pytest.approx(2 * np.sqrt(np.mean(res)), rel=1e-5)
+    assert best.two_sigma_measured == pytest.approx(2 * np.sqrt(np.mean(res) + 0.01), rel=1e-5)
+    assert np.all(best.u <= 0.7 + 1e-7) and np.all(best.u >= -0.4 - 1e-7)
+    assert np.max(best.u) == pytest.approx(0.7, abs=1e-6)  # a limit binds: not a plain projection
+
+
+def test_best_achievable_honours_the_coupling_limits():
+    rng = np.random.default_rng(4)
+    m, n = 50, 10
+    g = np.maximum(0.0, 1.0 - np.abs(np.arange(m)[:, None] / 5.0 - np.arange(n)[None, :] - 0.5) / 1.2)
+    d = rng.normal(size=(2, m)) * 3.0
+    free = best_achievable(d, g, 1.0)
+    lim = ActuatorLimits(max_diff1=0.3, max_diff2=0.2, average_min=-0.05, average_max=0.05)
+    tied = best_achievable(d, g, 1.0, lim)
+    assert tied.two_sigma > free.two_sigma * 1.05
+    for u in tied.u:
+        assert lim.max_violation(u) <= 1e-6
+
+
+SMALL = {"machine": {"n_zones": 16, "zone_width_mm": 60.0, "n_bins": 96},
+         "scanner": {"noise_std": 0.05, "seed": 2},
+         "disturbance": {"seed": 1, "smooth_std": 0.5, "smooth_correlation": 3.0, "edge_amplitude": 0.3},
+         "limits": {"max_diff2": 1.0},
+         "run": {"n_scans": 24, "dt": 2.0}, "control": {"start_scan": 2}}
+
+
+def test_every_cd_run_reports_the_best_achievable_beside_the_achieved(tmp_path):
+    cfg = {**SMALL, "control": {**SMALL["control"], "kind": "mpc"}}
+    m = run_cd_config(cfg, tmp_path)
+    row = pd.read_csv(tmp_path / "metrics.csv").iloc[0].to_dict()
+    for key in ("two_sigma_after", "two_sigma_best_achievable", "ratio_to_best", "scan_variance_total"):
+        assert key in row, key
+    assert row["ratio_to_best"] == pytest.approx(row["two_sigma_after"] / row["two_sigma_best_achievable"])
+    # Whatever the controller, its (feasible) actuators cannot beat the best feasible profile of each scan.
+    assert row["ratio_to_best"] >= 1.0 - 1e-6
+    assert m["scan_variance_md"] + m["scan_variance_cd"] + m["scan_variance_residual"] == pytest.approx(
+        m["scan_variance_total"])
+    assert (tmp_path / "best_achievable.png").stat().st_size > 10_000
+    assert (tmp_path / "spatial.png").stat().st_size > 10_000
+    assert 0.0 < m["robust_spatial_bandwidth"] <= 0.5
