@@ -52,7 +52,10 @@ def _expected(path: str, data: dict, kind: str) -> list[tuple[str, str]]:
                 pairs.append((f"view: `[{path}]`" if path else "view: Top level", key))
             continue
         if kind == "cd":
-            if isinstance(value, dict):
+            if isinstance(value, list) and value and isinstance(value[0], dict):  # an array of tables, [[beam]]
+                for item in value:
+                    pairs += [(h.replace(f"`[{where}]`", f"`[[{where}]]`"), k) for h, k in _expected(where, item, kind)]
+            elif isinstance(value, dict):
                 pairs += _expected(where, value, kind)
             elif path == "dynamics.speed":
                 pairs.append(("simulation: `[speed]`", key))

@@ -116,6 +116,24 @@ def test_cd_qp_controller_over_opcua_equals_simulate_cd(tmp_path):
     assert rt.loop.controller.counts["solved"] == n - 2
 
 
+def test_cd_mpc_controller_over_opcua_equals_simulate_cd(tmp_path):
+    """The dynamic CD-MPC (kind "mpc") through the CD protocol of the runtime, against the twin (no security)."""
+    ep = _endpoint()
+    n = 10
+    small = {"machine": {"n_zones": 10, "n_bins": 40, "zone_width_mm": 70.0}, "dynamics": CD_PROCESS["dynamics"],
+             "scanner": CD_PROCESS["scanner"]}
+    ctl = {"control": {"kind": "mpc", "start_scan": 2, "control_horizon": 2},
+           "limits": {"u_min": -5, "u_max": 5, "max_move": 1.0, "max_diff2": 0.5}}
+    twin, rt = asyncio.run(_closed_loop(twin_config(ep, "cd", **small), run_config(ep, "cd", tmp=tmp_path, **small, **ctl),
+                                        n, tmp_path))
+    setup = build_cd({**small, "disturbance": CD_DISTURBANCE, **ctl, "run": {"dt": 0.1, "n_scans": n}})
+    ref = simulate_cd(setup.process, setup.controller, n, gauge=setup.gauge, separator=setup.separator,
+                      disturbance=setup.disturbance, dt=0.1, control_start=2)
+    np.testing.assert_array_equal(np.array([r["u"] for r in twin.records[:n]]), ref.u)
+    assert rt.loop.controller.counts["solved"] + rt.loop.controller.counts["inaccurate"] == n - 2
+    assert np.ptp(ref.u) > 0.05
+
+
 # --------------------------------------------------------------------------- faults
 # (twin fault, runtime fault, NE 107 status, whether the loop holds); one run injects them one after
 # another (process times in seconds), then cuts the network between runtime and twin.
