@@ -12,8 +12,8 @@ block averaging) and the page in headless Chromium (Playwright, Debian's
   p50 / p90 / max over ``--scans`` scans; the view's own poll interval
   (``--poll``) is part of it;
 * **render**: a full redraw (``Plotly.newPlot``) of the 200-scan x 2000-bin
-  heat map the page's way (rows coloured into a PNG, a plotly ``image``
-  trace) and, for comparison, as a plotly ``heatmap`` trace, median and max
+  heat map the page's way (the rows painted into a canvas laid over plotly's
+  axes) and, for comparison, as a plotly ``heatmap`` trace, median and max
   of 5; and the page's per-scan update time (all charts) with that map;
 * the size of the binary body a page receives per scan, against the same
   data as JSON text.
@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import logging
 import statistics
 import sys
@@ -81,10 +82,10 @@ def main(argv: list[str] | None = None) -> None:
             lat = [shown[str(s)] / 1000.0 - m.published[s] for s in range(first + 1, first + a.scans + 1)
                    if str(s) in shown and s in m.published]
             # fill the heat map to its 200 scans, then time full redraws of it
-            _until(page, "() => document.getElementById('heatmap').data[0].z.length >= 200",
+            _until(page, "() => !!(window.papercd.heat && window.papercd.heat.rows >= 200)",
                    60 + 400 * 20 / a.factor)
-            # the page's way (the rows coloured into a PNG, a plotly image trace) against a plotly heatmap
-            # trace of the same rows, each a full newPlot into a fresh div of the heat map's size, 5 times
+            # the page's way (the rows painted into a canvas over plotly's axes, drawn from scratch) against a
+            # plotly heatmap trace of the same rows (a full newPlot into a div of the heat map's size), 5 times
             redraw = page.evaluate("""async () => {
                 const P = window.papercd, z = P.heatData(), src = document.getElementById('heatmap');
                 const frame = () => new Promise((r) => requestAnimationFrame(() => r()));
@@ -102,10 +103,17 @@ def main(argv: list[str] | None = None) -> None:
                     }
                     return out;
                 };
-                const image = await time(() => [{type: 'image', source: P.heatImage(z, P.heat.zr), x0: 1, dx: 1,
-                                                  y0: 0, dy: 1}]);
                 const heatmap = await time(() => [{type: 'heatmap', z: z.map((r) => Array.from(r)),
                                                    zmin: -P.heat.zr, zmax: P.heat.zr}]);
+                const page = [];
+                for (let i = 0; i < 5; i++) {
+                    Plotly.purge(src);
+                    const t0 = performance.now();
+                    await P.drawHeatmap();
+                    await frame();
+                    page.push(performance.now() - t0);
+                }
+                const image = page;
                 box.remove();
                 return {image, heatmap, rows: z.length, cols: z[0].length};
             }""")
@@ -117,6 +125,7 @@ def main(argv: list[str] | None = None) -> None:
         from papercd.view.data import unpack
 
         head, arrays = unpack(body)
+        shapes = {k: list(v.shape) for k, v in arrays.items()}
         as_json = len(json.dumps({**head, **{k: np.asarray(v, dtype=float).tolist() for k, v in arrays.items()}}))
     finally:
         m.stop()
@@ -128,14 +137,15 @@ def main(argv: list[str] | None = None) -> None:
               f"max {max(lat) * 1e3:.0f} ms (target < 1000 ms)")
     med = {k: statistics.median(redraw[k]) for k in ("image", "heatmap")}
     print(f"heat map {redraw['rows']} scans x {redraw['cols']} bins, full redraw (median, max of 5): "
-          f"the page's image {med['image']:.0f} ms, {max(redraw['image']):.0f} ms (target < 1000 ms); "
+          f"the page's canvas {med['image']:.0f} ms, {max(redraw['image']):.0f} ms (target < 1000 ms); "
           f"a plotly heatmap trace {med['heatmap']:.0f} ms, {max(redraw['heatmap']):.0f} ms "
-          f"({med['heatmap'] / med['image']:.1f}x the image)")
+          f"({med['heatmap'] / med['image']:.1f}x the canvas)")
     if renders:
         print(f"per-scan page update with that map (all charts): median {statistics.median(renders):.0f} ms, "
               f"max {max(renders):.0f} ms over {len(renders)} updates")
     print(f"one scan's body: {len(body) / 1e3:.1f} kB binary vs {as_json / 1e3:.1f} kB as JSON "
-          f"({as_json / len(body):.1f}x)")
+          f"({as_json / len(body):.1f}x; arrays {shapes})")
+    print(f"load average during the run: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
 
 
 if __name__ == "__main__":

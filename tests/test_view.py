@@ -127,6 +127,29 @@ def test_pack_round_trips_float32_and_bytes(arrays, extra):
         unpack(b"JUNK0000")
 
 
+def test_store_ignores_a_second_read_of_a_sample_and_forgets_a_restarted_source():
+    from papercd.view.store import Store, state_header
+
+    async def run():
+        s = Store(heatmap_scans=5, variance_window=3)
+        s.configure({"kind": "cd", "n_bins": 40, "n_zones": 8, "limits": {"u_min": -1.0, "u_max": 1.0}})
+        st = state_header("auto", "auto", "good", [], None, None)
+        for k in range(7):
+            s.add_cd(k, 20.0 * k, np.sin(np.arange(40) + k), np.sin(np.arange(40) + k) + 1, np.zeros(8), st)
+        layout = s.meta["layout"]
+        s.add_cd(6, 120.0, np.zeros(40), np.zeros(40), np.zeros(8), dict(st, mode="manual"))  # read again
+        assert [r.seq for r in s.rows] == [2, 3, 4, 5, 6] and len(s.trend) == 7 and s.state["mode"] == "manual"
+        head, arrays = unpack(s.body(4))
+        assert head["heat_seq"] == [5, 6] and arrays["heat"].shape == (2, 40) and s.meta["layout"] == layout
+        np.testing.assert_array_equal(arrays["cd"], np.sin(np.arange(40) + 6).astype(np.float32))
+        assert head["trend"][-1]["var_md"] == pytest.approx(variance_partition(
+            np.vstack([np.sin(np.arange(40) + k) + 1 for k in (4, 5, 6)]))["md"], rel=1e-12)
+        s.add_cd(0, 0.0, np.zeros(40), np.zeros(40), np.zeros(8), st)  # the twin started again
+        assert [r.seq for r in s.rows] == [0] and s.meta["layout"] == layout + 1
+
+    asyncio.run(run())
+
+
 # --------------------------------------------------------------------------- configuration
 def _cfg(**view):
     return view_config(port=8600, source={"kind": "runtime", "endpoint": "opc.tcp://127.0.0.1:48401/x",
@@ -257,8 +280,10 @@ def test_replay_of_a_runtime_history_gives_back_its_rows(tmp_path, fmt):
     assert head["trend"][9]["two_sigma"] == pytest.approx(two_sigma(df["cd"][9]), rel=1e-12)
     v = variance_partition(np.vstack(df["scan"][7:10]))
     assert head["trend"][9]["var_md"] == pytest.approx(v["md"], rel=1e-12)
-    # the NaN bins of scan 7 held the loop (out of specification), and it recovered to manual
+    # the NaN bins of scan 7 held the loop (out of specification), and it recovered to manual; the page gets
+    # those bins marked (its profile holds them)
     assert (r.mode[7], r.status[7], r.faults[7]) == ("hold", "out_of_specification", "nan") and r.mode[8] == "manual"
+    assert list(np.flatnonzero(unpack(r.body(7))[1]["nan"])) == [5, 6, 7, 8] and not arrays["nan"].any()
     # the event history is the audit log that the run configuration names
     events = [(e["event"], e.get("fault"), e.get("user")) for e in head["events"]]
     assert ("mode", None, "ann") in events and ("fault", "nan", None) in events

@@ -86,9 +86,9 @@ def _shown(page):
     """What the page draws now: the profile, the heat map's rows and their scans, the mode box's text."""
     return page.evaluate("""() => {
         const p = document.getElementById('profile').data, h = window.papercd.heat;
-        const img = document.getElementById('heatmap').data[0];
+        const cv = document.getElementById('heatmap-canvas');
         return {seq: window.papercd.state.seq, profile: Array.from(p[p.length - 1].y),
-                heat_y: h.seqs, heat_last: h.newest, heat_png: img.source.slice(0, 22),
+                heat_y: h.seqs, heat_last: h.newest, heat_canvas: [cv.width, cv.height, cv.clientWidth, cv.clientHeight],
                 mode: document.getElementById('mode').textContent,
                 status: document.getElementById('status').dataset.status};
     }""")
@@ -101,7 +101,9 @@ def test_a_new_scan_appears_in_the_profile_and_the_heat_map(machine):
     now = _shown(page)
     seq = now["seq"]
     assert now["heat_y"][-1] == seq and len(now["heat_y"]) > len(before["heat_y"])
-    assert now["heat_png"] == "data:image/png;base64,"  # drawn (as an image: see app.js)
+    # painted: one canvas pixel per bin and scan, laid over the plot area
+    w, h, cw, ch = now["heat_canvas"]
+    assert (w, h) == (64, len(now["heat_y"])) and cw > 500 and ch > 100
     assert now["heat_y"] == sorted(now["heat_y"]) and before["heat_y"][-1] in now["heat_y"]
     # the drawn profile is the runtime's own CD profile of that scan (its history, float32 on the way)
     hist = load_history(m.tmp / "history.csv")

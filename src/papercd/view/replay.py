@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from .data import block_edges, block_mean, limit_flags, pack, two_sigma, variance_partition
-from .store import state_header, trend_row
+from .store import EVENTS, state_header, trend_row
 
 __all__ = ["Replay", "load_replay"]
 
@@ -72,7 +72,7 @@ class Replay:
         self.mode, self.status, self.faults = list(mode), list(status), list(faults)
         self.cd, self.scan, self.u, self.y, self.r = cd, scan, u, y, r
         self.limits = limits or {}
-        self.events = events or []
+        self.events = [e for e in events or [] if e.get("event") in EVENTS]
         self.heatmap_scans = heatmap_scans
         n = len(self.seq)
         self.meta: dict[str, Any] = {"kind": kind, "source": "replay", "path": path, "n_rows": n,
@@ -134,6 +134,8 @@ class Replay:
             arrays["cd"] = self.cd[k].astype(np.float32)
             arrays["u"] = self.u[k].astype(np.float32)
             arrays["flags"] = limit_flags(self.u[k], self.limits)
+            if self.scan is not None:
+                arrays["nan"] = (~np.isfinite(self.scan[k])).astype(np.uint8)
             arrays["target"] = self.target.astype(np.float32)
         return pack(head, arrays)
 

@@ -68,6 +68,7 @@ class _OpcSource(ABC):
         self.client: Any = None
         self.ns = 2
         self._stop = asyncio.Event()
+        self._polling = asyncio.Lock()  # a command's read after it and the periodic read take turns
         self.reads = 0
 
     @property
@@ -132,7 +133,8 @@ class _OpcSource(ABC):
                     await self._sleep(1.0)
                     continue
             try:
-                await self._poll()
+                async with self._polling:
+                    await self._poll()
             except errors as exc:
                 await self._disconnect()
                 self.store.set_connection(False, f"lost {self.cfg.endpoint}: {type(exc).__name__}"[:300])
@@ -307,7 +309,8 @@ class RuntimeSource(_OpcSource):
                 pass
             raise CommandRefused(reason or f"the runtime refused {method}: {type(exc).__name__}") from None
         await self.read_audit()
-        await self._poll()
+        async with self._polling:
+            await self._poll()
         return True
 
 

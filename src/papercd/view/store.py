@@ -20,9 +20,10 @@ from .data import block_edges, block_mean, limit_flags, pack, two_sigma, varianc
 
 __all__ = ["Store", "ScanRow", "trend_row", "state_header"]
 
-#: audit events the page lists (the fault history and what operators did)
+#: audit events the page lists (the fault history and what operators did; not the runtime's "gap" records of
+#: samples it missed, which a fast loop writes many times a second)
 EVENTS = ("fault", "fault_cleared", "mode", "setpoint", "manual_output", "params", "release_hold", "refused",
-          "restored", "start", "connected", "gap")
+          "restored", "start", "connected")
 
 
 @dataclass
@@ -35,6 +36,7 @@ class ScanRow:
     heat: np.ndarray      # float32 (B,): the same, averaged in blocks for the heat map
     u: np.ndarray         # float32 (N,): the actuator profile
     flags: np.ndarray     # uint8 (N,): zones at a limit (data.limit_flags)
+    nan: np.ndarray | None = None  # uint8 (M,): bins without a measurement in the raw scan (1)
     trend: dict[str, Any] = field(default_factory=dict)
 
 
@@ -180,18 +182,24 @@ class Store:
             self._event_keys = {(str(e.get("time")), str(e.get("event"))) for e in self.events}
             self.bump()
 
-    def _restarted(self, seq: int) -> None:
-        """A sequence number at or before the newest one: the source started again; forget the old rows."""
-        if self.trend and seq <= self.trend[-1]["seq"]:
+    def _restarted(self, seq: int) -> bool:
+        """Whether ``seq`` is the newest one again (a second read of it: ignored); a sequence number before the
+        newest one means the source started again: the old rows are forgotten."""
+        if self.trend and seq == self.trend[-1]["seq"]:
+            return True
+        if self.trend and seq < self.trend[-1]["seq"]:
             self.rows.clear()
             self.trend.clear()
             self._raw.clear()
             self.meta = {**self.meta, "layout": self.meta.get("layout", 0) + 1}
+        return False
 
     def add_cd(self, seq: int, t: float, cd: Any, scan: Any, u: Any, state: dict[str, Any], *,
                target: Any = None, u_manual: Any = None) -> None:
         """A new CD scan: its profile, the raw scan (for the variance partition) and the actuator profile."""
-        self._restarted(seq)
+        if self._restarted(seq):
+            self.set_state(state)
+            return
         cd = np.asarray(cd, dtype=float)
         scan = np.asarray(scan, dtype=float)
         if target is not None:
@@ -205,7 +213,8 @@ class Store:
         row = ScanRow(seq=int(seq), t=float(t), cd=cd.astype(np.float32),
                       heat=block_mean(cd, self.edges).astype(np.float32) if self.edges is not None else
                       cd.astype(np.float32),
-                      u=np.asarray(u, dtype=np.float32), flags=limit_flags(u, self.meta.get("limits")))
+                      u=np.asarray(u, dtype=np.float32), flags=limit_flags(u, self.meta.get("limits")),
+                      nan=(~np.isfinite(scan)).astype(np.uint8) if scan.size == cd.size else None)
         row.trend = trend_row(seq, t, two_sigma(cd, tgt), var, state["mode"], state["status"])
         self.rows.append(row)
         self.trend.append(row.trend)
@@ -216,7 +225,9 @@ class Store:
     def add_loop(self, seq: int, t: float, y: float, r: float | None, u: float, state: dict[str, Any], *,
                  u_manual: float | None = None) -> None:
         """A new sample of a single loop."""
-        self._restarted(seq)
+        if self._restarted(seq):
+            self.set_state(state)
+            return
         f = lambda v: None if v is None or not math.isfinite(v) else float(v)  # noqa: E731
         self.trend.append({"seq": int(seq), "t": f(t), "y": f(y), "r": f(r), "u": f(u), "mode": state["mode"],
                            "status": state["status"]})
@@ -264,6 +275,8 @@ class Store:
                 arrays["cd"] = last.cd
                 arrays["u"] = last.u
                 arrays["flags"] = last.flags
+                if last.nan is not None:
+                    arrays["nan"] = last.nan  # the separated profile holds those bins: the page marks them
                 if self.target is not None:
                     arrays["target"] = self.target
         return pack(head, arrays)

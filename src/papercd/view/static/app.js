@@ -21,13 +21,23 @@
     speed_change: "speed change", actuator_stuck: "actuator stuck", heartbeat_stop: "heartbeat stopped",
   };
   const MODE_TEXT = { auto: "AUTO", manual: "MANUAL", hold: "HOLD", open: "OPEN LOOP", twin: "PROCESS" };
-  const C = { text: "#dde4ea", muted: "#8a97a4", grid: "#1f2c3a", panel: "#111821", profile: "#f2f5f7",
-    target: "#4fd1c5", band: "rgba(79, 209, 197, 0.16)", act: "#7d93a8", range: "#f5a524", bend: "#e15ccf",
-    md: "#4fd1c5", cd: "#f2f5f7", res: "#8a97a4", y: "#f2f5f7", r: "#4fd1c5", u: "#f5a524" };
+  // two themes: dark (the default, for a control room at night) and light (day shift); the choice is kept
+  const THEMES = {
+    dark: { text: "#dde4ea", muted: "#8a97a4", grid: "#1f2c3a", zero: "#33475c", panel: "#111821", profile: "#f2f5f7",
+      target: "#4fd1c5", band: "rgba(79, 209, 197, 0.16)", act: "#7d93a8", range: "#f5a524", bend: "#e15ccf",
+      md: "#4fd1c5", cd: "#f2f5f7", res: "#8a97a4", y: "#f2f5f7", r: "#4fd1c5", u: "#f5a524", cursor: "#c9d4de",
+      // diverging, dark at the target (a flat sheet is quiet on a dark page): light blue, heavy red
+      heat: [[0, "#6cb6ff"], [0.2, "#2f6fb5"], [0.42, "#17283a"], [0.5, "#141b24"], [0.58, "#3d1e1e"],
+        [0.8, "#b8413a"], [1, "#ff8f80"]] },
+    light: { text: "#1b2430", muted: "#56616d", grid: "#e1e6ec", zero: "#b8c2cc", panel: "#ffffff", profile: "#1b2430",
+      target: "#0d8a80", band: "rgba(13, 138, 128, 0.15)", act: "#7b8da0", range: "#c76a00", bend: "#b5179e",
+      md: "#0d8a80", cd: "#1b2430", res: "#56616d", y: "#1b2430", r: "#0d8a80", u: "#c76a00", cursor: "#56616d",
+      heat: [[0, "#0b4f9c"], [0.25, "#6fa8dc"], [0.5, "#f7f7f7"], [0.75, "#e8837a"], [1, "#a11d1d"]] },
+  };
+  let theme = "dark";
+  try { theme = localStorage.getItem("papercd-view-theme") === "light" ? "light" : "dark"; } catch (e) { /* none */ }
+  let C = THEMES[theme], HEAT = C.heat;
   const AT_RANGE = 1, AT_DIFF1 = 2, AT_DIFF2 = 4;
-  // diverging, dark at the target (a flat sheet is quiet on a dark page): light blue, heavy red
-  const HEAT = [[0, "#6cb6ff"], [0.2, "#2f6fb5"], [0.42, "#17283a"], [0.5, "#141b24"], [0.58, "#3d1e1e"],
-    [0.8, "#b8413a"], [1, "#ff8f80"]];
 
   const $ = (id) => document.getElementById(id);
   const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
@@ -94,7 +104,7 @@
         D.heat.push(...arrays.heat); D.heatSeq.push(...head.heat_seq);
         if (D.heat.length > maxHeat) { D.heat.splice(0, D.heat.length - maxHeat); D.heatSeq.splice(0, D.heatSeq.length - maxHeat); }
       }
-      D.cd = arrays.cd; D.u = arrays.u; D.flags = arrays.flags;
+      D.cd = arrays.cd; D.u = arrays.u; D.flags = arrays.flags; D.nan = arrays.nan || null;
       if (arrays.target) D.target = arrays.target;
       D.lastSeq = head.last_seq;
     } else if (D.meta.kind === "loop" && D.trend.length) {
@@ -114,7 +124,7 @@
       margin: { l: 60, r: 20, t: 34, b: 40 }, showlegend: true,
       legend: { orientation: "h", x: 1, xanchor: "right", y: 1.13, font: { size: 12 }, bgcolor: "rgba(0,0,0,0)" },
       xaxis: { gridcolor: C.grid, zerolinecolor: C.grid, color: C.muted },
-      yaxis: { gridcolor: C.grid, zerolinecolor: "#33475c", color: C.muted },
+      yaxis: { gridcolor: C.grid, zerolinecolor: C.zero, color: C.muted },
       uirevision: "keep",
     }, extra || {});
   }
@@ -145,9 +155,26 @@
       { x, y: tgt, type: "scatter", mode: "lines", name: "target", line: { color: C.target, width: 2, dash: "dash" } },
       { x, y: cd, type: "scatter", mode: "lines", name: "measured CD profile", line: { color: C.profile, width: 1.6 } },
     ];
+    // bins without a measurement in this scan (the profile holds their last value): shaded, counted
+    const shapes = [];
+    let nNan = 0;
+    if (D.nan && D.nan.length === m) {
+      for (let i = 0; i < m; i++) {
+        if (!D.nan[i]) continue;
+        let j = i;
+        while (j + 1 < m && D.nan[j + 1]) j++;
+        shapes.push({ type: "rect", xref: "x", yref: "paper", x0: i + 0.5, x1: j + 1.5, y0: 0, y1: 1, layer: "below",
+          line: { width: 0 }, fillcolor: "rgba(255, 197, 61, 0.28)" });
+        nNan += j - i + 1;
+        i = j;
+      }
+    }
+    if (nNan) data.push({ x: [null], y: [null], type: "scatter", mode: "markers", name: `no measurement (${nNan} bins)`,
+      marker: { symbol: "square", size: 12, color: "rgba(255, 197, 61, 0.6)" } });
     Plotly.react("profile", data, layout(`Measured CD profile · scan ${D.lastSeq} · 2σ ${fmt(ts)} g/m²`, {
+      shapes,
       xaxis: { title: { text: "bin", standoff: 4 }, gridcolor: C.grid, color: C.muted, range: [1, m] },
-      yaxis: { title: { text: "g/m²", standoff: 4 }, gridcolor: C.grid, zerolinecolor: "#33475c", color: C.muted },
+      yaxis: { title: { text: "g/m²", standoff: 4 }, gridcolor: C.grid, zerolinecolor: C.zero, color: C.muted },
     }), CONFIG);
   }
 
@@ -198,17 +225,19 @@
     Plotly.react("actuators", data, layout(`Actuator profile · ${n} zones${lims ? " · " + lims : ""}`, {
       bargap: n > 100 ? 0 : 0.15, shapes,
       xaxis: { title: { text: "zone", standoff: 4 }, gridcolor: C.grid, color: C.muted, anchor: "y2", range: [0.5, n + 0.5] },
-      yaxis: { domain: [0.36, 1], gridcolor: C.grid, zerolinecolor: "#33475c", color: C.muted,
+      yaxis: { domain: [0.36, 1], gridcolor: C.grid, zerolinecolor: C.zero, color: C.muted,
         title: { text: "output", standoff: 4 }, range: yr },
-      yaxis2: { domain: [0, 0.27], gridcolor: C.grid, zerolinecolor: "#33475c", color: C.muted,
+      yaxis2: { domain: [0, 0.27], gridcolor: C.grid, zerolinecolor: C.zero, color: C.muted,
         title: { text: "bend", standoff: 4 }, range: y2r, nticks: 4 },
     }), CONFIG);
   }
 
-  // The MD x CD map is drawn as an image: the page colours the rows into a canvas (one pixel per bin and scan)
-  // and hands plotly a PNG of it (an "image" trace, with plotly's axes). A plotly heatmap trace of 200 x 2000
-  // cells takes seconds to draw; the image a few tens of milliseconds (benchmarks/bench_view.py).
-  const LUT = (() => {
+  // The MD x CD map is painted by the page into a canvas laid over plotly's plot area (one canvas pixel per
+  // bin and scan, scaled by the browser); plotly draws only the axes and the colour bar. Painting 200 x 2000
+  // values is a loop over a typed array; a plotly heatmap trace of them costs far more per scan
+  // (benchmarks/bench_view.py measures both).
+  let LUT = null;
+  const makeLut = () => {
     const hex = (h) => [1, 3, 5].map((i) => parseInt(h.slice(i, i + 2), 16));
     const out = new Uint8ClampedArray(256 * 3);
     for (let k = 0; k < 256; k++) {
@@ -220,17 +249,15 @@
       for (let c = 0; c < 3; c++) out[3 * k + c] = a[c] + w * (b[c] - a[c]);
     }
     return out;
-  })();
-  const heatCanvas = document.createElement("canvas");
-
-  function heatImage(rows, zr) {
+  };
+  LUT = makeLut();
+  function heatImage(rows, zr, canvas) {
     const h = rows.length, w = rows[0].length;
-    if (heatCanvas.width !== w || heatCanvas.height !== h) { heatCanvas.width = w; heatCanvas.height = h; }
-    const ctx = heatCanvas.getContext("2d");
+    if (canvas.width !== w || canvas.height !== h) { canvas.width = w; canvas.height = h; }
+    const ctx = canvas.getContext("2d");
     const img = ctx.createImageData(w, h), px = img.data, scale = 127.5 / zr;
     for (let i = 0; i < h; i++) {
-      // pixel row i is scan i of the window; plotly puts row 0 at y0 on an upward axis: the newest at the top
-      const row = rows[i], o = i * w * 4;
+      const row = rows[h - 1 - i], o = i * w * 4;  // canvas row 0 is the top: the newest scan
       for (let j = 0; j < w; j++) {
         const v = row[j], q = o + 4 * j;
         if (v !== v) { px[q] = 60; px[q + 1] = 60; px[q + 2] = 60; px[q + 3] = 255; continue; }  // NaN: grey
@@ -240,41 +267,45 @@
       }
     }
     ctx.putImageData(img, 0, 0);
-    return heatCanvas.toDataURL("image/png");
+    return canvas;
   }
 
-  function drawHeatmap() {
+  async function drawHeatmap() {
     if (!D.heat.length) return;
     // colour range: 1.5 x the largest 2-sigma of the rows shown (about 3 sigma), symmetric about 0
     let mx = 0;
     const first = D.heatSeq[0], last = D.heatSeq[D.heatSeq.length - 1];
     for (const r of D.trend) if (r.seq >= first && r.two_sigma !== null && isFinite(r.two_sigma)) mx = Math.max(mx, r.two_sigma);
     const zr = mx > 0 ? 1.5 * mx : 1;
-    const hx = D.meta.heat_x, w = D.heat[0].length;
-    const x0 = hx ? hx[0] + 1 : 1, dx = hx && hx.length > 1 ? hx[1] - hx[0] : 1;
-    const nb = D.meta.n_bins || w;
-    // rows are drawn at their position, newest at the top (a gap in the sequence numbers is not squeezed out)
-    const data = [
-      { type: "image", source: heatImage(D.heat, zr), x0, dx, y0: first, dy: (last - first) / Math.max(D.heat.length - 1, 1) || 1,
-        hovertemplate: "bin %{x:.0f} · scan %{y:.0f}<extra></extra>" },
-      // the colour scale (the image has none): an invisible heatmap that only carries the colour bar
-      { type: "heatmap", z: [[-zr, zr]], x: [x0, x0], y: [last, last], opacity: 0, hoverinfo: "skip",
-        colorscale: HEAT, zmin: -zr, zmax: zr, showscale: true,
-        colorbar: { title: { text: "g/m²", side: "right" }, thickness: 12, outlinewidth: 0, tickfont: { color: C.muted } } },
-    ];
-    Plotly.react("heatmap", data, layout(`MD × CD map · last ${D.heat.length} scans · newest at the top`, {
+    const w = D.heat[0].length, nb = D.meta.n_bins || w;
+    // the colour bar only: an invisible heatmap of two cells
+    const data = [{ type: "heatmap", z: [[-zr, zr]], x: [1, nb], y: [last, last], opacity: 0, hoverinfo: "skip",
+      colorscale: HEAT, zmin: -zr, zmax: zr, showscale: true,
+      colorbar: { title: { text: "g/m²", side: "right" }, thickness: 12, outlinewidth: 0, tickfont: { color: C.muted } } }];
+    const gd = $("heatmap");
+    // the rows are evenly spaced between the oldest and the newest scan shown (newest at the top)
+    await Plotly.react(gd, data, layout(`MD × CD map · last ${D.heat.length} scans · newest at the top`, {
       showlegend: false, margin: { l: 60, r: 10, t: 34, b: 40 },
-      xaxis: { title: { text: "bin", standoff: 4 }, color: C.muted, showgrid: false, range: [0.5, nb + 0.5] },
-      yaxis: { title: { text: "scan", standoff: 4 }, color: C.muted, showgrid: false, autorange: false,
-        range: [first - 0.5, last + 0.5] },
-    }), CONFIG);
+      xaxis: { title: { text: "bin", standoff: 4 }, color: C.muted, showgrid: false, range: [0.5, nb + 0.5], fixedrange: true },
+      yaxis: { title: { text: "scan", standoff: 4 }, color: C.muted, showgrid: false, range: [first - 0.5, last + 0.5], fixedrange: true },
+    }), Object.assign({}, CONFIG, { displayModeBar: false }));
+    let cv = $("heatmap-canvas");
+    if (!cv) {
+      cv = document.createElement("canvas");
+      cv.id = "heatmap-canvas";
+      gd.appendChild(cv);
+    }
+    heatImage(D.heat, zr, cv);
+    const sz = gd._fullLayout._size;  // the plot area, px
+    Object.assign(cv.style, { left: `${sz.l}px`, top: `${sz.t}px`, width: `${sz.w}px`, height: `${sz.h}px` });
     PCD.heat = { rows: D.heat.length, cols: w, first, last, zr, seqs: D.heatSeq.slice(), newest: Array.from(D.heat[D.heat.length - 1]) };
   }
+  PCD.drawHeatmap = drawHeatmap;
 
   function cursorShapes() {
     if (!D.replay || D.lastSeq === null) return [];
     return [{ type: "line", yref: "paper", y0: 0, y1: 1, x0: D.lastSeq, x1: D.lastSeq,
-      line: { color: "#c9d4de", width: 1.5, dash: "dot" } }];
+      line: { color: C.cursor, width: 1.5, dash: "dot" } }];
   }
 
   function drawTrends() {
@@ -454,7 +485,7 @@
         renderAgain = false;
         const t0 = performance.now();
         drawHeader(); drawEvents(); drawOps();
-        if (D.meta.kind === "cd" && D.cd) { drawProfile(); drawActuators(); drawHeatmap(); drawTrends(); }
+        if (D.meta.kind === "cd" && D.cd) { drawProfile(); drawActuators(); await drawHeatmap(); drawTrends(); }
         else if (D.meta.kind === "loop" && D.trend.length) drawLoop();
         const seq = D.lastSeq;
         await new Promise((r) => requestAnimationFrame(() => r()));
@@ -568,9 +599,19 @@
   }
   PCD.command = command;
   PCD.heatData = () => D.heat;  // the rows of the map (benchmarks/bench_view.py redraws them)
-  PCD.heatImage = heatImage;
+
+  function setTheme(t) {
+    theme = t; C = THEMES[t]; HEAT = C.heat; LUT = makeLut();
+    document.body.dataset.theme = t;
+    $("theme-btn").textContent = t === "dark" ? "Light" : "Dark";
+    try { localStorage.setItem("papercd-view-theme", t); } catch (e) { /* none */ }
+    if (PCD.ready) render();
+  }
+  PCD.setTheme = setTheme;
 
   function wire() {
+    setTheme(theme);
+    $("theme-btn").addEventListener("click", () => setTheme(theme === "dark" ? "light" : "dark"));
     const dlg = $("login-dialog");
     $("login-btn").addEventListener("click", () => { $("login-error").textContent = ""; dlg.showModal(); $("login-user").focus(); });
     $("login-cancel").addEventListener("click", () => dlg.close());
