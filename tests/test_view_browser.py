@@ -189,3 +189,36 @@ def test_manual_and_back_from_the_page(machine):
     _until(page, "() => document.querySelectorAll('#event-list li[data-event=mode] .who').length >= 2", 20)
     assert [c["action"] for c in m.view.commands] == ["mode", "manual_output", "mode"]
     _no_outside_request(m)
+
+
+def test_the_replay_of_the_running_loops_history_follows_its_slider(machine):
+
+    from papercd.view import ViewServer
+    from runtime_support import free_port
+    from view_support import view_config
+
+    m = machine
+    rep = ViewServer(view_config(port=free_port(), writes=False, replay={
+        "history": str(m.tmp / "history.csv"), "audit_log": str(m.tmp / "audit.jsonl")}), base_dir=m.tmp)
+    m.call(rep.start())
+    try:
+        page = m.context.new_page()
+        page.goto(rep.url)
+        _until(page, "() => !!(window.papercd && window.papercd.ready)")
+        n = len(rep.replay.seq)
+        assert page.inner_text("#conn-badge") == "REPLAY" and page.is_hidden("#ops")  # no operator actions
+        k = n // 2
+        page.evaluate(f"""() => {{ const s = document.getElementById('slider'); s.value = {k};
+                                  s.dispatchEvent(new Event('input')); }}""")
+        seq = int(rep.replay.seq[k])
+        _until(page, f"() => window.papercd.state.seq === {seq}")
+        prof = page.evaluate("() => { const p = document.getElementById('profile').data; "
+                             "return Array.from(p[p.length - 1].y); }")
+        hist = load_history(m.tmp / "history.csv").set_index("seq")
+        np.testing.assert_allclose(prof, np.asarray(hist.loc[seq, "cd"], dtype=np.float32), rtol=1e-6, atol=1e-6)
+        assert page.evaluate("() => window.papercd.heat.last") == seq
+        assert page.inner_text("#mode") == hist.loc[seq, "mode"].upper()
+        page.close()
+    finally:
+        m.call(rep.stop())
+    _no_outside_request(m)
