@@ -387,9 +387,14 @@ def test_view_command_refuses_without_password_and_serves_a_replay(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "papercd.cli", "view", str(cfg)], env=env, capture_output=True,
                          text=True, timeout=120)
     assert bad.returncode == 2 and VIEW_ENV in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
-    missing = subprocess.run([sys.executable, "-m", "papercd.cli", "view", str(cfg), "--replay",
-                              str(tmp_path / "none.csv")], env=env, capture_output=True, text=True, timeout=120)
-    assert missing.returncode == 2 and "does not exist" in missing.stderr
+    # (in-process: one subprocess less)
+    from typer.testing import CliRunner
+
+    from papercd.cli import app
+
+    missing = CliRunner().invoke(app, ["view", str(cfg), "--replay", str(tmp_path / "none.csv")])
+    assert missing.exit_code == 2 and "does not exist" in missing.output
+    assert len(missing.output.strip().splitlines()) == 1
     hist = tmp_path / "history.csv"
     loop, _ = _cd_loop(tmp_path, hist)
     for k in range(3):
