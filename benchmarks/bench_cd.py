@@ -145,13 +145,15 @@ def _solve_times(cfg: dict, formulation: str, scans: int) -> dict:
     setup = build_cd(cfg)
     t_setup = time.perf_counter() - t0
     ctrl = setup.controller
-    solve, step, iters = [], [], []
+    solve, step, cpu, iters = [], [], [], []
     orig = ctrl.step
 
     def timed(y):
-        t = time.perf_counter()
+        # wall time and this thread's CPU time: on a loaded machine the wall time includes waiting for the core
+        c, t = time.thread_time(), time.perf_counter()
         u = orig(y)
         step.append(time.perf_counter() - t)
+        cpu.append(time.thread_time() - c)
         solve.append(ctrl.last_solve_time)
         iters.append(ctrl.last_iterations)
         return u
@@ -159,9 +161,10 @@ def _solve_times(cfg: dict, formulation: str, scans: int) -> dict:
     ctrl.step = timed
     simulate_cd(setup.process, ctrl, scans, gauge=setup.gauge, separator=setup.separator,
                 disturbance=setup.disturbance, dt=cfg["run"]["dt"], control_start=cfg["control"]["start_scan"])
-    solve, step = np.array(solve[1:]), np.array(step[1:])  # the first solve factors the KKT matrix
+    solve, step, cpu = np.array(solve[1:]), np.array(step[1:]), np.array(cpu[1:])  # the first factors the KKT
     return {"setup": t_setup, "solve_median": float(np.median(solve)), "solve_max": float(solve.max()),
             "step_median": float(np.median(step)), "step_max": float(step.max()),
+            "cpu_median": float(np.median(cpu)), "cpu_max": float(cpu.max()),
             "iter_median": float(np.median(iters)), "qp": ctrl.qp_size, "counts": dict(ctrl.counts)}
 
 
@@ -187,6 +190,7 @@ def _ratios(cfg: dict, kinds: list[str]) -> dict:
                      "best": a["two_sigma_best_achievable"], "best_measured": a["two_sigma_best_achievable_measured"],
                      "ratio": a["ratio_to_best"], "ratio_measured": a["ratio_to_best_measured"],
                      "predicted": a.get("two_sigma_predicted"), "prediction_error": a.get("prediction_error"),
+                     "steady": a.get("two_sigma_predicted_steady"), "error_meas": a["two_sigma_measurement_error"],
                      "violation": met["max_limit_violation"]}
     return out
 
@@ -205,12 +209,13 @@ def mpc_part(args) -> None:
             print(f"  {label:<52} {form:<9} QP {r['qp']['variables']} variables, {r['qp']['constraints']} "
                   f"constraints, nnz(P) {r['qp']['nnz_P']}, nnz(A) {r['qp']['nnz_A']};  set-up {r['setup']:6.2f} s, "
                   f"solve median {r['solve_median'] * 1e3:7.1f} ms, max {r['solve_max'] * 1e3:7.1f} ms "
-                  f"(whole step median {r['step_median'] * 1e3:7.1f} ms, max {r['step_max'] * 1e3:7.1f} ms), "
+                  f"(whole step median {r['step_median'] * 1e3:7.1f} ms, max {r['step_max'] * 1e3:7.1f} ms wall; CPU "
+                  f"median {r['cpu_median'] * 1e3:7.1f} ms, max {r['cpu_max'] * 1e3:7.1f} ms), "
                   f"{r['iter_median']:.0f} iterations, {r['counts']}", flush=True)
         fast = min(res, key=lambda f: res[f]["step_median"])
-        worst = res[fast]["step_max"]
+        worst, worst_cpu = res[fast]["step_max"], res[fast]["cpu_max"]
         print(f"  -> {fast} is faster here ({res['condensed']['step_median'] / res['sparse']['step_median']:.2f}x "
-              f"condensed / sparse, median step); slowest {fast} step {worst:.3f} s "
+              f"condensed / sparse, median step); slowest {fast} step {worst:.3f} s wall, {worst_cpu:.3f} s CPU "
               f"(target < 0.5 s: {'met' if worst < 0.5 else 'NOT met'})")
     print("\nShipped examples: CD 2-sigma (true profile; measured in brackets) against the best achievable")
     for name, kinds in (("cd_mpc_64.toml", ["mpc", "qp", "pi", "mpadrc"]), ("cd_two_beams.toml", ["mpc"])):
@@ -218,9 +223,10 @@ def mpc_part(args) -> None:
         rat = _ratios(cfg, kinds)
         for kind, r in rat.items():
             pred = "" if r["predicted"] is None else (f", predicted {r['predicted']:.4f} "
-                                                      f"({100 * r['prediction_error']:+.1f} %)")
+                                                      f"({100 * r['prediction_error']:+.1f} %; steady state "
+                                                      f"alone {r['steady']:.4f})")
             print(f"  {name:<18} {kind:<7} after {r['after']:.4f} g/m2 [{r['after_measured']:.4f}], best achievable "
-                  f"{r['best']:.4f} [{r['best_measured']:.4f}], ratio {r['ratio']:.3f} [{r['ratio_measured']:.3f}]"
+                  f"{r['best']:.4f} [{r['best_measured']:.4f}: measurement error {r['error_meas']:.4f}], ratio {r['ratio']:.3f} [{r['ratio_measured']:.3f}]"
                   f"{pred}, limit violation {r['violation']:.1e}", flush=True)
         if len(rat) > 1:
             others = min(v["ratio"] for k, v in rat.items() if k != "mpc")

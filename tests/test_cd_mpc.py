@@ -187,3 +187,37 @@ def test_bad_settings_are_refused_with_the_parameter_named():
         CDMPC(g, m, TS, beam_sizes=[4, 4])
     with pytest.raises(ValueError, match=r"average_min must be < average_max"):
         ActuatorLimits(average_min=0.5, average_max=0.1)
+
+
+def test_the_nominal_run_prediction_matches_the_simulated_loop_with_drift_md_variation_and_noise():
+    """Two beams, a drifting disturbance, MD variation the separation leaves, scanner noise: the prediction on the
+    controller's own model at the scan rate against the fine-step closed loop on the (nominal) process."""
+    from papercd.analysis.cd_performance import predict_nominal_run
+    from papercd.plant.disturbances import Sine
+
+    fine = _small_process(16, 64, sheet_width_mm=930.0)
+    coarse = CDProcess(n_zones=4, n_bins=64, zone_width_mm=240.0, sheet_width_mm=930.0,
+                       dynamics=FOPDT(0.6, 30.0, 12.0))
+    proc = MultiBeamCDProcess([fine, coarse], ["dilution", "steam"])
+    lims = [ActuatorLimits(-0.5, 0.5, 0.2, None, 0.4), ActuatorLimits(-2.0, 2.0, 0.5)]
+    ctrl, _ = design_cd("mpc", proc, lims, TS, filter_factor=0.6, weight_move=0.05, weight_u=0.05)
+    dist = CDDisturbance(smooth_std=0.5, smooth_correlation=4.0, drift_std=0.3, drift_time_constant=400.0,
+                         md=Sine(0.3, 300.0), seed=2)
+    gauge = ScanningGauge(proc.n_bins, scan_time=TS, noise_std=0.05, seed=1)
+    sep = MDCDSeparator("trend", filter_factor=0.6, scan_time=TS)
+    common = dict(gauge=gauge, separator=sep, disturbance=dist, dt=2.0)
+    ol = simulate_cd(proc, None, 40, **common)
+    cl = simulate_cd(proc, ctrl, 40, control_start=2, **common)
+    before = ctrl.state()
+    pred = predict_nominal_run(ctrl, proc, ol, gauge, sep, control_start=2, window_start=15)
+    after = 2.0 * np.sqrt(np.mean(np.var(cl.profile[15:], axis=1)))
+    after_meas = 2.0 * np.sqrt(np.mean(np.var(cl.cd_raw[15:], axis=1)))
+    assert pred.two_sigma == pytest.approx(after, rel=0.02)
+    assert pred.two_sigma_measured == pytest.approx(after_meas, rel=0.02)
+    # the drift and the noise make the loop's 2-sigma well above its steady state on the mean disturbance
+    steady = ctrl.predict_steady_state(ol.profile[15:].mean(axis=0)).two_sigma
+    assert after > 1.3 * steady
+    # the controller is left as it was (its counts, its plan)
+    assert ctrl.counts == before["counts"] and np.array_equal(ctrl.last_plan, before["plan"])
+    with pytest.raises(ValueError, match="window_start"):
+        predict_nominal_run(ctrl, proc, ol, gauge, sep, control_start=2, window_start=40)

@@ -108,6 +108,10 @@ def test_every_cd_run_reports_the_best_achievable_beside_the_achieved(tmp_path):
     assert (tmp_path / "best_achievable.png").stat().st_size > 10_000
     assert (tmp_path / "spatial.png").stat().st_size > 10_000
     assert 0.0 < m["robust_spatial_bandwidth"] <= 0.5
-    # the fast predictions (the CD-MPC's steady state plus the noise it passes; the mode-by-mode linear one)
-    # against the simulated closed loop of this run
+    # the measured profile's floor: the best plus what the open-loop gauge showed that was not the sheet's profile
+    assert m["two_sigma_best_achievable_measured"] == pytest.approx(
+        np.hypot(m["two_sigma_best_achievable"], m["two_sigma_measurement_error"]))
+    assert m["two_sigma_measurement_error"] >= 0.5 * m["two_sigma_scanner_noise"] > 0
+    # the fast predictions (the CD-MPC on its own model at the scan rate on the open-loop record; the
+    # mode-by-mode linear one) against the simulated closed loop of this run
     assert abs(m["prediction_error"]) < 0.05 and abs(m["prediction_error_dynamic"]) < 0.05

@@ -25,7 +25,7 @@ import numpy as np
 from .._validation import check_scalar_positive
 
 __all__ = ["VariancePartition", "variance_partition", "BandSplit", "band_split", "BestAchievable",
-           "best_achievable"]
+           "best_achievable", "NominalPrediction", "predict_nominal_run"]
 
 
 @dataclass
@@ -255,3 +255,117 @@ def best_achievable(disturbance: Any, G: Any, gains: Any = 1.0, limits: Any = No
     var = float(np.mean(np.var(res, axis=1)))
     return BestAchievable(two_sigma=2.0 * math.sqrt(var), two_sigma_measured=2.0 * math.sqrt(var + noise_std ** 2),
                           per_profile=sig, residual=res, u=us)
+
+
+@dataclass
+class NominalPrediction:
+    """A CD-MPC's closed loop predicted on its own model at the scan rate (:func:`predict_nominal_run`).
+
+    Attributes
+    ----------
+    two_sigma : float
+        Pooled CD 2-sigma of the predicted true profile over the window.
+    two_sigma_measured : float
+        The same of the predicted separated (unfiltered) measurement.
+    profile : numpy.ndarray (K, M)
+        The predicted true profile at the end of every scan.
+    u : numpy.ndarray (K, N)
+        The actuator profile in force during every scan.
+    """
+
+    two_sigma: float
+    two_sigma_measured: float
+    profile: np.ndarray
+    u: np.ndarray
+
+
+def predict_nominal_run(controller: Any, process: Any, open_run: Any, gauge: Any, separator: Any, *,
+                        control_start: int, window_start: int, u0: Any = 0.0) -> NominalPrediction:
+    """The closed loop a controller will reach on a recorded open-loop run, on its own model at the scan rate.
+
+    The process is taken to be the controller's model (``G_model`` and each
+    beam's FOPDT): the closed loop's scans are the open-loop scans (the
+    disturbance, its drift, the MD variation, the scanner's noise, exactly as
+    recorded) plus what the actuator moves add, ``G_model (x - x0)``, with
+    ``x`` every zone's output sampled exactly at the scan time (at the zone's
+    point of the scan for the measurement, with the controller's own
+    measurement delays; at the scan's end, with the dynamics' dead time, for
+    the true profile). Each scan goes through the separator (reset) and the
+    controller, as in the closed loop, so the limits, the noise the loop passes
+    on, the tracking of a drifting disturbance and the MD variation the
+    separation leaves in the CD profile are all in the prediction; only the
+    model error and the plant's continuous-time details (interpolation along
+    the scan, speed changes) are not. Several beams are handled alike. The
+    controller's state is restored afterwards (it needs ``state()`` and
+    ``load_state()``).
+
+    This is a prediction for a time-varying disturbance, where the steady
+    state (:meth:`~papercd.control.cd.CDMPC.predict_steady_state`) alone
+    misses the tracking error and the noise; it costs one controller step per
+    scan (no fine-step plant simulation).
+
+    Parameters
+    ----------
+    controller : CDMPC
+        The controller (its ``model``: each zone's FOPDT with the measurement delay).
+    process : CDProcess or MultiBeamCDProcess
+        Its process (``G_model`` and each beam's ``dynamics`` are used).
+    open_run : CDResult
+        An open-loop run (``scan`` and ``profile``) with the actuators at ``u0``.
+    gauge : ScanningGauge
+        The run's gauge (its sample offsets).
+    separator : MDCDSeparator
+        The run's separator (reset here).
+    control_start : int
+        First scan the controller acts on.
+    window_start : int
+        First scan of the window the 2-sigma is pooled over.
+    u0 : float or array_like (N,)
+        Actuator profile of the open-loop run.
+
+    Returns
+    -------
+    NominalPrediction
+    """
+    from ..plant.fopdt import FOPDT
+
+    scans = np.asarray(open_run.scan, dtype=float)
+    true0 = np.asarray(open_run.profile, dtype=float)
+    k_scans = scans.shape[0]
+    if not 0 <= window_start < k_scans:
+        raise ValueError(f"window_start must be in [0, {k_scans - 1}], got {window_start!r}")
+    g = np.asarray(process.G_model, dtype=float)
+    n = g.shape[1]
+    mdl = controller.model
+    k = np.broadcast_to(np.asarray(mdl.gain, dtype=float), (n,))
+    tau = np.broadcast_to(np.asarray(mdl.time_constant, dtype=float), (n,))
+    dead = np.concatenate([np.broadcast_to(np.asarray(b.dynamics.delay, dtype=float),
+                                           (np.asarray(b.G_model).shape[1],))
+                           for b in getattr(process, "beams", (process,))])
+    u = np.broadcast_to(np.asarray(u0, dtype=float), (n,)).astype(float)
+    ts = controller.ts
+    meas = FOPDT(k, tau, np.broadcast_to(np.asarray(mdl.delay, dtype=float), (n,))).discretize(
+        ts, batch_size=n, u0=u)
+    end = FOPDT(k, tau, dead).discretize(ts, batch_size=n, u0=u)
+    x0 = k * u
+    saved = controller.state()
+    controller.reset(u)
+    separator.reset()
+    prof = np.empty_like(true0)
+    meas_cd = np.empty_like(true0)
+    rec_u = np.empty((k_scans, n))
+    try:
+        for i in range(k_scans):
+            rec_u[i] = u
+            end.advance(u)
+            y = scans[i] + g @ (meas.output() - x0)
+            prof[i] = true0[i] + g @ (end.output() - x0)
+            cd, _ = separator.update(y, gauge.sample_offsets(i))
+            meas_cd[i] = separator.last_raw
+            if i >= control_start:
+                u = np.asarray(controller.step(cd), dtype=float).copy()
+            meas.advance(u)
+    finally:
+        controller.load_state(saved)
+    pooled = lambda a: 2.0 * math.sqrt(float(np.mean(np.var(a[window_start:], axis=1))))  # noqa: E731
+    return NominalPrediction(two_sigma=pooled(prof), two_sigma_measured=pooled(meas_cd), profile=prof, u=rec_u)

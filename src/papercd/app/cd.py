@@ -811,15 +811,18 @@ def assess_cd(setup: CDSetup, open_run: Any, closed_run: Any, window_start: int)
         (:class:`~papercd.analysis.cd_spatial.SpatialAnalysis` or None: several beams,
         open loop, or a kind without one).
     """
-    from ..analysis.cd_performance import band_split, best_achievable, variance_partition
+    from ..analysis.cd_performance import band_split, best_achievable, predict_nominal_run, variance_partition
     from ..analysis.cd_spatial import ModelUncertainty, modal_model, predicted_variance, spatial_analysis
     from ..control.cd import CDMPC, DecentralisedCD
 
     cfg, proc, ctrl = setup.config, setup.process, setup.controller
     w0 = window_start
     noise = cfg.scanner.noise_std
+    # The measured profile's floor: what the gauge shows that is not the sheet's CD profile (scanner noise and
+    # the MD variation the separation leaves), as the open-loop run recorded it; no CD actuator removes it.
+    meas_err = _pooled(open_run.cd_raw[w0:] - open_run.profile[w0:]) / 2.0
     best = best_achievable(open_run.profile[w0:], proc.G_true, proc.zone_gains, setup.limits,
-                           beam_sizes=proc.beam_sizes, noise_std=noise)
+                           beam_sizes=proc.beam_sizes, noise_std=meas_err)
     bw = cfg.machine.grade_basis_weight
     m: dict[str, float] = {}
     after = _pooled(closed_run.profile[w0:])
@@ -827,6 +830,8 @@ def assess_cd(setup: CDSetup, open_run: Any, closed_run: Any, window_start: int)
     m["two_sigma_best_achievable"] = best.two_sigma
     m["two_sigma_best_achievable_pct"] = 100.0 * best.two_sigma / bw
     m["ratio_to_best"] = after / best.two_sigma if best.two_sigma > 0 else float("inf")
+    m["two_sigma_measurement_error"] = 2.0 * meas_err
+    m["two_sigma_scanner_noise"] = 2.0 * noise
     m["two_sigma_best_achievable_measured"] = best.two_sigma_measured
     m["ratio_to_best_measured"] = (after_meas / best.two_sigma_measured if best.two_sigma_measured > 0
                                    else float("inf"))
@@ -851,17 +856,17 @@ def assess_cd(setup: CDSetup, open_run: Any, closed_run: Any, window_start: int)
         m["two_sigma_predicted_dynamic"] = dyn["two_sigma"]
         m["prediction_error_dynamic"] = dyn["two_sigma"] / after - 1.0 if after > 0 else float("nan")
     if isinstance(ctrl, CDMPC):
-        # the steady state the CD-MPC reaches on each window scan's disturbance (exact, limits included),
-        # plus the scanner noise the loop passes on (mode by mode)
+        # the fast prediction: the controller on its own model at the scan rate, fed the open-loop record
+        # (drift, MD variation, noise as they were); the steady state alone misses tracking and noise
+        pred = predict_nominal_run(ctrl, proc, open_run, setup.gauge, setup.separator,
+                                   control_start=cfg.control.start_scan, window_start=w0)
+        m["two_sigma_predicted"] = pred.two_sigma
+        m["prediction_error"] = pred.two_sigma / after - 1.0 if after > 0 else float("nan")
+        m["two_sigma_predicted_measured"] = pred.two_sigma_measured
+        # the steady state the CD-MPC reaches on each window scan's disturbance, held (exact, limits included)
         prob = ctrl.steady_state_problem()
         var_ss = float(np.mean([prob.solve(d, ctrl.target).two_sigma ** 2 / 4.0 for d in open_run.profile[w0:]]))
-        var_noise = 0.0
-        if modal is not None and noise > 0:
-            var_noise = predicted_variance(modal, np.zeros((2, proc.n_bins)), ts, alpha, noise_std=noise)["noise"]
-        pred = 2.0 * math.sqrt(var_ss + var_noise)
-        m["two_sigma_predicted"] = pred
         m["two_sigma_predicted_steady"] = 2.0 * math.sqrt(var_ss)
-        m["prediction_error"] = pred / after - 1.0 if after > 0 else float("nan")
         m.update({f"mpc_{k}": float(v) for k, v in ctrl.counts.items()})
     return {"metrics": m, "best": best, "spatial": spatial}
 
