@@ -22,6 +22,7 @@ from hypothesis import strategies as st
 
 import papercd as pc
 from lft_reference import run_linear_form
+from papercd._validation import MAX_ABS
 from papercd.control.registry import CONTROLLERS, make_controller, register_controller
 
 K, T, L = 1.14, 2.43, 8.0
@@ -107,9 +108,14 @@ def test_discrete_form_approaches_continuous_form(name):
 
 
 # ----------------------------------------------------------------- Hypothesis
+DBL_MAX = 1.7976931348623157e308
+#: measurements: ordinary values, NaN and inf, finite values beyond the default range sqrt(DBL_MAX)
+#: (an overflowed or corrupted sample: issue 16's 1e300 spike, DBL_MAX), and huge values inside it
 finite_or_not = st.one_of(
     st.floats(min_value=-1e6, max_value=1e6, allow_nan=False),
     st.sampled_from([np.nan, np.inf, -np.inf]),
+    st.sampled_from([1e300, -1e300, DBL_MAX, -DBL_MAX, 3e307, np.nextafter(MAX_ABS, np.inf), -1e200]),
+    st.floats(min_value=1e100, max_value=MAX_ABS) | st.floats(min_value=-MAX_ABS, max_value=-1e100),
 )
 
 
@@ -138,6 +144,9 @@ def controller_case(draw):
     u_max = u_min + draw(st.floats(min_value=1e-3, max_value=100))
     rate = draw(st.one_of(st.none(), st.floats(min_value=1e-3, max_value=1e3)))
     common = dict(u_min=u_min, u_max=u_max, rate_limit=rate, u0=draw(st.floats(min_value=-10, max_value=10)))
+    if draw(st.booleans()):  # a physical measurement range, so that ordinary finite values fall outside it too
+        y_lo = draw(st.floats(min_value=-1e3, max_value=0.0))
+        common.update(y_min=y_lo, y_max=y_lo + draw(st.floats(min_value=1.0, max_value=2e4)))
     # Gains of the two Smith-predictor controllers are 0 or >= 1e-9: a subnormal ki makes
     # FuzzyPIDSmith's default-scaling code overflow with a RuntimeWarning at construction (reported).
     gain = st.one_of(st.just(0.0), st.floats(min_value=1e-9, max_value=1e3))
@@ -170,22 +179,44 @@ def controller_case(draw):
     else:
         c = pc.MPADRC(b0, wc, wo, model, draw(st.floats(min_value=1, max_value=1e4)),
                       draw(st.floats(min_value=0, max_value=100)), ts, feedback=kind.split("-")[1], **common)
-    r = draw(st.lists(st.floats(min_value=-1e3, max_value=1e3), min_size=30, max_size=30))
+    lo, hi = float(c.y_min[0]), float(c.y_max[0])
+    r = draw(st.lists(st.floats(min_value=max(-1e3, lo), max_value=min(1e3, hi)), min_size=30, max_size=30))
     y = draw(st.lists(finite_or_not, min_size=30, max_size=30))
     return c, u_min, u_max, r, y
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+def _state_floats(st):
+    """Every float of a controller's JSON state ('nan' / 'inf' strings stand for non-finite values)."""
+    if isinstance(st, dict):
+        if set(st) == {"dtype", "shape", "data"}:
+            return [float(v) for v in st["data"] if not isinstance(v, bool)]
+        return [x for v in st.values() for x in _state_floats(v)]
+    if isinstance(st, list):
+        return [x for v in st for x in _state_floats(v)]
+    if isinstance(st, str) and st in ("nan", "inf", "-inf"):
+        return [float(st)]
+    return [st] if isinstance(st, float) else []
+
+
+@settings(max_examples=160, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(controller_case())
-def test_command_always_finite_and_limited(case):
+def test_command_always_finite_and_limited_and_states_stay_finite(case):
     c, u_min, u_max, r, y = case
-    u = np.array([c.step(rk, yk) for rk, yk in zip(r, y)])
+    u_start = float(c.state(arrays=True)["_u_last"][0])  # u0, limited
+    u = []
+    for rk, yk in zip(r, y):
+        u.append(c.step(rk, yk))
+        # issue 16: a sample outside the range left NaN/inf states and a frozen command
+        assert all(np.isfinite(v) for v in _state_floats(c.state())), c
+    u = np.array(u)
     assert np.all(np.isfinite(u))
     assert np.all((u_min <= u) & (u <= u_max))
-    # the largest move per sample, from the second command on (unbounded without a rate limit)
-    max_move = np.inf if c.rate_limit is None else float(c.rate_limit[0]) * c.ts * (1 + 1e-9) + 1e-12
-    assert np.all(np.abs(np.diff(u, axis=0)) <= max_move)
-    assert int(c.nan_count[0]) == sum(not np.isfinite(v) for v in y)
+    # the largest move per sample, from the first command on: exact in floating point
+    if c.rate_limit is not None:
+        assert np.all(np.abs(np.diff(np.r_[u_start, u])) <= float(c.rate_limit[0]) * c.ts)
+    # every invalid sample (NaN, inf, or outside [y_min, y_max]) is held and counted
+    lo, hi = float(c.y_min[0]), float(c.y_max[0])
+    assert int(c.nan_count[0]) == sum(not (lo <= v <= hi) for v in y)
 
 
 # ----------------------------------------------------------------- applied command

@@ -424,7 +424,7 @@ def test_export_does_not_touch_the_running_controller():
     to_c(c)
     make_vectors(c, 200)
     after = c.state()
-    assert after["_xp1"] == pytest.approx(before["_xp1"]) and after["_sim_m"]["k"] == before["_sim_m"]["k"]
+    assert after == before  # the JSON state, every bit
 
 
 def test_import_papercd_stays_light_and_export_is_lazy():

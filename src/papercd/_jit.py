@@ -44,7 +44,7 @@ import os
 from pathlib import Path
 from typing import Any, Callable
 
-__all__ = ["HAVE_NUMBA", "njit", "inline", "require_numba", "cached"]
+__all__ = ["HAVE_NUMBA", "njit", "inline", "require_numba", "cached", "py_func"]
 
 #: folders (relative to the package) whose modules kernels are compiled from
 _KERNEL_SOURCES = ("control", "plant", "sim")
@@ -131,6 +131,17 @@ else:  # pragma: no cover - exercised only without numba
         return f
 
     inline = njit
+
+
+def py_func(f: Any) -> Callable:
+    """The Python function behind an :func:`inline` / :func:`njit` function (itself without numba).
+
+    The controllers' scalar step functions are written once, as arithmetic that
+    works on scalars and on numpy arrays alike: the compiled kernels inline the
+    compiled function, the numpy classes call this Python function on ``(B,)``
+    arrays, and both give the same bits (IEEE operations in the same order).
+    """
+    return getattr(f, "py_func", f)
 
 
 def cache_location(kernel: Any) -> str | None:

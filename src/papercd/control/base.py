@@ -7,14 +7,21 @@ to get wrong when each controller re-does them:
 * **batch axis**: parameters may be 1-D arrays; states are arrays of shape
   ``(B,)``, so one object runs ``B`` independent loops (one loop, CD zones,
   a Monte Carlo batch all use the same code);
-* **non-finite measurements**: a NaN or inf ``y`` is replaced by the last
-  valid one and counted in :attr:`nan_count`; the command stays finite;
+* **invalid measurements**: a ``y`` that is NaN, inf or outside the
+  physical range ``[y_min, y_max]`` is replaced by the last valid one and
+  counted in :attr:`nan_count`; the command stays finite;
+* **faulted states**: after every sample the loop's states are checked
+  (their sum with the raw command must be finite); a loop whose states
+  overflowed is re-initialised bumplessly from the last valid measurement
+  and the applied command and counted in :attr:`recovery_count`, so a
+  controller never freezes silently on a NaN state;
 * **limits**: range ``[u_min, u_max]`` and rate ``|du| <= rate_limit * ts``;
   the *applied, limited* command is what :meth:`_commit` hands to every
   observer and internal model, so nothing winds up;
 * **manual mode and bumpless transfer**: :meth:`set_manual` /
   :meth:`set_auto`; :meth:`set_params` changes tuning without a bump;
-* **state save / restore**: :meth:`state` / :meth:`load_state`.
+* **state save / restore**: :meth:`state` (JSON data, exact) /
+  :meth:`load_state` (every entry checked before any is set).
 
 A class also carries what the rest of papercd needs to know about its kind:
 :attr:`Controller.kind` (setting it registers the class in
@@ -25,7 +32,20 @@ class adds a controller kind everywhere.
 
 A subclass implements ``_reset_states(B)``, ``_control(r, y)`` (observer
 correction and the raw command), ``_commit(u)`` (propagate internal states
-with the applied command), ``_bumpless(r, y, u)`` and ``linear_form()``.
+with the applied command), ``_bumpless(r, y, u)`` and ``linear_form()``, and
+for the fault check ``_fault_sum(u_raw)`` and ``_recover(bad, r, y, u)``.
+
+The measurement range
+---------------------
+``y_min`` and ``y_max`` (scalars or one value per loop) bound what a
+measurement can physically be; the default is ``[-MAX_ABS, MAX_ABS]`` with
+``MAX_ABS = sqrt(DBL_MAX) ~ 1.34e154`` (:mod:`papercd._validation`), the
+largest magnitude whose square is finite: a bound of the number format, not
+of any process, beyond which a value can only be an overflowed or corrupted
+number. It turns away the reproducers of a frozen loop (a sample of 1e300 or
+of DBL_MAX) and leaves every real measurement alone; a real installation
+should give its sensor's range (basis weight ``[0, 200]`` g/m^2, say), which
+also stops a large finite spike from upsetting the observer.
 """
 
 from __future__ import annotations
@@ -38,9 +58,14 @@ from typing import Any, Callable, ClassVar, Mapping
 
 import numpy as np
 
-from .._validation import as_param, check_no_kwargs, check_number_type, check_scalar_positive, named_batch_size
+from .._jit import inline, py_func
+from .._state import StateError, decode_array, decode_float, encode
+from .._validation import MAX_ABS, as_param, check_no_kwargs, check_number_type, check_scalar_positive, named_batch_size
 
-__all__ = ["Controller", "LinearForm", "rate_bounds"]
+__all__ = ["Controller", "LinearForm", "rate_bounds", "measurement_ok", "StateError"]
+
+#: version of the :meth:`Controller.state` layout
+STATE_FORMAT = 1
 
 
 @dataclass
@@ -146,6 +171,15 @@ def rate_bounds(u_last: Any, du: Any) -> tuple[Any, Any]:
     return lo, hi
 
 
+@inline
+def measurement_ok(y, y_min, y_max):
+    """Whether a measurement is valid: inside ``[y_min, y_max]`` (so a NaN is not, nor an inf; scalars or arrays)."""
+    return (y >= y_min) & (y <= y_max)
+
+
+_ok = py_func(measurement_ok)
+
+
 class Controller(ABC):
     """Base class of papercd's discrete-time controllers.
 
@@ -159,12 +193,29 @@ class Controller(ABC):
         Largest ``|u[k] - u[k-1]| / ts``, ``> 0``.
     u0 : float or array_like
         Command before the first sample (and the manual output at start).
+    y_min, y_max : float or array_like, optional
+        Physical range of the measurement (``y_min < y_max``): a sample
+        outside it is invalid, like a NaN (held, counted in :attr:`nan_count`).
+        Default ``-MAX_ABS`` and ``MAX_ABS`` (module docstring). A setpoint
+        outside it is held too.
+
+    Attributes
+    ----------
+    nan_count : numpy.ndarray of int64, shape (B,)
+        Invalid measurements (NaN, inf or outside ``[y_min, y_max]``) held so far.
+    recovery_count : numpy.ndarray of int64, shape (B,)
+        Samples after which a loop's states were found non-finite and re-initialised.
     """
 
     #: names of the tunable parameters (batchable, changed by :meth:`set_params`)
     param_names: ClassVar[tuple[str, ...]] = ()
     #: names of the state attributes saved by :meth:`state`
     state_names: ClassVar[tuple[str, ...]] = ()
+    #: what each entry of :attr:`state_names` holds, for :meth:`load_state`'s checks (default ``"vec"``):
+    #: ``"vec"`` a finite float array ``(B,)``, ``"vec1"`` ``(1,)`` or ``(B,)``, ``"bool"``, ``"count"``
+    #: an int ``>= 0``, ``"speed"`` a positive float or ``(B,)`` array, ``"gains"`` three ``"vec1"``,
+    #: ``"ring"`` a finite float array of the attribute's current shape
+    state_kinds: ClassVar[Mapping[str, str]] = MappingProxyType({})
     #: whether the controller reads the measured machine speed (see :meth:`set_speed`)
     uses_speed: ClassVar[bool] = False
     #: joint limiter installed by :meth:`set_limit_hook` (``None``: the per-loop limits only)
@@ -208,8 +259,12 @@ class Controller(ABC):
         return None
 
     def __init__(self, ts: float, *, u_min: Any = None, u_max: Any = None, rate_limit: Any = None,
-                 u0: Any = 0.0) -> None:
+                 u0: Any = 0.0, y_min: Any = None, y_max: Any = None) -> None:
         self.ts = check_scalar_positive("ts", ts)
+        self.y_min = as_param("y_min", -MAX_ABS if y_min is None else y_min)
+        self.y_max = as_param("y_max", MAX_ABS if y_max is None else y_max)
+        if np.any(self.y_min >= self.y_max):
+            raise ValueError(f"y_min must be < y_max, got y_min={y_min!r}, y_max={y_max!r}")
         self.u_min = as_param("u_min", u_min, allow_none=True)
         self.u_max = as_param("u_max", u_max, allow_none=True)
         if self.u_min is not None and self.u_max is not None and np.any(self.u_min >= self.u_max):
@@ -229,7 +284,8 @@ class Controller(ABC):
     def _batch_arrays(self) -> dict[str, Any]:
         """Every array that fixes the batch size, by the name an error message gives it (subclasses add)."""
         arrays = {n: getattr(self, n) for n in self.param_names}
-        arrays.update(u_min=self.u_min, u_max=self.u_max, rate_limit=self.rate_limit, u0=self.u0)
+        arrays.update(u_min=self.u_min, u_max=self.u_max, rate_limit=self.rate_limit, u0=self.u0, y_min=self.y_min,
+                      y_max=self.y_max)
         return arrays
 
     def _signal(self, name: str, value: Any) -> np.ndarray:
@@ -261,9 +317,16 @@ class Controller(ABC):
         b = self.batch_size
         u0 = self._clip_range(np.broadcast_to(self.u0, (b,)).astype(float))
         self._u_last = u0.copy()
-        self._y_last = np.zeros(b)
-        self._r_last = np.zeros(b)
+        # before any valid sample the hold value is 0, clipped into the measurement range
+        hold = np.broadcast_to(np.where(self.y_min > 0.0, self.y_min, np.where(self.y_max < 0.0, self.y_max, 0.0)),
+                               (b,))
+        self._y_last = hold.copy()
+        self._r_last = hold.copy()
         self.nan_count = np.zeros(b, dtype=np.int64)
+        self.recovery_count = np.zeros(b, dtype=np.int64)
+        # scalar bounds (the common case): the check is two reductions per sample
+        self._y_scalar = (float(self.y_min[0]), float(self.y_max[0])) \
+            if self.y_min.size == 1 and self.y_max.size == 1 else None
         self._reset_states(b)
 
     # ------------------------------------------------------------ main entry
@@ -282,30 +345,39 @@ class Controller(ABC):
         """
         scalar = np.ndim(r) == 0 and np.ndim(y) == 0 and self.batch_size == 1
         r = self._signal("r", r)
-        if not np.isfinite(r).all():
-            r = np.where(np.isfinite(r), r, self._r_last)
+        ok = _ok(r, self.y_min, self.y_max)
+        if not np.all(ok):
+            r = np.where(ok, r, self._r_last)  # a setpoint that is not a valid measurement is held too
         y = np.broadcast_to(self._signal("y", y), (self.batch_size,))
         with np.errstate(all="ignore"):
             u = self.step_array(r, y)
         return float(u[0]) if scalar else u.copy()
 
     def step_array(self, r: Any, y: np.ndarray) -> np.ndarray:
-        """Like :meth:`step`, for the engine: ``y`` of shape ``(B,)``, ``r`` finite, returns the internal array.
+        """Like :meth:`step`, for the engine: ``y`` of shape ``(B,)``, ``r`` valid, returns the internal array.
 
         The engine runs this under ``numpy.errstate`` and has validated ``r``;
         this path skips those checks because it runs once per sample.
         """
-        # One reduction detects any NaN/inf (a sum of finite values is finite unless it
-        # overflows, in which case the element-wise check below finds nothing to replace).
-        if not np.isfinite(y.sum()):
-            good = np.isfinite(y)
-            # Hold the last valid measurement (0 before any) and count the bad sample.
-            self.nan_count += ~good
-            y = np.where(good, y, self._y_last)
+        rng = self._y_scalar
+        if rng is None or not (y.min() >= rng[0] and y.max() <= rng[1]):  # a NaN fails both comparisons
+            good = _ok(y, self.y_min, self.y_max)
+            if not good.all():
+                # Hold the last valid measurement and count the bad sample.
+                self.nan_count += ~good
+                y = np.where(good, y, self._y_last)
         u_raw = self._control(r, y)
         u_want = self._u_manual if self._manual else u_raw
         u = self._limit(u_want) if self.limit_hook is None else self.limit_hook(u_want, self._limit)
         self._commit(u)
+        # Fault check: the raw command and the committed states are finite (one reduction when they
+        # are: a finite sum of finite values; an overflowing one goes on to the element-wise test)
+        total = self._fault_sum(u_raw)
+        if not np.isfinite(total.sum()):
+            bad = ~np.isfinite(total)
+            if bad.any():
+                self.recovery_count += bad
+                self._recover(bad, np.broadcast_to(r, bad.shape), y, u)
         self._u_last = u
         self._y_last = y
         self._r_last = r
@@ -429,24 +501,184 @@ class Controller(ABC):
         """
         raise TypeError(f"{type(self).__name__} has no observer to record (only the ADRC family has one)")
 
+    def coefficients(self) -> dict[str, Any]:
+        """The derived coefficients one sample computes with, by name (arrays ``(1,)`` or ``(B,)``).
+
+        With :meth:`state` this is what a compiled kernel needs to run the
+        controller's arithmetic (:mod:`papercd.sim.fast`): parameters and the
+        numbers derived from them, and under ``_sim_*`` the internal models'
+        :attr:`~papercd.plant.fopdt.DiscreteFOPDT.coefficients`. The base class
+        gives the limits: ``du = rate_limit ts`` (``inf`` without a rate
+        limit), ``lo`` / ``hi`` (``u_min`` / ``u_max``, ``-inf`` / ``inf`` when
+        absent) and the measurement range ``y_min`` / ``y_max``.
+        """
+        inf = np.full(1, np.inf)
+        out: dict[str, Any] = {"du": inf if self.rate_limit is None else self.rate_limit * self.ts,
+                               "lo": -inf if self.u_min is None else self.u_min,
+                               "hi": inf if self.u_max is None else self.u_max,
+                               "y_min": self.y_min, "y_max": self.y_max}
+        for n, sim in self._sim_entries().items():
+            out[n] = None if sim is None else sim.coefficients
+        return out
+
+    # --------------------------------------------------------- fault check
+    def _fault_sum(self, u_raw: np.ndarray) -> np.ndarray:
+        """``u_raw`` plus the committed states, in a fixed order (non-finite: the loop is faulted).
+
+        Subclasses add their states; the compiled kernels form the same sum in the same order.
+        """
+        return u_raw
+
+    def _recover(self, bad: np.ndarray, r: np.ndarray, y: np.ndarray, u: np.ndarray) -> None:
+        """Re-initialise the loops ``bad`` (a ``(B,)`` mask) so that the next command equals ``u``.
+
+        ``y`` is the last valid measurement, ``u`` the applied command, ``r`` the setpoint.
+        The default re-runs :meth:`_bumpless` for every loop; controllers with per-loop
+        internal models override it.
+        """
+        self._bumpless(r, y, u)
+
     # --------------------------------------------------------- state
-    def state(self) -> dict[str, Any]:
-        """Deep copy of everything needed to continue exactly (see :meth:`load_state`)."""
-        st = {n: copy.deepcopy(getattr(self, n)) for n in self.state_names}
-        st.update(_u_last=self._u_last.copy(), _y_last=self._y_last.copy(), _r_last=np.array(self._r_last, dtype=float),
-                  nan_count=self.nan_count.copy(), _manual=self._manual,
-                  _u_manual=None if self._u_manual is None else self._u_manual.copy(),
-                  batch_size=self.batch_size, cls=type(self).__name__)
+    def _sim_entries(self) -> dict[str, Any]:
+        """Internal model simulators (``DiscreteFOPDT``) saved in the state, by entry name (``None``: absent)."""
+        return {}
+
+    def state(self, *, arrays: bool = False) -> dict[str, Any]:
+        """Everything needed to continue exactly, as plain JSON data (see :meth:`load_state`).
+
+        ``json.loads(json.dumps(c.state()))`` loads back into the same
+        continuation, bit for bit (:mod:`papercd._state` gives the encoding:
+        arrays as ``{"dtype", "shape", "data"}``, non-finite numbers as the
+        strings ``"nan"``, ``"inf"``, ``"-inf"``; strict JSON).
+
+        Parameters
+        ----------
+        arrays : bool
+            Give numpy arrays (copies) instead of their JSON encoding: the same
+            entries, for in-process use (what ``simulate``'s ``final_state``
+            and the compiled path use; a large delay line costs more to
+            encode than to copy).
+
+        Returns
+        -------
+        dict
+            ``format``, ``cls``, ``batch_size``, the base entries (``_u_last``,
+            ``_y_last``, ``_r_last``, ``nan_count``, ``recovery_count``,
+            ``_manual``, ``_u_manual``), the class's :attr:`state_names` and
+            its internal models' states.
+        """
+        st: dict[str, Any] = {"format": STATE_FORMAT, "cls": type(self).__name__, "batch_size": self.batch_size}
+        for n in self.state_names:
+            st[n] = encode(getattr(self, n), arrays)
+        for n in ("_u_last", "_y_last", "nan_count", "recovery_count", "_manual", "_u_manual"):
+            st[n] = encode(getattr(self, n), arrays)
+        st["_r_last"] = encode(np.array(np.broadcast_to(np.asarray(self._r_last, dtype=float), (self.batch_size,))),
+                               arrays)
+        for n, sim in self._sim_entries().items():
+            st[n] = None if sim is None else encode(sim.state(), arrays)
         return st
 
+    def _base_state_keys(self) -> tuple[str, ...]:
+        return ("format", "cls", "batch_size", "_u_last", "_y_last", "_r_last", "nan_count", "recovery_count",
+                "_manual", "_u_manual")
+
     def load_state(self, state: dict[str, Any]) -> None:
-        """Restore a state from :meth:`state` of a controller of the same kind and batch size."""
-        if state.get("cls") != type(self).__name__ or state.get("batch_size") != self.batch_size:
-            raise ValueError(f"state is of a {state.get('cls')} with batch size {state.get('batch_size')}, "
-                             f"not of this {type(self).__name__} with batch size {self.batch_size}")
-        for k, v in state.items():
-            if k not in ("cls", "batch_size"):
-                setattr(self, k, copy.deepcopy(v))
+        """Restore a state from :meth:`state` (or its JSON round trip) of a controller of the same kind.
+
+        Every entry is checked (present, known, of the right type, shape and
+        range) before any is set, so a refused state leaves the controller as
+        it was.
+
+        Raises
+        ------
+        StateError
+            A ``ValueError`` naming the missing, unknown or malformed entry.
+        """
+        if not isinstance(state, dict):
+            raise StateError(f"state must be a dict from {type(self).__name__}.state(), got {type(state).__name__}")
+        name = type(self).__name__
+        if state.get("cls") != name or state.get("batch_size") != self.batch_size:
+            raise StateError(f"state is of a {state.get('cls')} with batch size {state.get('batch_size')}, "
+                             f"not of this {name} with batch size {self.batch_size}")
+        sims = self._sim_entries()
+        expected = (*self._base_state_keys(), *self.state_names, *sims)
+        missing = [k for k in expected if k not in state]
+        if missing:
+            raise StateError(f"state has no entry {', '.join(repr(k) for k in missing)} (a {name} state has "
+                             f"{', '.join(expected)})")
+        unknown = [k for k in state if k not in expected]
+        if unknown:
+            raise StateError(f"state has unknown entry {', '.join(repr(k) for k in unknown)} (a {name} state has "
+                             f"{', '.join(expected)})")
+        if state["format"] != STATE_FORMAT:
+            raise StateError(f"state entry 'format' must be {STATE_FORMAT}, got {state['format']!r}")
+        b = self.batch_size
+        new: dict[str, Any] = {}
+        for n in self.state_names:
+            new[n] = self._decode(n, self.state_kinds.get(n, "vec"), state[n])
+        for n in ("_u_last", "_y_last"):
+            new[n] = decode_array(n, state[n], (b,))
+        new["_r_last"] = decode_array("_r_last", state["_r_last"], (b,))
+        for n in ("nan_count", "recovery_count"):
+            v = decode_array(n, state[n], (b,), "int64")
+            if np.any(v < 0):
+                raise StateError(f"state entry {n!r} must count (>= 0), got {v.tolist()[:5]}")
+            new[n] = v
+        new["_manual"] = self._decode("_manual", "bool", state["_manual"])
+        um = state["_u_manual"]
+        new["_u_manual"] = None if um is None else decode_array("_u_manual", um, (b,))
+        loaded = {}
+        for n, sim in sims.items():
+            if (sim is None) != (state[n] is None):
+                raise StateError(f"state entry {n!r} does not match this controller's internal model "
+                                 f"({'none' if sim is None else 'a simulator'})")
+            if sim is not None:
+                loaded[n] = sim.check_state(state[n], n)
+        # everything checked: set it
+        for n, v in new.items():
+            setattr(self, n, v)
+        for n, v in loaded.items():
+            sims[n].load_state(v)
+        self._state_loaded()
+
+    def _decode(self, name: str, kind: str, value: Any) -> Any:
+        """One :attr:`state_names` entry checked against its kind (see :attr:`state_kinds`)."""
+        b = self.batch_size
+        if kind == "vec":
+            return decode_array(name, value, (b,))
+        if kind == "vec1":
+            return decode_array(name, value, (b,), shapes=((1,),))
+        if kind == "bool":
+            if not isinstance(value, (bool, np.bool_)):
+                raise StateError(f"state entry {name!r} must be true or false, got {value!r}")
+            return bool(value)
+        if kind == "count":
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < 0:
+                raise StateError(f"state entry {name!r} must be an integer >= 0, got {value!r}")
+            return int(value)
+        if kind == "speed":
+            if isinstance(value, (dict, np.ndarray)):
+                v = decode_array(name, value, (b,))
+                ok = bool(np.all(v > 0))
+            else:
+                v = decode_float(name, value)
+                ok = v > 0
+            if not ok:
+                raise StateError(f"state entry {name!r} must be a speed > 0, got {value!r}")
+            return v
+        if kind == "gains":
+            if not isinstance(value, (list, tuple)) or len(value) != 3:
+                raise StateError(f"state entry {name!r} must hold three gains, got {value!r}")
+            out = tuple(decode_array(f"{name}[{i}]", g, (b,), shapes=((1,),)) for i, g in enumerate(value))
+            if any(np.any(g < 0) for g in out):
+                raise StateError(f"state entry {name!r} must hold gains >= 0")
+            return out
+        if kind == "ring":
+            return decode_array(name, value, getattr(self, name).shape)
+        raise ValueError(f"unknown state kind {kind!r} of entry {name!r}")  # pragma: no cover - class definition
+
+    def _state_loaded(self) -> None:
+        """Recompute what depends on loaded state (subclasses override)."""
 
     # ------------------------------------------------------- subclass hooks
     # Abstract: a controller class that misses one cannot be instantiated at all.

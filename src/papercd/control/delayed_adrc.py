@@ -32,7 +32,7 @@ class DelayedInputADRC(_ADRCCore):
         ``ts`` (``0`` gives plain LADRC). Usually the process dead time.
     ts : float
         Sample time in seconds, ``> 0``.
-    u_min, u_max, rate_limit, u0
+    u_min, u_max, rate_limit, u0, y_min, y_max
         See :class:`~papercd.control.base.Controller`. The delay line holds
         *applied* (limited) commands and starts filled with ``u0``.
 
@@ -52,11 +52,12 @@ class DelayedInputADRC(_ADRCCore):
     kind = "delayed_input_adrc"
     model_args = ("delay",)
     state_names = _ADRCCore.state_names + ("_ubuf", "_k")
+    state_kinds = {**_ADRCCore.state_kinds, "_ubuf": "ring", "_k": "count"}
 
     def __init__(self, b0: Any, wc: Any, wo: Any, delay: Any, ts: float, u_min: Any = None, u_max: Any = None, *,
-                 rate_limit: Any = None, u0: Any = 0.0, **kwargs: Any) -> None:
+                 rate_limit: Any = None, u0: Any = 0.0, y_min: Any = None, y_max: Any = None, **kwargs: Any) -> None:
         check_no_kwargs("DelayedInputADRC()", kwargs, ("b0", "wc", "wo", "delay", "ts", *_COMMON_KWARGS))
-        self._init_core(b0, wc, wo, ts, u_min, u_max, rate_limit, u0)
+        self._init_core(b0, wc, wo, ts, u_min, u_max, rate_limit, u0, y_min, y_max)
         self.delay = as_param("delay", delay, lo=0.0)
         self._n = _whole_steps("delay", self.delay, "ts", self.ts)
         self._validate_params()
@@ -78,6 +79,14 @@ class DelayedInputADRC(_ADRCCore):
         self._k = 0
         self._uniform = bool(np.all(n == n[0]))
         self._cols = np.arange(batch_size)
+
+    def coefficients(self) -> dict[str, Any]:
+        """:meth:`_ADRCCore.coefficients` and ``n``, the delay in samples per loop ``(B,)``."""
+        return {**super().coefficients(), "n": self._nb}
+
+    def _reinit_models(self, bad: np.ndarray, y: np.ndarray, u: np.ndarray) -> None:
+        # the delay line as if u had always been applied
+        self._ubuf[:, bad] = u[bad]
 
     def _advance_models(self, u: np.ndarray) -> np.ndarray:
         size, k = self._size, self._k

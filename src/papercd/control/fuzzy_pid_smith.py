@@ -28,11 +28,15 @@ import numpy as np
 from .._jit import HAVE_NUMBA
 from .._jit import inline as _inline
 from .._jit import njit as _njit
+from .._jit import py_func
 from .._validation import as_param, check_no_kwargs
-from ..plant.fopdt import FOPDT
+from ..plant.fopdt import FOPDT, lag_step
 from .base import Controller, LinearForm
 from .fuzzy import fuzzy_table, infer, infer_one
+from .padrc import smith_feedback
 from .smith_pi import SmithModel, SmithStateMixin, finish_init_with_model
+
+_smith_fb = py_func(smith_feedback)
 
 __all__ = ["FuzzyPIDSmith", "TABLE1_GAINS", "HAVE_NUMBA"]
 
@@ -77,6 +81,26 @@ def fuzzy_gains(e, d, ke, kec, kp0, ki0, kd0, sp, si, sd, coef, per_unit, n1):  
     return kp if kp > 0.0 else 0.0, ki if ki > 0.0 else 0.0, kd if kd > 0.0 else 0.0
 
 
+@_inline
+def pid_rate(e, e_prev, d_prev, a, b):
+    """The filtered error rate ``a d_prev + (1 - a) / ts (e - e_prev)`` (``b = (1 - a) / ts``)."""
+    return a * d_prev + b * (e - e_prev)
+
+
+@_inline
+def pid_law(e, integral, d, kp, kd):
+    """The raw PID command ``Kp e + I + Kd d``."""
+    return kp * e + integral + kd * d
+
+
+@_inline
+def pid_track(u, e, d, kp, ki, kd, ts):
+    """The integral after the applied command ``u`` (tracking anti-windup): ``u + (Ki ts - Kp) e - Kd d``."""
+    return u + (ki * ts - kp) * e - kd * d
+
+
+_rate, _law, _track = py_func(pid_rate), py_func(pid_law), py_func(pid_track)
+
 #: the ``coef`` argument of :func:`fuzzy_gains` without a table (exact inference; never read)
 _NO_TABLE = np.zeros((1, 12))
 _NO_TABLE.setflags(write=False)
@@ -110,10 +134,10 @@ def _control_kernel(r, y, ym, ym1, e_prev, d_prev, first, a, bcoef, ke, kec, kp0
     u_raw = np.empty(nb)
     for b in range(nb):
         rb = r[b if r.shape[0] > 1 else 0]
-        v = ym[b] + (y[b] - ym1[b])
+        v = smith_feedback(y[b], ym[b], ym1[b])
         e = rb - v
         ep = e if first else e_prev[b]
-        d = a[b if a.shape[0] > 1 else 0] * d_prev[b] + bcoef[b if bcoef.shape[0] > 1 else 0] * (e - ep)
+        d = pid_rate(e, ep, d_prev[b], a[b if a.shape[0] > 1 else 0], bcoef[b if bcoef.shape[0] > 1 else 0])
         kp, ki, kd = fuzzy_gains(e, d, ke[b if ke.shape[0] > 1 else 0], kec[b if kec.shape[0] > 1 else 0],
                                  kp0[b if kp0.shape[0] > 1 else 0], ki0[b if ki0.shape[0] > 1 else 0],
                                  kd0[b if kd0.shape[0] > 1 else 0], sp[b if sp.shape[0] > 1 else 0],
@@ -124,7 +148,7 @@ def _control_kernel(r, y, ym, ym1, e_prev, d_prev, first, a, bcoef, ke, kec, kp0
         kp_out[b] = kp
         ki_out[b] = ki
         kd_out[b] = kd
-        u_raw[b] = kp * e + integral[b] + kd * d
+        u_raw[b] = pid_law(e, integral[b], d, kp, kd)
     return yfb, e_out, d_out, kp_out, ki_out, kd_out, u_raw
 
 
@@ -146,11 +170,11 @@ def _commit_kernel(u, e, d, kp, ki, kd, ts, x_p, phi_p, c_p, n_p, buf_p, k_p, x_
     for b in range(nb):
         ub = u[b]
         g = b if kp.shape[0] > 1 else 0  # gains are (B,) after a sample, (1,) right after reset
-        integral[b] = ub + (ki[g] * ts - kp[g]) * e[b] - kd[g] * d[b]
+        integral[b] = pid_track(ub, e[b], d[b], kp[g], ki[g], kd[g], ts)
         buf_p[row_p, b] = ub
-        x_p[b] = phi_p[b] * x_p[b] + c_p[b] * buf_p[(k_p - n_p[b]) % size_p, b]
+        x_p[b] = lag_step(x_p[b], phi_p[b], c_p[b], buf_p[(k_p - n_p[b]) % size_p, b])
         buf_m[row_m, b] = ub
-        x_m[b] = phi_m[b] * x_m[b] + c_m[b] * buf_m[(k_m - n_m[b]) % size_m, b]
+        x_m[b] = lag_step(x_m[b], phi_m[b], c_m[b], buf_m[(k_m - n_m[b]) % size_m, b])
     return integral
 
 
@@ -226,7 +250,7 @@ class FuzzyPIDSmith(SmithStateMixin, Controller):
         the exact centroid); ``"exact"`` evaluates the exact centroid every
         sample (:func:`~papercd.control.fuzzy.infer`, or its compiled twin
         :func:`~papercd.control.fuzzy.infer_one`; slower than the table).
-    u_min, u_max, rate_limit, u0
+    u_min, u_max, rate_limit, u0, y_min, y_max
         See :class:`~papercd.control.base.Controller`. The internal model
         starts at the steady state of ``u0`` and is driven by the applied
         (limited) command.
@@ -266,15 +290,16 @@ class FuzzyPIDSmith(SmithStateMixin, Controller):
         """
         return [("kp", 0.01 / K, 20.0 / K), ("ki", 0.1 / (K * (T + l)), 20.0 / (K * T))]
     state_names = ("integral", "_d", "_e", "_first", "_yfb", "_gains")
+    state_kinds = {"_first": "bool", "_gains": "gains"}
 
     def __init__(self, kp: Any, ki: Any, kd: Any, model: FOPDT, ts: float, *, ke: Any = 3.0, kec: Any = None,
                  sp: Any = None, si: Any = None, sd: Any = None, tdf: Any = None, fuzzy: str = "table",
                  backend: str = "auto", u_min: Any = None, u_max: Any = None, rate_limit: Any = None,
-                 u0: Any = 0.0, **kwargs: Any) -> None:
+                 u0: Any = 0.0, y_min: Any = None, y_max: Any = None, **kwargs: Any) -> None:
         check_no_kwargs("FuzzyPIDSmith()", kwargs,
                         ("kp", "ki", "kd", "model", "ts", "ke", "kec", "sp", "si", "sd", "tdf", "fuzzy",
-                         "backend", "u_min", "u_max", "rate_limit", "u0"))
-        super().__init__(ts, u_min=u_min, u_max=u_max, rate_limit=rate_limit, u0=u0)
+                         "backend", "u_min", "u_max", "rate_limit", "u0", "y_min", "y_max"))
+        super().__init__(ts, u_min=u_min, u_max=u_max, rate_limit=rate_limit, u0=u0, y_min=y_min, y_max=y_max)
         if fuzzy not in ("table", "exact"):
             raise ValueError(f"fuzzy must be 'table' or 'exact', got {fuzzy!r}")
         if backend not in ("auto", "numpy", "numba"):
@@ -363,13 +388,13 @@ class FuzzyPIDSmith(SmithStateMixin, Controller):
             self._gains = (kp, ki, kd)
             self._yfb, self._e, self._d, self._first = yfb, e, d, False
             return u_raw
-        yfb = ym + (y - ym1)  # this order: a bit-exact model gives y_fb = ym exactly
+        yfb = _smith_fb(y, ym, ym1)  # ym + (y - ym1): a bit-exact model gives y_fb = ym exactly
         e = r - yfb
         e_prev = e if self._first else self._e  # the first sample takes the rate as zero
-        d = self._a * self._d + self._b * (e - e_prev)
+        d = _rate(e, e_prev, self._d, self._a, self._b)
         kp, ki, kd = self._gains = self._fuzzy(e, d)
         self._yfb, self._e, self._d, self._first = yfb, e, d, False
-        return kp * e + self.integral + kd * d
+        return _law(e, self.integral, d, kp, kd)
 
     def _commit(self, u: np.ndarray) -> None:
         kp, ki, kd = self._gains
@@ -385,7 +410,7 @@ class FuzzyPIDSmith(SmithStateMixin, Controller):
             return
         # Tracking anti-windup: the integrator follows the applied command
         # (equal to integral + Ki ts e when unsaturated), same form as pc.PI.
-        self.integral = u + (ki * self.ts - kp) * self._e - kd * self._d
+        self.integral = _track(u, self._e, self._d, kp, ki, kd, self.ts)
         self._smith.advance(u)
 
     def _bumpless(self, r: np.ndarray, y: np.ndarray, u: np.ndarray) -> None:
@@ -393,7 +418,34 @@ class FuzzyPIDSmith(SmithStateMixin, Controller):
         # so the next sample continues from u as an ordinary PID step would.
         e = np.broadcast_to(r - self._yfb, (self.batch_size,)).astype(float)
         kp, ki, kd = self._gains = self._fuzzy(e, self._d)
-        self.integral = u + (ki * self.ts - kp) * e - kd * self._d
+        self.integral = _track(u, e, self._d, kp, ki, kd, self.ts)
+
+    def coefficients(self) -> dict[str, Any]:
+        """:meth:`Controller.coefficients`, the initial gains ``kp``, ``ki``, ``kd``, the scaling ``ke``, ``kec``,
+        ``sp``, ``si``, ``sd``, the rate filter's ``a``, ``b`` and the inference: ``table`` (the
+        :class:`~papercd.control.fuzzy.FuzzyTable`, ``None`` for ``fuzzy="exact"``)."""
+        return {**super().coefficients(), "kp": self.kp, "ki": self.ki, "kd": self.kd, "ke": self.ke, "kec": self.kec,
+                "sp": self.sp, "si": self.si, "sd": self.sd, "a": self._a, "b": self._b, "table": self._table}
+
+    def _fault_sum(self, u_raw: np.ndarray) -> np.ndarray:
+        return u_raw + self.integral + self._d + self._smith.free.x + self._smith.delayed.x
+
+    def _recover(self, bad: np.ndarray, r: np.ndarray, y: np.ndarray, u: np.ndarray) -> None:
+        # models at the steady state of u; a fresh start of the PID from the last valid measurement:
+        # zero rate, the gains of that error, the integral that gives u (the _bumpless rule)
+        self._smith.reinit(bad, u)
+        ym, ym1 = self._smith.outputs()
+        yfb = _smith_fb(y, ym, ym1)
+        e = r - yfb
+        d = np.zeros(self.batch_size)
+        kp, ki, kd = self._fuzzy(e, d)
+        integral = _track(u, e, d, kp, ki, kd, self.ts)
+        self.integral = np.where(bad, integral, self.integral)
+        self._yfb = np.where(bad, yfb, self._yfb)
+        self._e = np.where(bad, e, self._e)
+        self._d = np.where(bad, d, self._d)
+        self._gains = tuple(np.where(bad, g, np.broadcast_to(old, (self.batch_size,)))
+                            for g, old in zip((kp, ki, kd), self._gains))
 
     @property
     def gains(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

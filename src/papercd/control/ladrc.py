@@ -32,12 +32,50 @@ from typing import Any
 
 import numpy as np
 
+from .._jit import inline, py_func
 from .._validation import TINY, as_param, check_no_kwargs, check_positive
 from .base import Controller, LinearForm
 
-__all__ = ["LADRC"]
+__all__ = ["LADRC", "eso_correct", "eso_law", "eso_predict", "eso_bumpless", "eso_start"]
 
-_COMMON_KWARGS = ("u_min", "u_max", "rate_limit", "u0")
+_COMMON_KWARGS = ("u_min", "u_max", "rate_limit", "u0", "y_min", "y_max")
+
+
+# The ESO's arithmetic, once: scalar step functions the compiled kernels inline (papercd.sim.fast,
+# papercd.sim.fast_transport) and _ADRCCore calls on (B,) arrays; the same bits either way.
+@inline
+def eso_correct(yfb, xp1, xp2, l1, l2):
+    """The current observer's correction with ``y_fb(k)``: ``(z1, z2)``."""
+    e = yfb - xp1
+    return xp1 + l1 * e, xp2 + l2 * e
+
+
+@inline
+def eso_law(r, z1, z2, kr, k2):
+    """The control law ``(wc (r - z1) - z2) / b0``, as ``kr (r - z1) - k2 z2``."""
+    return kr * (r - z1) - k2 * z2
+
+
+@inline
+def eso_predict(z1, z2, ue, ts, b0ts):
+    """The predicted ``xhat1(k+1)`` from the applied (or delayed) command ``ue``; ``xhat2(k+1) = z2``."""
+    return z1 + ts * z2 + b0ts * ue
+
+
+@inline
+def eso_bumpless(r, yfb, u, wc, b0):
+    """The predicted ``xhat2`` that makes the next command ``u`` (``xhat1 = y_fb``, an unchanged measurement)."""
+    return wc * (r - yfb) - b0 * u
+
+
+@inline
+def eso_start(u, b0):
+    """``xhat2`` at the first sample, ``-b0 u``: the observer takes over from a manual command ``u`` without a kick."""
+    return -b0 * u
+
+
+_correct, _law, _predict, _bumpless_x2, _start_x2 = (py_func(f) for f in (eso_correct, eso_law, eso_predict,
+                                                                         eso_bumpless, eso_start))
 
 
 def _whole_steps(name: str, value: np.ndarray, base_name: str, base: float, what: str = "") -> np.ndarray:
@@ -81,10 +119,12 @@ class _ADRCCore(Controller):
     # _xp1, _xp2: the ESO's predicted state for the next sample; _started: the
     # observer has been initialised from the first measurement.
     state_names = ("_xp1", "_xp2", "_started")
+    state_kinds = {"_started": "bool"}
 
     def _init_core(self, b0: Any, wc: Any, wo: Any, ts: float, u_min: Any, u_max: Any, rate_limit: Any,
-                   u0: Any) -> None:
-        Controller.__init__(self, ts, u_min=u_min, u_max=u_max, rate_limit=rate_limit, u0=u0)
+                   u0: Any, y_min: Any = None, y_max: Any = None) -> None:
+        Controller.__init__(self, ts, u_min=u_min, u_max=u_max, rate_limit=rate_limit, u0=u0, y_min=y_min,
+                            y_max=y_max)
         self.b0, self.wc, self.wo = b0, wc, wo
 
     # ------------------------------------------------------------ parameters
@@ -127,32 +167,17 @@ class _ADRCCore(Controller):
         # (bumpless initialisation), so switching on never kicks the process.
         b = self.batch_size
         self._xp1 = np.array(np.broadcast_to(yfb, (b,)), dtype=float)
-        self._xp2 = np.broadcast_to(-self.b0 * self._u_last, (b,)).astype(float)
+        self._xp2 = np.broadcast_to(_start_x2(self._u_last, self.b0), (b,)).astype(float)
         self._started = True
 
     # ------------------------------------------------------------ save / restore
     #: attributes holding internal-model simulators (``DiscreteFOPDT``), saved through their own state()
     _sim_names: tuple[str, ...] = ()
 
-    def state(self) -> dict[str, Any]:
-        """Deep copy of everything needed to continue exactly, internal model simulators included."""
-        st = super().state()
-        for name in self._sim_names:
-            sim = getattr(self, name, None)
-            st[name] = None if sim is None else sim.state()
-        return st
+    def _sim_entries(self) -> dict[str, Any]:
+        return {name: getattr(self, name, None) for name in self._sim_names}
 
-    def load_state(self, state: dict[str, Any]) -> None:
-        """Restore a state from :meth:`state` of a controller of the same kind, batch size and model."""
-        st = dict(state)
-        sims = {name: st.pop(name, None) for name in self._sim_names}
-        super().load_state(st)
-        for name, sub in sims.items():
-            sim = getattr(self, name, None)
-            if (sim is None) != (sub is None):
-                raise ValueError(f"state does not match this controller's internal model {name}")
-            if sim is not None:
-                sim.load_state(sub)
+    def _state_loaded(self) -> None:
         self._params_changed()  # coefficients that depend on saved state (the speed) follow it
 
     # ------------------------------------------------------------ hooks
@@ -169,21 +194,18 @@ class _ADRCCore(Controller):
         yfb = self._feedback(y, True)
         if not self._started:
             self._start(yfb)
-        xp1 = self._xp1
-        e = yfb - xp1
-        z1 = xp1 + self._l1 * e
-        z2 = self._xp2 + self._l2 * e
+        z1, z2 = _correct(yfb, self._xp1, self._xp2, self._l1, self._l2)
         self._z1 = z1
         self._z2 = z2
         self._yfb = yfb
-        return self._kr * (r - z1) - self._k2 * z2
+        return _law(r, z1, z2, self._kr, self._k2)
 
     def _commit(self, u: np.ndarray) -> None:
         ue = self._advance_models(u)
         self._ue = ue
         # Prediction with the applied (limited) command: observer anti-windup.
         z2 = self._z2
-        self._xp1 = self._z1 + self.ts * z2 + self._b0ts * ue
+        self._xp1 = _predict(self._z1, z2, ue, self.ts, self._b0ts)
         self._xp2 = z2
 
     def _bumpless(self, r: np.ndarray, y: np.ndarray, u: np.ndarray) -> None:
@@ -199,7 +221,34 @@ class _ADRCCore(Controller):
         b = self.batch_size
         yfb = np.array(np.broadcast_to(self._feedback(y, False), (b,)), dtype=float)
         self._xp1 = yfb
-        self._xp2 = np.broadcast_to(self.wc * (r - yfb) - self.b0 * u, (b,)).astype(float)
+        self._xp2 = np.broadcast_to(_bumpless_x2(r, yfb, u, self.wc, self.b0), (b,)).astype(float)
+
+    def coefficients(self) -> dict[str, Any]:
+        """:meth:`Controller.coefficients` and ``b0``, ``wc``, the observer gains ``l1``, ``l2`` and ``kr = wc / b0``,
+        ``k2 = 1 / b0``, ``b0ts = b0 ts``."""
+        return {**super().coefficients(), "b0": self.b0, "wc": self.wc, "l1": self._l1, "l2": self._l2, "kr": self._kr,
+                "k2": self._k2, "b0ts": self._b0ts}
+
+    # ------------------------------------------------------------ fault check
+    def _fault_models(self) -> list[np.ndarray]:
+        """Internal model outputs and filter states that the fault check adds, in the kernels' order."""
+        return []
+
+    def _fault_sum(self, u_raw: np.ndarray) -> np.ndarray:
+        total = u_raw + self._xp1 + self._xp2
+        for v in self._fault_models():
+            total = total + v
+        return total
+
+    def _reinit_models(self, bad: np.ndarray, y: np.ndarray, u: np.ndarray) -> None:
+        """Internal models and filters of the loops ``bad`` at the steady state of ``u`` (subclass hook)."""
+
+    def _recover(self, bad: np.ndarray, r: np.ndarray, y: np.ndarray, u: np.ndarray) -> None:
+        # models at the steady state of the applied command, then the bumpless ESO of _bumpless
+        self._reinit_models(bad, y, u)
+        yfb = self._feedback(y, False)
+        self._xp1 = np.where(bad, yfb, self._xp1)
+        self._xp2 = np.where(bad, _bumpless_x2(r, yfb, u, self.wc, self.b0), self._xp2)
 
     def observer_record(self) -> np.ndarray:
         """``[z1, z2, y_fb, u_eso]`` of the last sample, shape ``(4, B)`` (NaN before the first sample).
@@ -289,6 +338,8 @@ class LADRC(_ADRCCore):
         Output limits; the applied, limited command drives the observer.
     rate_limit : float or array_like, optional
         Largest ``|du/dt|`` of the command.
+    y_min, y_max : float or array_like, optional
+        Physical range of the measurement (see :class:`~papercd.control.base.Controller`).
     u0 : float or array_like
         Command before the first sample. The observer is initialised at the
         first sample to ``[y(0), -b0 u0]``, so the controller takes over a
@@ -312,8 +363,8 @@ class LADRC(_ADRCCore):
     kind = "ladrc"
 
     def __init__(self, b0: Any, wc: Any, wo: Any, ts: float, u_min: Any = None, u_max: Any = None, *,
-                 rate_limit: Any = None, u0: Any = 0.0, **kwargs: Any) -> None:
+                 rate_limit: Any = None, u0: Any = 0.0, y_min: Any = None, y_max: Any = None, **kwargs: Any) -> None:
         check_no_kwargs("LADRC()", kwargs, ("b0", "wc", "wo", "ts", *_COMMON_KWARGS))
-        self._init_core(b0, wc, wo, ts, u_min, u_max, rate_limit, u0)
+        self._init_core(b0, wc, wo, ts, u_min, u_max, rate_limit, u0, y_min, y_max)
         self._validate_params()
         self._finish_init()

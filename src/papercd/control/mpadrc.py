@@ -31,16 +31,54 @@ from typing import Any
 
 import numpy as np
 
+from .._jit import inline, py_func
 from .._validation import as_param, check_no_kwargs, check_scalar_positive
 from ..plant.fopdt import FOPDT
 from .base import LinearForm
 from .ladrc import _COMMON_KWARGS, _ADRCCore
 from .padrc import _check_model, _lag_block, _model_steps, check_model_lines
 
-__all__ = ["MPADRC", "FEEDBACK_READINGS"]
+__all__ = ["MPADRC", "FEEDBACK_READINGS", "feedback_filtered", "feedback_weighted", "filters_start_filtered",
+           "filters_start_weighted"]
 
 #: The two readings of the paper's feedback signal (docs/controllers.md, "The two readings of M-PADRC").
 FEEDBACK_READINGS = ("filtered", "weighted")
+
+
+# The feedback signal's arithmetic, once: scalar step functions the compiled kernels inline
+# (papercd.sim.fast, papercd.sim.fast_transport) and MPADRC calls on (B,) arrays.
+@inline
+def feedback_filtered(y, ypm, ym1, xw, xd, phw, cw, phd, cd):
+    """``(y_fb, xw, xd)`` of the filtered reading: ``y_m1 + W (y_p' - y_m1) + F (y - y_m1)``, both lags stepped."""
+    dw = ypm - ym1
+    dd = y - ym1
+    xw = phw * xw + cw * dw
+    xd = phd * xd + cd * dd
+    return ym1 + xw + xd, xw, xd
+
+
+@inline
+def feedback_weighted(y, ypm, xw, phw, cw):
+    """``(y_fb, xw)`` of the weighted reading (eq. 14): ``y + W (y_p' - y)``, the lag stepped."""
+    dw = ypm - y
+    xw = phw * xw + cw * dw
+    return y + xw, xw
+
+
+@inline
+def filters_start_filtered(y, ypm, ym1, gw):
+    """``(xw, xd)`` at the steady state of their first inputs (the first sample, a recovery)."""
+    return gw * (ypm - ym1), y - ym1
+
+
+@inline
+def filters_start_weighted(y, ypm, gw):
+    """``xw`` of the weighted reading at the steady state of its first input."""
+    return gw * (ypm - y)
+
+
+_fb_f, _fb_w, _start_f, _start_w = (py_func(f) for f in (feedback_filtered, feedback_weighted, filters_start_filtered,
+                                                        filters_start_weighted))
 
 
 def _current_form(tau: np.ndarray, gain: np.ndarray, ts: float) -> tuple[np.ndarray, np.ndarray]:
@@ -98,7 +136,7 @@ class MPADRC(_ADRCCore):
         delayed model follows transport (a position-indexed delay line, as
         the process: its delay is ``l_m / v(t)`` following the material) and
         ``W``'s time constant ``l_m / (2 p_m)`` uses the current delay ``l_m / v``.
-    u_min, u_max, rate_limit, u0
+    u_min, u_max, rate_limit, u0, y_min, y_max
         See :class:`~papercd.control.base.Controller`.
     min_speed : float
         Slowest relative speed the transport delay line is sized for
@@ -116,6 +154,7 @@ class MPADRC(_ADRCCore):
     model_args = ("model",)
     param_names = ("b0", "wc", "wo", "pm", "tf")
     state_names = _ADRCCore.state_names + ("_xw", "_xd", "_speed")
+    state_kinds = {**_ADRCCore.state_kinds, "_speed": "speed"}
 
     @classmethod
     def search_space(cls, K: float, T: float, l: float) -> list[tuple[str, float, float]]:
@@ -125,10 +164,11 @@ class MPADRC(_ADRCCore):
 
     def __init__(self, b0: Any, wc: Any, wo: Any, model: FOPDT, pm: Any, tf: Any, ts: float,
                  feedback: str = "filtered", speed_scheduled: bool = False, u_min: Any = None, u_max: Any = None,
-                 *, rate_limit: Any = None, u0: Any = 0.0, min_speed: float = 0.5, **kwargs: Any) -> None:
+                 *, rate_limit: Any = None, u0: Any = 0.0, min_speed: float = 0.5, y_min: Any = None,
+                 y_max: Any = None, **kwargs: Any) -> None:
         check_no_kwargs("MPADRC()", kwargs, ("b0", "wc", "wo", "model", "pm", "tf", "ts", "feedback",
                                              "speed_scheduled", *_COMMON_KWARGS, "min_speed"))
-        self._init_core(b0, wc, wo, ts, u_min, u_max, rate_limit, u0)
+        self._init_core(b0, wc, wo, ts, u_min, u_max, rate_limit, u0, y_min, y_max)
         if feedback not in FEEDBACK_READINGS:
             raise ValueError(f"feedback must be one of {', '.join(repr(f) for f in FEEDBACK_READINGS)}, "
                              f"got {feedback!r}")
@@ -223,25 +263,42 @@ class MPADRC(_ADRCCore):
         ypm = self._sim_p.output()
         if self._filtered:
             ym1 = self._sim_m.output()
-            dw = ypm - ym1
-            dd = y - ym1
+            xw, xd = self._xw, self._xd
             if update and not self._started:
                 # first sample: filters at the steady state of their first input (no start-up transient)
-                self._xw = self._gw * dw
-                self._xd = dd
-            xw = self._phw * self._xw + self._cw * dw
-            xd = self._phd * self._xd + self._cd * dd
+                xw, xd = _start_f(y, ypm, ym1, self._gw)
+            yfb, xw, xd = _fb_f(y, ypm, ym1, xw, xd, self._phw, self._cw, self._phd, self._cd)
             if update:
                 self._xw = xw
                 self._xd = xd
-            return ym1 + xw + xd
-        dw = ypm - y
+            return yfb
+        xw = self._xw
         if update and not self._started:
-            self._xw = self._gw * dw
-        xw = self._phw * self._xw + self._cw * dw
+            xw = _start_w(y, ypm, self._gw)
+        yfb, xw = _fb_w(y, ypm, xw, self._phw, self._cw)
         if update:
             self._xw = xw
-        return y + xw
+        return yfb
+
+    def coefficients(self) -> dict[str, Any]:
+        """:meth:`_ADRCCore.coefficients` and the filters': ``gw = (p_m - 1) / p_m``, ``W``'s ``phw``, ``cw`` (at the
+        current speed) and ``w_rate = -ts / tau_W`` at nominal speed, the mismatch filter's ``phd``, ``cd``."""
+        return {**super().coefficients(), "gw": self._gw, "phw": self._phw, "cw": self._cw, "w_rate": self._w_rate,
+                "phd": self._phd, "cd": self._cd}
+
+    def _fault_models(self) -> list[np.ndarray]:
+        models = [self._sim_p.x] if self._sim_m is None else [self._sim_p.x, self._sim_m.x]
+        return models + [self._xw, self._xd]
+
+    def _reinit_models(self, bad: np.ndarray, y: np.ndarray, u: np.ndarray) -> None:
+        self._sim_p.reinit(bad, u)
+        if self._filtered:
+            self._sim_m.reinit(bad, u)
+            xw, xd = _start_f(y, self._sim_p.x, self._sim_m.x, self._gw)
+            self._xw = np.where(bad, xw, self._xw)
+            self._xd = np.where(bad, xd, self._xd)
+        else:
+            self._xw = np.where(bad, _start_w(y, self._sim_p.x, self._gw), self._xw)
 
     def _advance_models(self, u: np.ndarray) -> np.ndarray:
         self._sim_p.advance(u)

@@ -14,12 +14,22 @@ from typing import Any
 
 import numpy as np
 
+from .._jit import inline, py_func
 from .._memory import check_allocation
 from .._validation import check_no_kwargs
 from ..plant.fopdt import FOPDT
 from .ladrc import _COMMON_KWARGS, _ADRCCore, _whole_steps
 
-__all__ = ["PADRC"]
+__all__ = ["PADRC", "smith_feedback"]
+
+
+@inline
+def smith_feedback(y, ypm, ym1):
+    """The Smith predictor's signal ``y_p' + (y - y_m1)``, in this order: a bit-exact model gives ``y_p'``."""
+    return ypm + (y - ym1)
+
+
+_smith_fb = py_func(smith_feedback)
 
 
 def _check_model(model: Any) -> FOPDT:
@@ -88,7 +98,7 @@ class PADRC(_ADRCCore):
         delay must be a whole multiple of ``ts`` (the delay line is exact).
     ts : float
         Sample time in seconds, ``> 0``.
-    u_min, u_max, rate_limit, u0
+    u_min, u_max, rate_limit, u0, y_min, y_max
         See :class:`~papercd.control.base.Controller`. The internal model
         starts at the steady state of ``u0`` and is driven by the applied
         (limited) command.
@@ -113,9 +123,10 @@ class PADRC(_ADRCCore):
     _sim_names = ("_sim_p", "_sim_m")
 
     def __init__(self, b0: Any, wc: Any, wo: Any, model: FOPDT, ts: float, u_min: Any = None, u_max: Any = None,
-                 *, rate_limit: Any = None, u0: Any = 0.0, **kwargs: Any) -> None:
+                 *, rate_limit: Any = None, u0: Any = 0.0, y_min: Any = None, y_max: Any = None,
+                 **kwargs: Any) -> None:
         check_no_kwargs("PADRC()", kwargs, ("b0", "wc", "wo", "model", "ts", *_COMMON_KWARGS))
-        self._init_core(b0, wc, wo, ts, u_min, u_max, rate_limit, u0)
+        self._init_core(b0, wc, wo, ts, u_min, u_max, rate_limit, u0, y_min, y_max)
         self.model = _check_model(model)
         _model_steps(self.model, self.ts)
         self._validate_params()
@@ -135,7 +146,14 @@ class PADRC(_ADRCCore):
 
     def _feedback(self, y: np.ndarray, update: bool) -> np.ndarray:
         # Outputs are read before the step (they do not depend on u(k)); no state changes here.
-        return self._sim_p.output() + (y - self._sim_m.output())
+        return _smith_fb(y, self._sim_p.output(), self._sim_m.output())
+
+    def _fault_models(self) -> list[np.ndarray]:
+        return [self._sim_p.x, self._sim_m.x]
+
+    def _reinit_models(self, bad: np.ndarray, y: np.ndarray, u: np.ndarray) -> None:
+        self._sim_p.reinit(bad, u)
+        self._sim_m.reinit(bad, u)
 
     def _advance_models(self, u: np.ndarray) -> np.ndarray:
         self._sim_p.advance(u)

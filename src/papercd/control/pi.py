@@ -6,10 +6,34 @@ from typing import Any
 
 import numpy as np
 
+from .._jit import inline, py_func
 from .._validation import as_param, check_no_kwargs
 from .base import Controller, LinearForm
 
-__all__ = ["PI"]
+__all__ = ["PI", "pi_law", "pi_track", "pi_bumpless"]
+
+
+# The PI's arithmetic, once: scalar step functions the compiled kernels inline (papercd.sim.fast,
+# papercd.sim.fast_transport) and the class below calls on (B,) arrays; the same bits either way.
+@inline
+def pi_law(e, integral, kp):
+    """The raw command ``kp e + integral``."""
+    return kp * e + integral
+
+
+@inline
+def pi_track(u, e, c_track):
+    """The integral after the applied command ``u``: tracking anti-windup, ``c_track = ki ts - kp``."""
+    return u + c_track * e
+
+
+@inline
+def pi_bumpless(u, e, kp, ki, ts):
+    """The integral that makes the next command ``u`` for an unchanged error ``e``."""
+    return u - kp * e + ki * ts * e
+
+
+_law, _track, _bumpless = py_func(pi_law), py_func(pi_track), py_func(pi_bumpless)
 
 
 class PI(Controller):
@@ -28,7 +52,7 @@ class PI(Controller):
         Integral gain in 1/s, ``>= 0``.
     ts : float
         Sample time in seconds, ``> 0``.
-    u_min, u_max, rate_limit, u0
+    u_min, u_max, rate_limit, u0, y_min, y_max
         See :class:`~papercd.control.base.Controller`.
 
     Examples
@@ -51,9 +75,9 @@ class PI(Controller):
         return [("kp", 0.01 / K, 10.0 / K), ("ki", 0.1 / (K * tau), 10.0 / (K * tau))]
 
     def __init__(self, kp: Any, ki: Any, ts: float, u_min: Any = None, u_max: Any = None, *,
-                 rate_limit: Any = None, u0: Any = 0.0, **kwargs: Any) -> None:
-        check_no_kwargs("PI()", kwargs, ("kp", "ki", "ts", "u_min", "u_max", "rate_limit", "u0"))
-        super().__init__(ts, u_min=u_min, u_max=u_max, rate_limit=rate_limit, u0=u0)
+                 rate_limit: Any = None, u0: Any = 0.0, y_min: Any = None, y_max: Any = None, **kwargs: Any) -> None:
+        check_no_kwargs("PI()", kwargs, ("kp", "ki", "ts", "u_min", "u_max", "rate_limit", "u0", "y_min", "y_max"))
+        super().__init__(ts, u_min=u_min, u_max=u_max, rate_limit=rate_limit, u0=u0, y_min=y_min, y_max=y_max)
         self.kp, self.ki = kp, ki
         self._validate_params()
         self._finish_init()
@@ -71,7 +95,7 @@ class PI(Controller):
     def _control(self, r: np.ndarray, y: np.ndarray) -> np.ndarray:
         e = r - y
         self._e = e
-        return self.kp * e + self.integral
+        return _law(e, self.integral, self.kp)
 
     def _params_changed(self) -> None:
         self._c_track = self.ki * self.ts - self.kp
@@ -79,11 +103,20 @@ class PI(Controller):
     def _commit(self, u: np.ndarray) -> None:
         # Tracking anti-windup: the integrator follows the applied command,
         # integral = u - kp e + ki ts e (equal to integral + ki ts e when unsaturated).
-        self.integral = u + self._c_track * self._e
+        self.integral = _track(u, self._e, self._c_track)
 
     def _bumpless(self, r: np.ndarray, y: np.ndarray, u: np.ndarray) -> None:
-        e = r - y
-        self.integral = u - self.kp * e + self.ki * self.ts * e
+        self.integral = _bumpless(u, r - y, self.kp, self.ki, self.ts)
+
+    def coefficients(self) -> dict[str, Any]:
+        """:meth:`Controller.coefficients` and ``kp``, ``c_track = ki ts - kp``, ``ki``."""
+        return {**super().coefficients(), "kp": self.kp, "ki": self.ki, "c_track": self._c_track}
+
+    def _fault_sum(self, u_raw: np.ndarray) -> np.ndarray:
+        return u_raw + self.integral
+
+    def _recover(self, bad: np.ndarray, r: np.ndarray, y: np.ndarray, u: np.ndarray) -> None:
+        self.integral = np.where(bad, _bumpless(u, r - y, self.kp, self.ki, self.ts), self.integral)
 
     def linear_form(self, index: int = 0) -> LinearForm:
         """Continuous ``kp + ki/s`` and the discrete forward-Euler PI, inputs ``(r, y)``."""

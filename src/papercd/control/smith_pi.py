@@ -22,12 +22,15 @@ from typing import Any
 
 import numpy as np
 
+from .._jit import inline, py_func
 from .._validation import as_param, check_no_kwargs, check_scalar_positive, named_batch_size
 from ..plant.fopdt import FOPDT
 from .base import Controller, LinearForm
-from .pi import PI
+from .pi import PI, pi_bumpless
 
-__all__ = ["FilteredSmithPI", "SmithModel", "SmithStateMixin"]
+_pi_bumpless = py_func(pi_bumpless)
+
+__all__ = ["FilteredSmithPI", "SmithModel", "SmithStateMixin", "smith_filter"]
 
 
 class SmithModel:
@@ -99,6 +102,11 @@ class SmithModel:
         self.free.load_state(state["_sim_p"])
         self.delayed.load_state(state["_sim_m"])
 
+    def reinit(self, bad: np.ndarray, u: np.ndarray) -> None:
+        """Both simulators of the loops ``bad`` at the steady state of ``u`` (a controller's fault recovery)."""
+        self.free.reinit(bad, u)
+        self.delayed.reinit(bad, u)
+
     def parameters(self, index: int) -> tuple[float, float, int]:
         """``(K_m, T_m, delay in samples)`` of batch element ``index``."""
         pick = lambda p: float(p[index] if p.size > 1 else p[0])  # noqa: E731
@@ -126,18 +134,17 @@ class SmithStateMixin:
     class list of a controller that owns a Smith model.
     """
 
-    def state(self) -> dict[str, Any]:
-        """Controller state including both internal model simulators."""
-        st = super().state()  # type: ignore[misc]
-        st.update(self._smith.state())  # type: ignore[attr-defined]
-        return st
+    def _sim_entries(self) -> dict[str, Any]:
+        return {"_sim_p": self._smith.free, "_sim_m": self._smith.delayed}  # type: ignore[attr-defined]
 
-    def load_state(self, state: dict[str, Any]) -> None:
-        """Restore :meth:`state` (including the internal model simulators)."""
-        st = dict(state)
-        sims = {k: st.pop(k, None) for k in SmithModel.state_keys}
-        super().load_state(st)  # type: ignore[misc]
-        self._smith.load_state(sims)  # type: ignore[attr-defined]
+
+@inline
+def smith_filter(mismatch, xf, phi, one_minus_phi):
+    """The robustness filter ``F_r`` in the current form: ``phi xf + (1 - phi) (y - y_m1)``."""
+    return phi * xf + one_minus_phi * mismatch
+
+
+_filter = py_func(smith_filter)
 
 
 class FilteredSmithPI(SmithStateMixin, PI):
@@ -171,7 +178,7 @@ class FilteredSmithPI(SmithStateMixin, PI):
         ``model.delay / 2``: a project choice halfway between the classic
         Smith predictor (0) and the paper's rule ``T_f = l_m`` (section 3.3,
         see :func:`papercd.tuning.paper_rules`); not a Normey-Rico rule.
-    u_min, u_max, rate_limit, u0
+    u_min, u_max, rate_limit, u0, y_min, y_max
         See :class:`~papercd.control.base.Controller`.
 
     Examples
@@ -188,6 +195,7 @@ class FilteredSmithPI(SmithStateMixin, PI):
     model_args = ("model",)
     param_names = ("kp", "ki", "tf")
     state_names = ("integral", "_xf", "_yhat", "_first")
+    state_kinds = {"_first": "bool"}
 
     @classmethod
     def search_space(cls, K: float, T: float, l: float) -> list[tuple[str, float, float]]:
@@ -195,13 +203,14 @@ class FilteredSmithPI(SmithStateMixin, PI):
         return [("kp", 0.01 / K, 20.0 / K), ("ki", 0.1 / (K * (T + l)), 20.0 / (K * T)), ("tf", 0.02 * l, 3.0 * l)]
 
     def __init__(self, kp: Any, ki: Any, model: FOPDT, ts: float, tf: Any = None, u_min: Any = None,
-                 u_max: Any = None, *, rate_limit: Any = None, u0: Any = 0.0, **kwargs: Any) -> None:
+                 u_max: Any = None, *, rate_limit: Any = None, u0: Any = 0.0, y_min: Any = None, y_max: Any = None,
+                 **kwargs: Any) -> None:
         check_no_kwargs("FilteredSmithPI()", kwargs,
-                        ("kp", "ki", "model", "ts", "tf", "u_min", "u_max", "rate_limit", "u0"))
+                        ("kp", "ki", "model", "ts", "tf", "u_min", "u_max", "rate_limit", "u0", "y_min", "y_max"))
         self._smith = SmithModel(model, ts, type(self).__name__)
         self.model = model
         self.tf = 0.5 * model.delay if tf is None else tf
-        super().__init__(kp, ki, ts, u_min, u_max, rate_limit=rate_limit, u0=u0)
+        super().__init__(kp, ki, ts, u_min, u_max, rate_limit=rate_limit, u0=u0, y_min=y_min, y_max=y_max)
 
     # ----------------------------------------------------------- parameters
     def _validate_params(self) -> None:
@@ -241,7 +250,7 @@ class FilteredSmithPI(SmithStateMixin, PI):
             self._xf = mismatch
             self._first = False
         else:
-            self._xf = self._phi * self._xf + self._one_minus_phi * mismatch
+            self._xf = _filter(mismatch, self._xf, self._phi, self._one_minus_phi)
         self._yhat = ym + self._xf
         return super()._control(r, self._yhat)
 
@@ -252,6 +261,23 @@ class FilteredSmithPI(SmithStateMixin, PI):
     def _bumpless(self, r: np.ndarray, y: np.ndarray, u: np.ndarray) -> None:
         # PI's rule, applied to the prediction the PI actually saw.
         super()._bumpless(r, self._yhat, u)
+
+    def coefficients(self) -> dict[str, Any]:
+        """:meth:`PI.coefficients` and the robustness filter's ``phi``, ``one_minus_phi``."""
+        return {**super().coefficients(), "phi": self._phi, "one_minus_phi": self._one_minus_phi}
+
+    def _fault_sum(self, u_raw: np.ndarray) -> np.ndarray:
+        return u_raw + self.integral + self._xf + self._smith.free.x + self._smith.delayed.x
+
+    def _recover(self, bad: np.ndarray, r: np.ndarray, y: np.ndarray, u: np.ndarray) -> None:
+        # models at the steady state of u, the filter at the steady state of its input, PI's bumpless rule
+        self._smith.reinit(bad, u)
+        ym, ym1 = self._smith.outputs()
+        xf = y - ym1
+        yhat = ym + xf
+        self._xf = np.where(bad, xf, self._xf)
+        self._yhat = np.where(bad, yhat, self._yhat)
+        self.integral = np.where(bad, _pi_bumpless(u, r - yhat, self.kp, self.ki, self.ts), self.integral)
 
     # -------------------------------------------------------------- linear
     def linear_form(self, index: int = 0) -> LinearForm:

@@ -30,9 +30,46 @@ from typing import Any
 
 import numpy as np
 
+from .._jit import inline, py_func
+from .._state import StateError, decode_array
 from .._validation import as_param, check_no_kwargs, check_scalar_positive, named_batch_size
 
-__all__ = ["FOPDT", "DiscreteFOPDT", "TransportDelay"]
+__all__ = ["FOPDT", "DiscreteFOPDT", "TransportDelay", "lag_step", "lag_step_frac"]
+
+
+@inline
+def lag_step(x, phi, c_new, new):
+    """One ZOH step of the lag with a whole-sample delay: ``phi x + c_new u[k-n]``.
+
+    The simulator's arithmetic, shared with the compiled kernels (``papercd.sim.fast``).
+    """
+    return phi * x + c_new * new
+
+
+@inline
+def lag_step_frac(x, phi, c_new, new, c_old, old):
+    """:func:`lag_step` plus the fractional delay's share ``c_old u[k-n-1]``, added last."""
+    return phi * x + c_new * new + c_old * old
+
+
+_lag, _lag_frac = py_func(lag_step), py_func(lag_step_frac)
+
+
+def _check_keys(name: str, state: Any, keys: tuple[str, ...]) -> None:
+    if not isinstance(state, dict):
+        raise StateError(f"state entry {name!r} must be a dict with {', '.join(keys)}, got {type(state).__name__}")
+    missing = [k for k in keys if k not in state]
+    unknown = [k for k in state if k not in keys]
+    if missing or unknown:
+        raise StateError(f"state entry {name!r} must have the entries {', '.join(keys)}"
+                         + (f"; missing {', '.join(missing)}" if missing else "")
+                         + (f"; unknown {', '.join(unknown)}" if unknown else ""))
+
+
+def _count(name: str, v: Any) -> int:
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or v < 0:
+        raise StateError(f"state entry {name!r} must be an integer >= 0, got {v!r}")
+    return int(v)
 
 
 class FOPDT:
@@ -224,10 +261,10 @@ class DiscreteFOPDT:
         else:
             new = buf[(k - self.n) % size, self._cols]
             old = buf[(k - self.n - 1) % size, self._cols] if self._fractional else None
-        x = lag.phi * self.x + lag.c_new * new
-        if old is not None:
-            x = x + lag.c_old * old
-        self.x = x
+        # the whole simulator has one form: with a fractional delay anywhere, every loop adds its
+        # c_old term (0 for a whole delay), as the compiled kernels do
+        self.x = _lag(self.x, lag.phi, lag.c_new, new) if old is None else \
+            _lag_frac(self.x, lag.phi, lag.c_new, new, lag.c_old, old)
         self.k = k + 1
 
     def state(self) -> dict[str, Any]:
@@ -236,16 +273,64 @@ class DiscreteFOPDT:
             return {"x": self.x.copy(), "transport": self.transport.state()}
         return {"x": self.x.copy(), "buffer": self.buffer.copy(), "k": self.k}
 
-    def load_state(self, state: dict[str, Any]) -> None:
-        """Restore a state returned by :meth:`state`."""
-        self.x = np.array(state["x"], dtype=float)
+    @property
+    def coefficients(self) -> dict[str, Any]:
+        """What one step computes with: ``gain``, the lag's ``phi``, ``c_new``, ``c_old`` (all ``(B,)``), and
+        ``n`` (whole steps of delay) and ``fractional`` at constant speed, or ``transport`` (the
+        :class:`TransportDelay`) at a varying speed. For the compiled kernels, which use exactly these numbers.
+        """
+        lag = self._lag
+        out: dict[str, Any] = {"gain": self.gain, "phi": lag.phi, "c_new": lag.c_new, "c_old": lag.c_old}
         if self.transport is not None:
-            self.transport.load_state(state["transport"])
+            out["transport"] = self.transport
         else:
-            if state["buffer"].shape != self.buffer.shape or "transport" in state:
-                raise ValueError("state does not match this plant (delay-line size differs)")
-            self.buffer = state["buffer"].copy()
-            self.k = int(state["k"])
+            out.update(n=self.n, fractional=self._fractional)
+        return out
+
+    def check_state(self, state: Any, name: str = "plant") -> dict[str, Any]:
+        """:meth:`state` (or its JSON encoding, :mod:`papercd._state`) checked against this simulator.
+
+        Returns
+        -------
+        dict
+            The state with fresh arrays, for :meth:`load_state`.
+
+        Raises
+        ------
+        StateError
+            A ``ValueError`` naming the entry (``name.x``, ``name.buffer``, ...) that does not fit.
+        """
+        b = self.batch_size
+        if self.transport is not None:
+            _check_keys(name, state, ("x", "transport"))
+            return {"x": decode_array(f"{name}.x", state["x"], (b,)),
+                    "transport": self.transport.check_state(state["transport"], f"{name}.transport")}
+        _check_keys(name, state, ("x", "buffer", "k"))
+        return {"x": decode_array(f"{name}.x", state["x"], (b,)),
+                "buffer": decode_array(f"{name}.buffer", state["buffer"], self.buffer.shape),
+                "k": _count(f"{name}.k", state["k"])}
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        """Restore a state returned by :meth:`state` (every entry checked first, see :meth:`check_state`)."""
+        st = self.check_state(state)
+        self.x = st["x"]
+        if self.transport is not None:
+            self.transport.load_state(st["transport"])
+        else:
+            self.buffer = st["buffer"]
+            self.k = st["k"]
+
+    def reinit(self, bad: np.ndarray, u: np.ndarray) -> None:
+        """Put the loops ``bad`` (a ``(B,)`` mask) at the steady state of input ``u``, as if it had always been applied.
+
+        ``x = K u``, the delay line full of ``u`` (:meth:`TransportDelay.reinit` for a
+        varying speed). A controller's fault recovery re-initialises its internal models so.
+        """
+        self.x = np.where(bad, self.gain * u, self.x)
+        if self.transport is not None:
+            self.transport.reinit(bad, u)
+        else:
+            self.buffer[:, bad] = u[bad]
 
 
 class TransportDelay:
@@ -375,12 +460,42 @@ class TransportDelay:
                 for k, v in {"X": self.X, "C": self.C, "U": self.U, "k": self.k, "ptr": self.ptr,
                              "U_prev": self.U_prev, "shared": self.shared}.items()}
 
+    def check_state(self, state: Any, name: str = "transport") -> dict[str, Any]:
+        """:meth:`state` (or its JSON encoding) checked against this delay line; fresh arrays, or :class:`StateError`."""
+        _check_keys(name, state, ("X", "C", "U", "k", "ptr", "U_prev", "shared"))
+        shared = state["shared"]
+        if not isinstance(shared, (bool, np.bool_)):
+            raise StateError(f"state entry {name + '.shared'!r} must be true or false, got {shared!r}")
+        size, b = self.C.shape
+        out: dict[str, Any] = {"shared": bool(shared), "k": _count(f"{name}.k", state["k"])}
+        out["X"] = decode_array(f"{name}.X", state["X"], (size,) if shared else (size, b))
+        for n in ("C", "U"):
+            out[n] = decode_array(f"{name}.{n}", state[n], (size, b))
+        out["U_prev"] = decode_array(f"{name}.U_prev", state["U_prev"], (b,))
+        if shared:
+            p = state["ptr"]
+            if isinstance(p, (bool, np.bool_)) or not isinstance(p, (int, np.integer)):
+                raise StateError(f"state entry {name + '.ptr'!r} must be an integer, got {p!r}")
+            out["ptr"] = int(p)
+        else:
+            out["ptr"] = decode_array(f"{name}.ptr", state["ptr"], (b,), "int64")
+        return out
+
     def load_state(self, state: dict[str, Any]) -> None:
-        """Restore :meth:`state`."""
-        if state["C"].shape != self.C.shape:
-            raise ValueError("state does not match this delay line (ring size differs)")
-        for name in ("X", "C", "U", "U_prev"):
-            setattr(self, name, np.array(state[name]))
-        self.shared = bool(state["shared"])
-        self.ptr = int(state["ptr"]) if self.shared else np.array(state["ptr"])
-        self.k = int(state["k"])
+        """Restore :meth:`state` (every entry checked first, see :meth:`check_state`)."""
+        st = self.check_state(state)
+        for name in ("X", "C", "U", "U_prev", "shared", "ptr", "k"):
+            setattr(self, name, st[name])
+
+    def reinit(self, bad: np.ndarray, u: np.ndarray) -> None:
+        """The loops ``bad`` at the steady state of input ``u``: ``C = u X``, ``U = u``, the last read consistent.
+
+        The web positions and read pointers stay; the transported input is ``u``
+        everywhere, so the next mean arriving input is ``u`` (to rounding).
+        """
+        X = self.X if not self.shared else self.X[:, None]
+        pos = np.broadcast_to(X, self.C.shape)
+        self.C[:, bad] = u[bad] * pos[:, bad]
+        self.U[:, bad] = u[bad]
+        last = self.X[self.k % self._size] if self.shared else self.X[self.k % self._size, :]
+        self.U_prev = np.where(bad, u * (last - self.length), self.U_prev)

@@ -68,6 +68,18 @@ def _signal_batch(sig: Any) -> int:
     return arr.shape[1] if arr is not None and arr.ndim == 2 else 1
 
 
+def _check_setpoint_range(r: np.ndarray, controller: Controller) -> None:
+    """A setpoint outside the controller's measurement range ``[y_min, y_max]`` can never be tracked: refuse it."""
+    lo, hi = controller.y_min, controller.y_max
+    r2 = r if r.ndim == 2 else r[:, None]
+    bad = (r2 < lo) | (r2 > hi)
+    if bad.any():
+        k, j = np.argwhere(bad)[0]
+        raise ValueError(f"setpoint {float(r2[k, j])!r} (step {int(k)}) is outside the controller's measurement range "
+                         f"[y_min, y_max] = [{float(np.broadcast_to(lo, r2.shape[1:])[j])!r}, "
+                         f"{float(np.broadcast_to(hi, r2.shape[1:])[j])!r}]")
+
+
 #: entries of :attr:`SimResult.final_state`
 _STATE_KEYS = ("plant", "controller", "u", "phase")
 
@@ -238,6 +250,8 @@ def simulate(
     t = time_grid(t_end, dt, t_start)
 
     r = _sampled(setpoint, t, "setpoint", batch)
+    if r is not None:
+        _check_setpoint_range(r, controller)
     d_in = _sampled(disturbance, t, "disturbance", batch)
     d_out = _sampled(output_disturbance, t, "output_disturbance", batch)
     # Non-finite noise samples model sensor dropouts: the controller must ride through them.
@@ -302,7 +316,7 @@ def simulate(
             if k == n - 1:
                 # Snapshot before the last sample: a run continued from t_end re-does
                 # exactly this sample, so the two halves join without a seam.
-                final_state = {"plant": sim.state(), "controller": controller.state(), "u": u.copy(),
+                final_state = {"plant": sim.state(), "controller": controller.state(arrays=True), "u": u.copy(),
                                "phase": (k + phase0) % m}
             y = sim.output()
             if d_out is not None:
@@ -339,7 +353,8 @@ def simulate(
                              float(controller.ts))
     return SimResult(
         t=t, r=full(r), y=y_rec, u=u_rec, disturbance=full(d_in), speed=full(v, 1.0),
-        nan_count=controller.nan_count.copy(), dt=dt, ts=controller.ts,
+        nan_count=controller.nan_count.copy(), recovery_count=controller.recovery_count.copy(), dt=dt,
+        ts=controller.ts,
         squeeze=batch == 1, final_state=final_state,
         meta={"plant": repr(plant), "controller": repr(controller)}, observer=obs,
     )

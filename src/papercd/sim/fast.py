@@ -56,7 +56,14 @@ from .._jit import HAVE_NUMBA as _HAVE_NUMBA
 from .._jit import inline as _inline
 from .._jit import njit as _njit
 from .._jit import require_numba as _require_numba
-from ..control.fuzzy_pid_smith import fuzzy_gains, table_args
+from ..control.base import measurement_ok
+from ..control.fuzzy_pid_smith import fuzzy_gains, pid_law, pid_rate, pid_track, table_args
+from ..control.ladrc import eso_bumpless, eso_correct, eso_law, eso_predict, eso_start
+from ..control.mpadrc import feedback_filtered, feedback_weighted, filters_start_filtered, filters_start_weighted
+from ..control.padrc import smith_feedback
+from ..control.pi import pi_bumpless, pi_law, pi_track
+from ..control.smith_pi import smith_filter
+from ..plant.fopdt import lag_step, lag_step_frac
 
 __all__ = ["available", "KERNELS", "register_kernel", "unsupported_reason", "run_prefix", "require_numba"]
 
@@ -201,13 +208,16 @@ def _step_rows(n_run, m, phase0, k0, size, kM0, sizeM, ku0, sizeU):
 # ---------------------------------------------------------------------------
 # PI (control/pi.py)
 # ---------------------------------------------------------------------------
-_PI_X, _PI_U, _PI_UH, _PI_YL, _PI_NC, _PI_I, _PI_E, _PI_XO = range(8)
-_PI_PHI, _PI_CN, _PI_CO, _PI_KP, _PI_CT, _PI_DU, _PI_LO, _PI_HI = range(8)
-_PI_NS, _PI_NP = 8, 8
+# The step functions are the controllers' own (papercd.control.*): the kernels inline them, the
+# numpy classes call them on arrays. What is written here is the memory layout, the plant, the
+# measurement check and the per-loop selects.
+_PI_X, _PI_U, _PI_UH, _PI_YL, _PI_NC, _PI_I, _PI_E, _PI_XO, _PI_RC = range(9)
+_PI_PHI, _PI_CN, _PI_CO, _PI_KP, _PI_CT, _PI_DU, _PI_LO, _PI_HI, _PI_YLO, _PI_YHI, _PI_KI = range(11)
+_PI_NS, _PI_NP = 9, 11
 
 
 @_njit
-def _pi_kernel(n_run, m, phase0, S_all, P_all, I_all, U_all, buf, k0, r, d_in, d_out, nz, yf, uf, B):
+def _pi_kernel(n_run, m, phase0, frac_p, ts, S_all, P_all, I_all, U_all, buf, k0, r, d_in, d_out, nz, yf, uf, B):
     nblk = (B + BLK - 1) // BLK
     size = buf.size // (nblk * BLK)
     G = np.zeros(2 * BLK)
@@ -259,16 +269,21 @@ def _pi_kernel(n_run, m, phase0, S_all, P_all, I_all, U_all, buf, k0, r, d_in, d
                     ua, uh = S_all[sb + _PI_U * BLK + j], S_all[sb + _PI_UH * BLK + j]  # both loaded: a select, no branch
                     ub = ua if sampled else uh
                     if tick:
-                        # hold a non-finite y, counted; PI._control, Controller._limit, PI._commit
-                        bad = not _finite(y)
-                        S_all[sb + _PI_NC * BLK + j] += 1.0 if bad else 0.0
-                        yc = S_all[sb + _PI_YL * BLK + j] if bad else y
-                        e = W[3 * BLK + j] - yc
-                        u_raw = P_all[pb + _PI_KP * BLK + j] * e + S_all[sb + _PI_I * BLK + j]
+                        # Controller.step_array: hold an invalid y (counted), PI._control, _limit, PI._commit,
+                        # the fault check and PI._recover (a select: no delay line to refill)
+                        ok = measurement_ok(y, P_all[pb + _PI_YLO * BLK + j], P_all[pb + _PI_YHI * BLK + j])
+                        S_all[sb + _PI_NC * BLK + j] += 0.0 if ok else 1.0
+                        yc = y if ok else S_all[sb + _PI_YL * BLK + j]
+                        rc = W[3 * BLK + j]
+                        e = rc - yc
+                        u_raw = pi_law(e, S_all[sb + _PI_I * BLK + j], P_all[pb + _PI_KP * BLK + j])
                         ub = _limit(u_raw, S_all[sb + _PI_U * BLK + j], P_all[pb + _PI_DU * BLK + j],
                                     P_all[pb + _PI_LO * BLK + j], P_all[pb + _PI_HI * BLK + j])
-                        # integral = u + (ki ts - kp) e
-                        S_all[sb + _PI_I * BLK + j] = ub + P_all[pb + _PI_CT * BLK + j] * e
+                        integral = pi_track(ub, e, P_all[pb + _PI_CT * BLK + j])
+                        fault = not _finite(u_raw + integral)
+                        S_all[sb + _PI_RC * BLK + j] += 1.0 if fault else 0.0
+                        reinit = pi_bumpless(ub, e, P_all[pb + _PI_KP * BLK + j], P_all[pb + _PI_KI * BLK + j], ts)
+                        S_all[sb + _PI_I * BLK + j] = reinit if fault else integral
                         S_all[sb + _PI_E * BLK + j] = e
                         S_all[sb + _PI_U * BLK + j] = ub
                         S_all[sb + _PI_YL * BLK + j] = yc
@@ -277,9 +292,10 @@ def _pi_kernel(n_run, m, phase0, S_all, P_all, I_all, U_all, buf, k0, r, d_in, d
                     ui = ub + W[j]
                     buf[obuf + _u(j)] = ui
                     new = ui if I_all[ib + j] == 0 else G[j]
-                    S_all[sb + _PI_X * BLK + j] = (P_all[pb + _PI_PHI * BLK + j] * S_all[sb + _PI_X * BLK + j]
-                                                   + P_all[pb + _PI_CN * BLK + j] * new
-                                                   + P_all[pb + _PI_CO * BLK + j] * S_all[sb + _PI_XO * BLK + j])
+                    xv, phv, cnv = S_all[sb + _PI_X * BLK + j], P_all[pb + _PI_PHI * BLK + j], P_all[pb + _PI_CN * BLK + j]
+                    S_all[sb + _PI_X * BLK + j] = lag_step_frac(xv, phv, cnv, new, P_all[pb + _PI_CO * BLK + j],
+                                                                S_all[sb + _PI_XO * BLK + j]) if frac_p \
+                        else lag_step(xv, phv, cnv, new)
                     S_all[sb + _PI_XO * BLK + j] = new
     return RW[n_run, 4]
 
@@ -366,26 +382,35 @@ def _unblocked(flat: np.ndarray, rows: int, i: int, batch: int) -> np.ndarray:
     return flat.reshape(-1, rows, BLK)[:, i, :].reshape(-1)[:batch].copy()
 
 
+
+def _count_rows(flat: np.ndarray, rows: int, i: int, batch: int) -> np.ndarray:
+    """Row ``i`` of a :func:`_blocked` array of counts (held as floats in the kernel) as ``(B,)`` int64."""
+    return _unblocked(flat, rows, i, batch).astype(np.int64)
+
+
 def _pi_run(ctrl: Any, common: dict[str, Any]) -> int:
     b = common["batch"]
     pl = common["plant"]
-    S = _blocked(_PI_NS, b, ((_PI_X, pl["x"]), (_PI_U, ctrl._u_last), (_PI_UH, common["u"]),
-                             (_PI_YL, ctrl._y_last), (_PI_NC, 0.0), (_PI_I, ctrl.integral), (_PI_E, ctrl._e),
-                             (_PI_XO, 0.0)))
+    st, co = common["state"], common["coef"]
+    S = _blocked(_PI_NS, b, ((_PI_X, pl["x"]), (_PI_U, st["_u_last"]), (_PI_UH, common["u"]),
+                             (_PI_YL, st["_y_last"]), (_PI_NC, 0.0), (_PI_I, st["integral"]), (_PI_E, 0.0),
+                             (_PI_XO, 0.0), (_PI_RC, 0.0)))
     P = _blocked(_PI_NP, b, ((_PI_PHI, pl["phi"]), (_PI_CN, pl["c_new"]), (_PI_CO, pl["c_old"]),
-                             (_PI_KP, ctrl.kp), (_PI_CT, ctrl._c_track), (_PI_DU, common["du"]),
-                             (_PI_LO, common["lo"]), (_PI_HI, common["hi"])))
+                             (_PI_KP, co["kp"]), (_PI_CT, co["c_track"]), (_PI_DU, co["du"]), (_PI_LO, co["lo"]),
+                             (_PI_HI, co["hi"]), (_PI_YLO, co["y_min"]), (_PI_YHI, co["y_max"]), (_PI_KI, co["ki"])))
     I = _blocked(1, b, ((0, pl["n"]),), dtype=np.int64)
     ring = _ring_blocks(pl["buffer"], "plant")
-    ticks = _pi_kernel(*common["head"], S, P, I, _uniform_rows(I, 1, b), ring, pl["k"], *common["signals"],
-                       *common["flat_rec"], b)
+    n_run, m, phase0 = common["head"]
+    ticks = _pi_kernel(n_run, m, phase0, pl["fractional"], float(ctrl.ts), S, P, I, _uniform_rows(I, 1, b), ring,
+                       pl["k"], *common["signals"], *common["flat_rec"], b)
     pl["buffer"] = _ring_rows(ring, pl["buffer"])
     row = lambda i: _unblocked(S, _PI_NS, i, b)  # noqa: E731
     pl["x"], common["u"] = row(_PI_X), row(_PI_U if ticks else _PI_UH)
-    ctrl.integral, ctrl._e = row(_PI_I), row(_PI_E)
+    st["integral"] = row(_PI_I)
     if ticks:
-        ctrl._u_last, ctrl._y_last = row(_PI_U), row(_PI_YL)
-    ctrl.nan_count = ctrl.nan_count + row(_PI_NC).astype(np.int64)
+        st["_u_last"], st["_y_last"] = row(_PI_U), row(_PI_YL)
+    st["nan_count"] = st["nan_count"] + _count_rows(S, _PI_NS, _PI_NC, b)
+    st["recovery_count"] = st["recovery_count"] + _count_rows(S, _PI_NS, _PI_RC, b)
     return ticks
 
 
@@ -397,14 +422,14 @@ def _pi_run(ctrl: Any, common: dict[str, Any]) -> int:
 # compiles the body twice: once for the filtered M-PADRC with its mode a constant, once for
 # the rest with the mode a run-time value.
 _LADRC, _DELAYED, _PADRC, _MPADRC_FILTERED, _MPADRC_WEIGHTED = 0, 1, 2, 3, 4
-# rows of S (states)
-# (no z2 row: after a sample z2 equals xp2, the ESO prediction's rate, written back from it)
-_X, _XP, _XM, _XP1, _XP2, _Z1, _U, _YL, _XW, _XD, _NC, _UH, _XO, _XMO = range(14)
-_NS = 14
-# rows of P (coefficients)
+# rows of S (states); RC counts recoveries, LR is the sample count at a loop's last recovery + 1
+# (no z rows: after a sample z2 equals xp2, the ESO prediction's rate, and z1 is not kept)
+_X, _XP, _XM, _XP1, _XP2, _U, _YL, _XW, _XD, _NC, _UH, _XO, _XMO, _RC, _LR = range(15)
+_NS = 15
+# rows of P (coefficients); KMP, KMM: the internal models' gains (their steady state K u)
 (_PHI, _CN, _CO, _PHIP, _CNP, _PHIM, _CNM, _COM, _B0, _L1, _L2, _KR, _K2, _B0TS, _GW, _PHW, _CW, _PHD, _CD,
- _DU, _LO, _HI) = range(22)
-_NP = 22
+ _DU, _LO, _HI, _YLO, _YHI, _WC, _KMP, _KMM) = range(27)
+_NP = 27
 # rows of I (delays in steps): plant, delayed model, delayed-input ring
 _ND, _NM, _NU = range(3)
 # rows of G (gathered delay-line reads)
@@ -412,23 +437,38 @@ _G_NEW, _G_OLD, _G_MNEW, _G_MOLD, _G_U = range(5)
 
 
 @_njit
-def _adrc_kernel(n_run, m, phase0, mode, first_tick, ts, S_all, P_all, I_all, U_all, buf, k0, bufM, kM0, ubuf,
-                 ku0, r, d_in, d_out, nz, yf, uf, B):
+def _adrc_kernel(n_run, m, phase0, mode, first_tick, frac_p, frac_m, ts, S_all, P_all, I_all, U_all, buf, k0, bufM,
+                 kM0, ubuf, ku0, r, d_in, d_out, nz, yf, uf, B):
     # M-PADRC (filtered), the paper's controller, gets its own copy of the body with the mode
     # a constant: LLVM then drops the other variants' selects and branches (33.7 instructions
-    # per loop-step at batch 1000, against 39.1 for PADRC through the generic body:
+    # per loop-step at batch 1000, against 39.1 for PADRC through the generic body, before the
+    # measurement range, the exact rate window and the fault check were added:
     # benchmarks/callgrind_kernel.py [--generic]); benchmarks/bench_kernel_anatomy.py times
     # the two (its "generic body" row).
     if mode == _MPADRC_FILTERED:
-        return _adrc_body(n_run, m, phase0, _MPADRC_FILTERED, first_tick, ts, S_all, P_all, I_all, U_all, buf, k0,
-                          bufM, kM0, ubuf, ku0, r, d_in, d_out, nz, yf, uf, B)
-    return _adrc_body(n_run, m, phase0, mode, first_tick, ts, S_all, P_all, I_all, U_all, buf, k0, bufM, kM0, ubuf,
-                      ku0, r, d_in, d_out, nz, yf, uf, B)
+        return _adrc_body(n_run, m, phase0, _MPADRC_FILTERED, first_tick, frac_p, frac_m, ts, S_all, P_all, I_all,
+                          U_all, buf, k0, bufM, kM0, ubuf, ku0, r, d_in, d_out, nz, yf, uf, B)
+    return _adrc_body(n_run, m, phase0, mode, first_tick, frac_p, frac_m, ts, S_all, P_all, I_all, U_all, buf, k0,
+                      bufM, kM0, ubuf, ku0, r, d_in, d_out, nz, yf, uf, B)
 
 
 @_inline
-def _adrc_body(n_run, m, phase0, mode, first_tick, ts, S_all, P_all, I_all, U_all, buf, k0, bufM, kM0, ubuf,
-               ku0, r, d_in, d_out, nz, yf, uf, B):
+def _adrc_feedback(mode, yc, xpv, xmv, xw, xd, phw, cw, phd, cd):
+    # _feedback(y) of each variant: (y_fb, xw, xd) after the sample, the unused filters unchanged
+    yfb_f, xwf, xdf = feedback_filtered(yc, xpv, xmv, xw, xd, phw, cw, phd, cd)
+    yfb_w, xww = feedback_weighted(yc, xpv, xw, phw, cw)
+    yfb_p = smith_feedback(yc, xpv, xmv)
+    filtered = mode == _MPADRC_FILTERED
+    weighted = mode == _MPADRC_WEIGHTED
+    yfb = yfb_f if filtered else (yfb_w if weighted else (yfb_p if mode == _PADRC else yc))
+    xwv = xwf if filtered else (xww if weighted else xw)
+    xdv = xdf if filtered else xd
+    return yfb, xwv, xdv
+
+
+@_inline
+def _adrc_body(n_run, m, phase0, mode, first_tick, frac_p, frac_m, ts, S_all, P_all, I_all, U_all, buf, k0, bufM,
+               kM0, ubuf, ku0, r, d_in, d_out, nz, yf, uf, B):
     nblk = (B + BLK - 1) // BLK
     nbb = nblk * BLK
     size, sizeM, sizeU = buf.size // nbb, bufM.size // nbb, ubuf.size // nbb
@@ -438,6 +478,7 @@ def _adrc_body(n_run, m, phase0, mode, first_tick, ts, S_all, P_all, I_all, U_al
     use_m = filtered or padrc
     G = np.zeros(5 * BLK)
     W = np.zeros(4 * BLK)
+    F = np.zeros(BLK, dtype=np.int64)  # per loop of a block: faulted at this sample
     # u[k-n-1] of step k is u[k-1-n] of step k-1 (the same for the delayed model, per
     # sample): carried in XO / XMO, read from the rings once
     for bi in range(nblk):
@@ -497,8 +538,10 @@ def _adrc_body(n_run, m, phase0, mode, first_tick, ts, S_all, P_all, I_all, U_al
                         ui = ub + W[j]
                         buf[obuf + _u(j)] = ui
                         new = ui if I_all[ib + _ND * BLK + j] == 0 else G[_G_NEW * BLK + j]
-                        S_all[sb + _X * BLK + j] = (P_all[pb + _PHI * BLK + j] * S_all[sb + _X * BLK + j] + P_all[pb + _CN * BLK + j] * new
-                                           + P_all[pb + _CO * BLK + j] * S_all[sb + _XO * BLK + j])
+                        xv, phv, cnv = S_all[sb + _X * BLK + j], P_all[pb + _PHI * BLK + j], P_all[pb + _CN * BLK + j]
+                        S_all[sb + _X * BLK + j] = lag_step_frac(xv, phv, cnv, new, P_all[pb + _CO * BLK + j],
+                                                                 S_all[sb + _XO * BLK + j]) if frac_p \
+                            else lag_step(xv, phv, cnv, new)
                         S_all[sb + _XO * BLK + j] = new
                     continue
                 if use_m:
@@ -527,74 +570,115 @@ def _adrc_body(n_run, m, phase0, mode, first_tick, ts, S_all, P_all, I_all, U_al
                     # the steady state of their first input)
                     for j in range(nb):
                         y = S_all[sb + _X * BLK + j] + W[BLK + j] + W[2 * BLK + j]
-                        yc = S_all[sb + _YL * BLK + j] if not _finite(y) else y
+                        ok = measurement_ok(y, P_all[pb + _YLO * BLK + j], P_all[pb + _YHI * BLK + j])
+                        yc = y if ok else S_all[sb + _YL * BLK + j]
                         xpv, xmv = S_all[sb + _XP * BLK + j], S_all[sb + _XM * BLK + j]
-                        dw = xpv - xmv if filtered else xpv - yc
-                        dd = yc - xmv
-                        S_all[sb + _XW * BLK + j] = P_all[pb + _GW * BLK + j] * dw
-                        S_all[sb + _XD * BLK + j] = dd
-                        xwv = P_all[pb + _PHW * BLK + j] * S_all[sb + _XW * BLK + j] + P_all[pb + _CW * BLK + j] * dw
-                        xdv = P_all[pb + _PHD * BLK + j] * S_all[sb + _XD * BLK + j] + P_all[pb + _CD * BLK + j] * dd
-                        if filtered:
-                            yfb = xmv + xwv + xdv
-                        elif weighted:
-                            yfb = yc + xwv
-                        elif padrc:
-                            yfb = xpv + (yc - xmv)
-                        else:
-                            yfb = yc
+                        gw = P_all[pb + _GW * BLK + j]
+                        xw0, xd0 = filters_start_filtered(yc, xpv, xmv, gw)
+                        xw0 = xw0 if filtered else (filters_start_weighted(yc, xpv, gw) if weighted
+                                                    else S_all[sb + _XW * BLK + j])
+                        xd0 = xd0 if filtered else S_all[sb + _XD * BLK + j]
+                        S_all[sb + _XW * BLK + j] = xw0
+                        S_all[sb + _XD * BLK + j] = xd0
+                        yfb, _, _ = _adrc_feedback(mode, yc, xpv, xmv, xw0, xd0, P_all[pb + _PHW * BLK + j],
+                                                   P_all[pb + _CW * BLK + j], P_all[pb + _PHD * BLK + j],
+                                                   P_all[pb + _CD * BLK + j])
                         S_all[sb + _XP1 * BLK + j] = yfb
-                        S_all[sb + _XP2 * BLK + j] = -P_all[pb + _B0 * BLK + j] * S_all[sb + _U * BLK + j]
+                        S_all[sb + _XP2 * BLK + j] = eso_start(S_all[sb + _U * BLK + j], P_all[pb + _B0 * BLK + j])
+                nbad = 0
                 for j in range(nb):
-                    # measure: y = x + d_out + noise (engine order); hold a non-finite y, counted
+                    # measure: y = x + d_out + noise (engine order); hold an invalid y, counted
                     y = S_all[sb + _X * BLK + j] + W[BLK + j] + W[2 * BLK + j]
                     yf[orec + _u(j)] = y
-                    bad = not _finite(y)
-                    S_all[sb + _NC * BLK + j] += 1.0 if bad else 0.0
-                    yc = S_all[sb + _YL * BLK + j] if bad else y
-                    # _feedback(y): the ESO's measurement of each variant
+                    ok = measurement_ok(y, P_all[pb + _YLO * BLK + j], P_all[pb + _YHI * BLK + j])
+                    S_all[sb + _NC * BLK + j] += 0.0 if ok else 1.0
+                    yc = y if ok else S_all[sb + _YL * BLK + j]
+                    # _feedback(y), _control: the current observer's correction and the law
                     xpv, xmv = S_all[sb + _XP * BLK + j], S_all[sb + _XM * BLK + j]
-                    dw = xpv - xmv if filtered else xpv - yc
-                    dd = yc - xmv
-                    xwv = P_all[pb + _PHW * BLK + j] * S_all[sb + _XW * BLK + j] + P_all[pb + _CW * BLK + j] * dw
-                    xdv = P_all[pb + _PHD * BLK + j] * S_all[sb + _XD * BLK + j] + P_all[pb + _CD * BLK + j] * dd
-                    yfb_f = xmv + xwv + xdv
-                    yfb_w = yc + xwv
-                    yfb_p = xpv + (yc - xmv)
-                    yfb = yfb_f if filtered else (yfb_w if weighted else (yfb_p if padrc else yc))
-                    # _control: current observer correction, control law
-                    xp1 = S_all[sb + _XP1 * BLK + j]
-                    e = yfb - xp1
-                    z1v = xp1 + P_all[pb + _L1 * BLK + j] * e
-                    z2v = S_all[sb + _XP2 * BLK + j] + P_all[pb + _L2 * BLK + j] * e
-                    u_raw = P_all[pb + _KR * BLK + j] * (W[3 * BLK + j] - z1v) - P_all[pb + _K2 * BLK + j] * z2v
-                    ub = _limit(u_raw, S_all[sb + _U * BLK + j], P_all[pb + _DU * BLK + j], P_all[pb + _LO * BLK + j], P_all[pb + _HI * BLK + j])
+                    yfb, xwv, xdv = _adrc_feedback(mode, yc, xpv, xmv, S_all[sb + _XW * BLK + j],
+                                                   S_all[sb + _XD * BLK + j], P_all[pb + _PHW * BLK + j],
+                                                   P_all[pb + _CW * BLK + j], P_all[pb + _PHD * BLK + j],
+                                                   P_all[pb + _CD * BLK + j])
+                    z1v, z2v = eso_correct(yfb, S_all[sb + _XP1 * BLK + j], S_all[sb + _XP2 * BLK + j],
+                                           P_all[pb + _L1 * BLK + j], P_all[pb + _L2 * BLK + j])
+                    u_raw = eso_law(W[3 * BLK + j], z1v, z2v, P_all[pb + _KR * BLK + j], P_all[pb + _K2 * BLK + j])
+                    ub = _limit(u_raw, S_all[sb + _U * BLK + j], P_all[pb + _DU * BLK + j], P_all[pb + _LO * BLK + j],
+                                P_all[pb + _HI * BLK + j])
                     # _commit: the internal models and the ESO prediction follow the applied command
-                    S_all[sb + _XP * BLK + j] = P_all[pb + _PHIP * BLK + j] * xpv + P_all[pb + _CNP * BLK + j] * ub
+                    xpn = lag_step(xpv, P_all[pb + _PHIP * BLK + j], P_all[pb + _CNP * BLK + j], ub)
                     bufM[obufM + _u(j)] = ub
                     if mode == _DELAYED:  # a constant in the filtered M-PADRC's body: no store there
                         ubuf[obufU + _u(j)] = ub
                     newm = ub if I_all[ib + _NM * BLK + j] == 0 else G[_G_MNEW * BLK + j]
-                    S_all[sb + _XM * BLK + j] = (P_all[pb + _PHIM * BLK + j] * xmv + P_all[pb + _CNM * BLK + j] * newm
-                                        + P_all[pb + _COM * BLK + j] * S_all[sb + _XMO * BLK + j])
+                    phm, cnm = P_all[pb + _PHIM * BLK + j], P_all[pb + _CNM * BLK + j]
+                    xmn = lag_step_frac(xmv, phm, cnm, newm, P_all[pb + _COM * BLK + j],
+                                        S_all[sb + _XMO * BLK + j]) if frac_m else lag_step(xmv, phm, cnm, newm)
                     S_all[sb + _XMO * BLK + j] = newm
                     ue = ub if I_all[ib + _NU * BLK + j] == 0 else G[_G_U * BLK + j]
-                    S_all[sb + _XP1 * BLK + j] = z1v + ts * z2v + P_all[pb + _B0TS * BLK + j] * ue
+                    xp1n = eso_predict(z1v, z2v, ue, ts, P_all[pb + _B0TS * BLK + j])
+                    S_all[sb + _XP * BLK + j] = xpn
+                    S_all[sb + _XM * BLK + j] = xmn
+                    S_all[sb + _XP1 * BLK + j] = xp1n
                     S_all[sb + _XP2 * BLK + j] = z2v
-                    S_all[sb + _Z1 * BLK + j] = z1v
                     S_all[sb + _XW * BLK + j] = xwv
                     S_all[sb + _XD * BLK + j] = xdv
                     S_all[sb + _U * BLK + j] = ub
                     S_all[sb + _YL * BLK + j] = yc
+                    # the fault check of Controller.step_array (_ADRCCore._fault_sum's order; absent
+                    # models and filters are zeros here, which change no partial sum)
+                    fault = 0 if _finite(u_raw + xp1n + z2v + xpn + xmn + xwv + xdv) else 1
+                    F[j] = fault
+                    nbad += fault
                     uf[orec + _u(j)] = ub
                     # plant: DiscreteFOPDT.advance at constant speed
                     ui = ub + W[j]
                     buf[obuf + _u(j)] = ui
                     new = ui if I_all[ib + _ND * BLK + j] == 0 else G[_G_NEW * BLK + j]
-                    S_all[sb + _X * BLK + j] = (P_all[pb + _PHI * BLK + j] * S_all[sb + _X * BLK + j] + P_all[pb + _CN * BLK + j] * new
-                                       + P_all[pb + _CO * BLK + j] * S_all[sb + _XO * BLK + j])
+                    xv, phv, cnv = S_all[sb + _X * BLK + j], P_all[pb + _PHI * BLK + j], P_all[pb + _CN * BLK + j]
+                    S_all[sb + _X * BLK + j] = lag_step_frac(xv, phv, cnv, new, P_all[pb + _CO * BLK + j],
+                                                             S_all[sb + _XO * BLK + j]) if frac_p \
+                        else lag_step(xv, phv, cnv, new)
                     S_all[sb + _XO * BLK + j] = new
+                if nbad:
+                    # _ADRCCore._recover, rare: a scalar pass (it refills whole delay lines)
+                    for j in range(nb):
+                        if F[j]:
+                            _adrc_recover(mode, j, bi, sb, pb, RW[k, 4] + 1, S_all, P_all, W[3 * BLK + j], bufM,
+                                          sizeM, ubuf, sizeU)
     return RW[n_run, 4]
+
+
+@_inline
+def _adrc_recover(mode, j, bi, sb, pb, count, S_all, P_all, rc, bufM, sizeM, ubuf, sizeU):
+    # models at the steady state of the applied command (DiscreteFOPDT.reinit), filters at the
+    # steady state of their inputs, then the bumpless ESO: _ADRCCore._recover operation for operation
+    ub, yc = S_all[sb + _U * BLK + j], S_all[sb + _YL * BLK + j]
+    S_all[sb + _RC * BLK + j] += 1.0
+    S_all[sb + _LR * BLK + j] = count
+    xpn = P_all[pb + _KMP * BLK + j] * ub
+    xmn = P_all[pb + _KMM * BLK + j] * ub
+    S_all[sb + _XP * BLK + j] = xpn
+    S_all[sb + _XM * BLK + j] = xmn
+    S_all[sb + _XMO * BLK + j] = ub
+    if mode == _PADRC or mode == _MPADRC_FILTERED:
+        for s in range(sizeM):
+            bufM[_u((bi * sizeM + s) * BLK + j)] = ub
+    if mode == _DELAYED:
+        for s in range(sizeU):
+            ubuf[_u((bi * sizeU + s) * BLK + j)] = ub
+    gw = P_all[pb + _GW * BLK + j]
+    if mode == _MPADRC_FILTERED:
+        xw, xd = filters_start_filtered(yc, xpn, xmn, gw)
+        S_all[sb + _XW * BLK + j] = xw
+        S_all[sb + _XD * BLK + j] = xd
+    elif mode == _MPADRC_WEIGHTED:
+        S_all[sb + _XW * BLK + j] = filters_start_weighted(yc, xpn, gw)
+    yfb, _, _ = _adrc_feedback(mode, yc, xpn, xmn, S_all[sb + _XW * BLK + j], S_all[sb + _XD * BLK + j],
+                               P_all[pb + _PHW * BLK + j], P_all[pb + _CW * BLK + j], P_all[pb + _PHD * BLK + j],
+                               P_all[pb + _CD * BLK + j])
+    S_all[sb + _XP1 * BLK + j] = yfb
+    S_all[sb + _XP2 * BLK + j] = eso_bumpless(rc, yfb, ub, P_all[pb + _WC * BLK + j], P_all[pb + _B0 * BLK + j])
+
 
 def _last_ticks(n_run: int, m: int, phase0: int, count: int) -> list[int]:
     """The last ``count`` steps ``k < n_run`` at which the controller sampled, latest first."""
@@ -602,19 +686,35 @@ def _last_ticks(n_run: int, m: int, phase0: int, count: int) -> list[int]:
     return [k - i * m for i in range(count) if k - i * m >= 0]
 
 
-def _sim_rows(sim: Any, batch: int) -> tuple[np.ndarray, ...]:
-    """An internal ``DiscreteFOPDT`` as (x, phi, c_new, c_old, n, buffer, k); zeros and a 1-row ring for None."""
-    if sim is None:
+def _model_rows(sim_state: Any, coef: Any, batch: int) -> tuple:
+    """An internal model's state and coefficients as (x, phi, c_new, c_old, gain, n, buffer, k, fractional).
+
+    Zeros and a 1-row ring where the controller has no such model (``None``).
+    """
+    if sim_state is None:
         z = np.zeros(batch)
-        return z, z, z, z, np.zeros(batch, dtype=np.int64), np.zeros((1, batch)), 0
-    lag = sim._lag
-    c_old = lag.c_old if sim._fractional else np.zeros(1)  # numpy adds the c_old term only then
-    # the ring itself, not a copy: the runners read it only through _ring_blocks (which copies)
-    return (sim.x, lag.phi, lag.c_new, c_old, _int_rows(sim.n, batch), sim.buffer, int(sim.k))
+        return z, z, z, z, z, np.zeros(batch, dtype=np.int64), np.zeros((1, batch)), 0, False
+    return (sim_state["x"], coef["phi"], coef["c_new"], coef["c_old"], coef["gain"], _int_rows(coef["n"], batch),
+            sim_state["buffer"], int(sim_state["k"]), bool(coef["fractional"]))
 
 
 def _int_rows(a: Any, batch: int) -> np.ndarray:
     return np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=np.int64), (batch,))).copy()
+
+
+def _two_slot_ring(buf: np.ndarray, k0: int, ticks: int, ur: np.ndarray, n_run: int, m: int, phase0: int,
+                   recovered_last: np.ndarray) -> np.ndarray:
+    """The delay-free model's 2-slot ring after ``ticks`` samples: the last two applied commands.
+
+    A loop recovered at the last sample holds its command in both slots (``DiscreteFOPDT.reinit``).
+    """
+    out = np.array(buf)
+    for j, k in enumerate(_last_ticks(n_run, m, phase0, out.shape[0])):
+        out[(k0 + ticks - 1 - j) % out.shape[0]] = ur[k]
+    if ticks and recovered_last.any():
+        k = _last_ticks(n_run, m, phase0, 1)[0]
+        out[:, recovered_last] = ur[k][recovered_last]
+    return out
 
 
 def _adrc_run(ctrl: Any, common: dict[str, Any]) -> int:
@@ -624,94 +724,95 @@ def _adrc_run(ctrl: Any, common: dict[str, Any]) -> int:
 
     b = common["batch"]
     n_run, m, phase0 = common["head"]
+    st, co = common["state"], common["coef"]
     if isinstance(ctrl, MPADRC):
-        mode = _MPADRC_FILTERED if ctrl._filtered else _MPADRC_WEIGHTED
+        mode = _MPADRC_FILTERED if ctrl.feedback == "filtered" else _MPADRC_WEIGHTED
     elif isinstance(ctrl, PADRC):
         mode = _PADRC
     elif isinstance(ctrl, DelayedInputADRC):
         mode = _DELAYED
     else:
         mode = _LADRC
-    first_tick = -1 if ctrl._started else (-phase0) % m
-    sim_p = ctrl._sim_p if mode >= _PADRC else None
-    sim_m = ctrl._sim_m if mode in (_PADRC, _MPADRC_FILTERED) else None
-    if sim_p is not None and (np.any(sim_p.n != 0) or sim_p._fractional):
+    first_tick = -1 if st["_started"] else (-phase0) % m
+    p_st = st.get("_sim_p") if mode >= _PADRC else None
+    m_st = st.get("_sim_m") if mode in (_PADRC, _MPADRC_FILTERED) else None
+    xP, phiP, cnP, _, kmP, nP, bufP, kP0, fracP = _model_rows(p_st, co.get("_sim_p"), b)
+    xM, phiM, cnM, coM, kmM, nM, bufM, kM0, fracM = _model_rows(m_st, co.get("_sim_m"), b)
+    if p_st is not None and (np.any(nP != 0) or fracP):
         raise ValueError("internal delay-free model has a delay")  # cannot happen: built with delay 0
-    xP, phiP, cnP, _, _, bufP, kP0 = _sim_rows(sim_p, b)
-    xM, phiM, cnM, coM, nM, bufM, kM0 = _sim_rows(sim_m, b)
     if mode == _DELAYED:
-        ubuf, nu, ku0 = ctrl._ubuf, _int_rows(ctrl._nb, b), int(ctrl._k)
+        ubuf, nu, ku0 = st["_ubuf"], _int_rows(co["n"], b), int(st["_k"])
     else:
         ubuf, nu, ku0 = np.zeros((1, b)), np.zeros(b, dtype=np.int64), 0
     zero = np.zeros(1)
     mp = mode >= _MPADRC_FILTERED
     pl = common["plant"]
-    S = _blocked(_NS, b, ((_X, pl["x"]), (_XP, xP), (_XM, xM), (_XP1, ctrl._xp1), (_XP2, ctrl._xp2), (_Z1, ctrl._z1),
-                 (_U, ctrl._u_last), (_YL, ctrl._y_last), (_XW, ctrl._xw if mp else zero),
-                 (_XD, ctrl._xd if mp else zero), (_NC, zero), (_UH, common["u"]), (_XO, zero), (_XMO, zero)))
+    S = _blocked(_NS, b, ((_X, pl["x"]), (_XP, xP), (_XM, xM), (_XP1, st["_xp1"]), (_XP2, st["_xp2"]),
+                 (_U, st["_u_last"]), (_YL, st["_y_last"]), (_XW, st["_xw"] if mp else zero),
+                 (_XD, st["_xd"] if mp else zero), (_NC, zero), (_UH, common["u"]), (_XO, zero), (_XMO, zero),
+                 (_RC, zero), (_LR, zero)))
     P = _blocked(_NP, b, ((_PHI, pl["phi"]), (_CN, pl["c_new"]), (_CO, pl["c_old"]), (_PHIP, phiP), (_CNP, cnP),
-                 (_PHIM, phiM), (_CNM, cnM), (_COM, coM), (_B0, ctrl.b0), (_L1, ctrl._l1), (_L2, ctrl._l2),
-                 (_KR, ctrl._kr), (_K2, ctrl._k2), (_B0TS, ctrl._b0ts), (_GW, ctrl._gw if mp else zero),
-                 (_PHW, ctrl._phw if mp else zero), (_CW, ctrl._cw if mp else zero),
-                 (_PHD, ctrl._phd if mp else zero), (_CD, ctrl._cd if mp else zero), (_DU, common["du"]),
-                 (_LO, common["lo"]), (_HI, common["hi"])))
+                 (_PHIM, phiM), (_CNM, cnM), (_COM, coM), (_B0, co["b0"]), (_L1, co["l1"]), (_L2, co["l2"]),
+                 (_KR, co["kr"]), (_K2, co["k2"]), (_B0TS, co["b0ts"]), (_GW, co["gw"] if mp else zero),
+                 (_PHW, co["phw"] if mp else zero), (_CW, co["cw"] if mp else zero),
+                 (_PHD, co["phd"] if mp else zero), (_CD, co["cd"] if mp else zero), (_DU, co["du"]),
+                 (_LO, co["lo"]), (_HI, co["hi"]), (_YLO, co["y_min"]), (_YHI, co["y_max"]), (_WC, co["wc"]),
+                 (_KMP, kmP), (_KMM, kmM)))
     I = _blocked(3, b, ((_ND, pl["n"]), (_NM, nM), (_NU, nu)), dtype=np.int64)
     ring, ringM = _ring_blocks(pl["buffer"], "plant"), _ring_blocks(bufM, "model")
     ringU = _ring_blocks(ubuf, "u")
-    ticks = _adrc_kernel(n_run, m, phase0, mode, first_tick, float(ctrl.ts), S, P, I, _uniform_rows(I, 3, b), ring,
-                         pl["k"], ringM, kM0, ringU, ku0, *common["signals"], *common["flat_rec"], b)
+    ticks = _adrc_kernel(n_run, m, phase0, mode, first_tick, pl["fractional"], fracM, float(ctrl.ts), S, P, I,
+                         _uniform_rows(I, 3, b), ring, pl["k"], ringM, kM0, ringU, ku0, *common["signals"],
+                         *common["flat_rec"], b)
     pl["buffer"] = _ring_rows(ring, pl["buffer"])
-    bufM = _ring_rows(ringM, bufM)
-    ubuf = _ring_rows(ringU, ubuf)
     row = lambda i: _unblocked(S, _NS, i, b)  # noqa: E731
-    # write everything back where the numpy objects keep it
+    # the state the numpy steps would leave, back through the controller's load_state
     pl["x"] = row(_X)
     common["u"] = row(_U if ticks else _UH)  # the kernel's held command (see its non-sample branch)
-    ctrl._xp1, ctrl._xp2, ctrl._z1 = (row(i) for i in (_XP1, _XP2, _Z1))
+    st["_xp1"], st["_xp2"] = row(_XP1), row(_XP2)
     if ticks:
-        ctrl._z2, ctrl._u_last, ctrl._y_last = row(_XP2), row(_U), row(_YL)
-    ctrl.nan_count = ctrl.nan_count + row(_NC).astype(np.int64)
+        st["_u_last"], st["_y_last"] = row(_U), row(_YL)
+    st["nan_count"] = st["nan_count"] + _count_rows(S, _NS, _NC, b)
+    st["recovery_count"] = st["recovery_count"] + _count_rows(S, _NS, _RC, b)
     if ticks and first_tick >= 0:
-        ctrl._started = True
-    if sim_p is not None:
-        # the delay-free model's 2-slot ring holds the last two applied commands
-        bufP = np.array(sim_p.buffer)
-        ur = common["rec"][1]
-        tick_steps = _last_ticks(n_run, m, phase0, bufP.shape[0])
-        for j, k in enumerate(tick_steps):
-            bufP[(kP0 + ticks - 1 - j) % bufP.shape[0]] = ur[k]
-        sim_p.x, sim_p.buffer, sim_p.k = row(_XP), bufP, kP0 + ticks
-    if sim_m is not None:
-        sim_m.x, sim_m.buffer, sim_m.k = row(_XM), bufM, kM0 + ticks
+        st["_started"] = True
+    if p_st is not None:
+        recovered_last = row(_LR) == ticks
+        p_st["x"], p_st["k"] = row(_XP), kP0 + ticks
+        p_st["buffer"] = _two_slot_ring(bufP, kP0, ticks, common["rec"][1], n_run, m, phase0, recovered_last)
+    if m_st is not None:
+        m_st["x"], m_st["buffer"], m_st["k"] = row(_XM), _ring_rows(ringM, bufM), kM0 + ticks
     if mode == _DELAYED:
-        ctrl._ubuf, ctrl._k = ubuf, ku0 + ticks
+        st["_ubuf"], st["_k"] = _ring_rows(ringU, ubuf), ku0 + ticks
     if mp:
-        ctrl._xw = row(_XW)
+        st["_xw"] = row(_XW)
         if mode == _MPADRC_FILTERED:  # the weighted reading has no D filter: numpy leaves _xd alone
-            ctrl._xd = row(_XD)
+            st["_xd"] = row(_XD)
     return ticks
 
 
 # ---------------------------------------------------------------------------
 # Smith-predictor PI / PID: FilteredSmithPI (control/smith_pi.py) and FuzzyPIDSmith with
-# its fuzzy table (control/fuzzy_pid_smith.py, mirroring its _control_kernel/_commit_kernel)
+# its fuzzy table (control/fuzzy_pid_smith.py), from their own step functions
 # ---------------------------------------------------------------------------
 _SM_X, _SM_XO, _SM_XP, _SM_XM, _SM_XMO, _SM_I, _SM_E, _SM_XF, _SM_YH, _SM_U, _SM_UH, _SM_YL, _SM_NC, _SM_D, \
-    _SM_KP, _SM_KI, _SM_KD = range(17)
-_SM_NS = 17
+    _SM_KP, _SM_KI, _SM_KD, _SM_RC, _SM_LR = range(19)
+_SM_NS = 19
 (_SM_PHI, _SM_CN, _SM_CO, _SM_PHIP, _SM_CNP, _SM_PHIM, _SM_CNM, _SM_COM, _SM_KP0, _SM_CT, _SM_PHF, _SM_OMF,
- _SM_DU, _SM_LO, _SM_HI, _SM_KI0, _SM_KD0, _SM_A, _SM_BC, _SM_KE, _SM_KEC, _SM_SP, _SM_SI, _SM_SD) = range(24)
-_SM_NP = 24
+ _SM_DU, _SM_LO, _SM_HI, _SM_KI0, _SM_KD0, _SM_A, _SM_BC, _SM_KE, _SM_KEC, _SM_SP, _SM_SI, _SM_SD, _SM_YLO, _SM_YHI,
+ _SM_KMP, _SM_KMM) = range(28)
+_SM_NP = 28
 
 
 @_njit
-def _smith_kernel(n_run, m, phase0, fuzzy, first_tick, ts, S_all, P_all, I_all, U_all, buf, k0, bufM, kM0,
-                  coef, per_unit, n1, r, d_in, d_out, nz, yf, uf, B):
+def _smith_kernel(n_run, m, phase0, fuzzy, first_tick, frac_p, frac_m, ts, S_all, P_all, I_all, U_all, buf, k0, bufM,
+                  kM0, coef, per_unit, n1, r, d_in, d_out, nz, yf, uf, B):
     nblk = (B + BLK - 1) // BLK
     nbb = nblk * BLK
     size, sizeM = buf.size // nbb, bufM.size // nbb
     G = np.zeros(4 * BLK)
     W = np.zeros(4 * BLK)
+    F = np.zeros(BLK, dtype=np.int64)
     for bi in range(nblk):
         b0 = bi * BLK
         nb = min(BLK, B - b0)
@@ -765,6 +866,7 @@ def _smith_kernel(n_run, m, phase0, fuzzy, first_tick, ts, S_all, P_all, I_all, 
                         for j in range(nb):
                             G[2 * BLK + j] = bufM[_ring_row(bi, sizeM, rowM - I_all[ib + BLK + j]) + _u(j)]
                     obufM = _u((bi * sizeM + rowM) * BLK)
+                nbad = 0
                 for j in range(nb):
                     # measure: y = x + d_out + noise (engine order)
                     y = S_all[sb + _SM_X * BLK + j] + W[BLK + j] + W[2 * BLK + j]
@@ -772,132 +874,183 @@ def _smith_kernel(n_run, m, phase0, fuzzy, first_tick, ts, S_all, P_all, I_all, 
                     ua, uh = S_all[sb + _SM_U * BLK + j], S_all[sb + _SM_UH * BLK + j]  # both loaded: a select, no branch
                     ub = ua if sampled else uh
                     if tick:
-                        bad = not _finite(y)
-                        S_all[sb + _SM_NC * BLK + j] += 1.0 if bad else 0.0
-                        yc = S_all[sb + _SM_YL * BLK + j] if bad else y
+                        ok = measurement_ok(y, P_all[pb + _SM_YLO * BLK + j], P_all[pb + _SM_YHI * BLK + j])
+                        S_all[sb + _SM_NC * BLK + j] += 0.0 if ok else 1.0
+                        yc = y if ok else S_all[sb + _SM_YL * BLK + j]
                         rc = W[3 * BLK + j]
                         ym, ym1 = S_all[sb + _SM_XP * BLK + j], S_all[sb + _SM_XM * BLK + j]
                         if fuzzy:
-                            # FuzzyPIDSmith: _control_kernel, then Controller._limit, then _commit_kernel
-                            v = ym + (yc - ym1)
+                            # FuzzyPIDSmith: _control, Controller._limit, _commit
+                            v = smith_feedback(yc, ym, ym1)
                             e = rc - v
                             ep = e if first else S_all[sb + _SM_E * BLK + j]
-                            d = P_all[pb + _SM_A * BLK + j] * S_all[sb + _SM_D * BLK + j] + \
-                                P_all[pb + _SM_BC * BLK + j] * (e - ep)
+                            d = pid_rate(e, ep, S_all[sb + _SM_D * BLK + j], P_all[pb + _SM_A * BLK + j],
+                                         P_all[pb + _SM_BC * BLK + j])
                             kp, ki, kd = fuzzy_gains(
                                 e, d, P_all[pb + _SM_KE * BLK + j], P_all[pb + _SM_KEC * BLK + j],
                                 P_all[pb + _SM_KP0 * BLK + j], P_all[pb + _SM_KI0 * BLK + j],
                                 P_all[pb + _SM_KD0 * BLK + j], P_all[pb + _SM_SP * BLK + j],
                                 P_all[pb + _SM_SI * BLK + j], P_all[pb + _SM_SD * BLK + j], coef, per_unit, n1)
-                            u_raw = kp * e + S_all[sb + _SM_I * BLK + j] + kd * d
+                            u_raw = pid_law(e, S_all[sb + _SM_I * BLK + j], d, kp, kd)
                             ub = _limit(u_raw, S_all[sb + _SM_U * BLK + j], P_all[pb + _SM_DU * BLK + j],
                                         P_all[pb + _SM_LO * BLK + j], P_all[pb + _SM_HI * BLK + j])
-                            S_all[sb + _SM_I * BLK + j] = ub + (ki * ts - kp) * e - kd * d
+                            integral = pid_track(ub, e, d, kp, ki, kd, ts)
                             S_all[sb + _SM_YH * BLK + j] = v
-                            S_all[sb + _SM_E * BLK + j] = e
                             S_all[sb + _SM_D * BLK + j] = d
                             S_all[sb + _SM_KP * BLK + j] = kp
                             S_all[sb + _SM_KI * BLK + j] = ki
                             S_all[sb + _SM_KD * BLK + j] = kd
+                            extra = d
                         else:
                             # FilteredSmithPI._control (filter, prediction), PI._control, _limit, PI._commit
                             mis = yc - ym1
-                            xf = mis if first else (P_all[pb + _SM_PHF * BLK + j] * S_all[sb + _SM_XF * BLK + j]
-                                                    + P_all[pb + _SM_OMF * BLK + j] * mis)
+                            xf = mis if first else smith_filter(mis, S_all[sb + _SM_XF * BLK + j],
+                                                                P_all[pb + _SM_PHF * BLK + j],
+                                                                P_all[pb + _SM_OMF * BLK + j])
                             yh = ym + xf
                             e = rc - yh
-                            u_raw = P_all[pb + _SM_KP0 * BLK + j] * e + S_all[sb + _SM_I * BLK + j]
+                            u_raw = pi_law(e, S_all[sb + _SM_I * BLK + j], P_all[pb + _SM_KP0 * BLK + j])
                             ub = _limit(u_raw, S_all[sb + _SM_U * BLK + j], P_all[pb + _SM_DU * BLK + j],
                                         P_all[pb + _SM_LO * BLK + j], P_all[pb + _SM_HI * BLK + j])
-                            S_all[sb + _SM_I * BLK + j] = ub + P_all[pb + _SM_CT * BLK + j] * e
+                            integral = pi_track(ub, e, P_all[pb + _SM_CT * BLK + j])
                             S_all[sb + _SM_XF * BLK + j] = xf
                             S_all[sb + _SM_YH * BLK + j] = yh
-                            S_all[sb + _SM_E * BLK + j] = e
+                            extra = xf
+                        S_all[sb + _SM_I * BLK + j] = integral
+                        S_all[sb + _SM_E * BLK + j] = e
                         # SmithModel.advance(u): both model simulators with the applied command
-                        S_all[sb + _SM_XP * BLK + j] = P_all[pb + _SM_PHIP * BLK + j] * ym + P_all[pb + _SM_CNP * BLK + j] * ub
+                        xpn = lag_step(ym, P_all[pb + _SM_PHIP * BLK + j], P_all[pb + _SM_CNP * BLK + j], ub)
                         bufM[obufM + _u(j)] = ub
                         newm = ub if I_all[ib + BLK + j] == 0 else G[2 * BLK + j]
-                        S_all[sb + _SM_XM * BLK + j] = (P_all[pb + _SM_PHIM * BLK + j] * ym1
-                                                        + P_all[pb + _SM_CNM * BLK + j] * newm
-                                                        + P_all[pb + _SM_COM * BLK + j] * S_all[sb + _SM_XMO * BLK + j])
+                        phm, cnm = P_all[pb + _SM_PHIM * BLK + j], P_all[pb + _SM_CNM * BLK + j]
+                        xmn = lag_step_frac(ym1, phm, cnm, newm, P_all[pb + _SM_COM * BLK + j],
+                                            S_all[sb + _SM_XMO * BLK + j]) if frac_m else lag_step(ym1, phm, cnm, newm)
+                        S_all[sb + _SM_XP * BLK + j] = xpn
+                        S_all[sb + _SM_XM * BLK + j] = xmn
                         S_all[sb + _SM_XMO * BLK + j] = newm
                         S_all[sb + _SM_U * BLK + j] = ub
                         S_all[sb + _SM_YL * BLK + j] = yc
+                        # the fault check (the classes' _fault_sum order)
+                        fault = 0 if _finite(u_raw + integral + extra + xpn + xmn) else 1
+                        F[j] = fault
+                        nbad += fault
                     uf[orec + _u(j)] = ub
                     # plant: DiscreteFOPDT.advance at constant speed
                     ui = ub + W[j]
                     buf[obuf + _u(j)] = ui
                     new = ui if I_all[ib + j] == 0 else G[j]
-                    S_all[sb + _SM_X * BLK + j] = (P_all[pb + _SM_PHI * BLK + j] * S_all[sb + _SM_X * BLK + j]
-                                                   + P_all[pb + _SM_CN * BLK + j] * new
-                                                   + P_all[pb + _SM_CO * BLK + j] * S_all[sb + _SM_XO * BLK + j])
+                    xv, phv, cnv = S_all[sb + _SM_X * BLK + j], P_all[pb + _SM_PHI * BLK + j], P_all[pb + _SM_CN * BLK + j]
+                    S_all[sb + _SM_X * BLK + j] = lag_step_frac(xv, phv, cnv, new, P_all[pb + _SM_CO * BLK + j],
+                                                                S_all[sb + _SM_XO * BLK + j]) if frac_p \
+                        else lag_step(xv, phv, cnv, new)
                     S_all[sb + _SM_XO * BLK + j] = new
+                if nbad:
+                    for j in range(nb):
+                        if F[j]:
+                            _smith_recover(fuzzy, j, bi, sb, pb, ts, RW[k, 4] + 1, S_all, P_all, W[3 * BLK + j], bufM,
+                                           sizeM, coef, per_unit, n1)
     return RW[n_run, 4]
+
+
+@_inline
+def _smith_recover(fuzzy, j, bi, sb, pb, ts, count, S_all, P_all, rc, bufM, sizeM, coef, per_unit, n1):
+    # FilteredSmithPI._recover / FuzzyPIDSmith._recover, operation for operation
+    ub, yc = S_all[sb + _SM_U * BLK + j], S_all[sb + _SM_YL * BLK + j]
+    S_all[sb + _SM_RC * BLK + j] += 1.0
+    S_all[sb + _SM_LR * BLK + j] = count
+    xpn = P_all[pb + _SM_KMP * BLK + j] * ub
+    xmn = P_all[pb + _SM_KMM * BLK + j] * ub
+    S_all[sb + _SM_XP * BLK + j] = xpn
+    S_all[sb + _SM_XM * BLK + j] = xmn
+    S_all[sb + _SM_XMO * BLK + j] = ub
+    for s in range(sizeM):
+        bufM[_u((bi * sizeM + s) * BLK + j)] = ub
+    if fuzzy:
+        v = smith_feedback(yc, xpn, xmn)
+        e = rc - v
+        kp, ki, kd = fuzzy_gains(e, 0.0, P_all[pb + _SM_KE * BLK + j], P_all[pb + _SM_KEC * BLK + j],
+                                 P_all[pb + _SM_KP0 * BLK + j], P_all[pb + _SM_KI0 * BLK + j],
+                                 P_all[pb + _SM_KD0 * BLK + j], P_all[pb + _SM_SP * BLK + j],
+                                 P_all[pb + _SM_SI * BLK + j], P_all[pb + _SM_SD * BLK + j], coef, per_unit, n1)
+        S_all[sb + _SM_I * BLK + j] = pid_track(ub, e, 0.0, kp, ki, kd, ts)
+        S_all[sb + _SM_YH * BLK + j] = v
+        S_all[sb + _SM_E * BLK + j] = e
+        S_all[sb + _SM_D * BLK + j] = 0.0
+        S_all[sb + _SM_KP * BLK + j] = kp
+        S_all[sb + _SM_KI * BLK + j] = ki
+        S_all[sb + _SM_KD * BLK + j] = kd
+    else:
+        xf = yc - xmn
+        yh = xpn + xf
+        S_all[sb + _SM_XF * BLK + j] = xf
+        S_all[sb + _SM_YH * BLK + j] = yh
+        S_all[sb + _SM_I * BLK + j] = pi_bumpless(ub, rc - yh, P_all[pb + _SM_KP0 * BLK + j],
+                                                  P_all[pb + _SM_KI0 * BLK + j], ts)
+
 
 def _smith_run(ctrl: Any, common: dict[str, Any]) -> int:
     from ..control.fuzzy_pid_smith import FuzzyPIDSmith
 
     b = common["batch"]
     n_run, m, phase0 = common["head"]
+    st, co = common["state"], common["coef"]
     fuzzy = isinstance(ctrl, FuzzyPIDSmith)
-    first_tick = (-phase0) % m if ctrl._first else -1
-    sim_p, sim_m = ctrl._smith.free, ctrl._smith.delayed
-    if np.any(sim_p.n != 0) or sim_p._fractional:
+    first_tick = (-phase0) % m if st["_first"] else -1
+    p_st, m_st = st["_sim_p"], st["_sim_m"]
+    xP, phiP, cnP, _, kmP, nP, bufP, kP0, fracP = _model_rows(p_st, co["_sim_p"], b)
+    xM, phiM, cnM, coM, kmM, nM, bufM, kM0, fracM = _model_rows(m_st, co["_sim_m"], b)
+    if np.any(nP != 0) or fracP:
         raise ValueError("internal delay-free model has a delay")  # cannot happen: built with delay 0
-    xP, phiP, cnP, _, _, _, kP0 = _sim_rows(sim_p, b)
-    xM, phiM, cnM, coM, nM, bufM, kM0 = _sim_rows(sim_m, b)
-    if fuzzy:
-        coM = np.zeros(1)  # FuzzyPIDSmith's _commit_kernel has no fractional term (whole-sample model)
     pl = common["plant"]
     zero = np.zeros(1)
     if fuzzy:
-        gk = [np.broadcast_to(g, (b,)) for g in ctrl._gains]
-        extra_s = ((_SM_E, ctrl._e), (_SM_D, ctrl._d), (_SM_YH, ctrl._yfb), (_SM_XF, zero),
+        gk = [np.broadcast_to(g, (b,)) for g in st["_gains"]]
+        extra_s = ((_SM_E, st["_e"]), (_SM_D, st["_d"]), (_SM_YH, st["_yfb"]), (_SM_XF, zero),
                    (_SM_KP, gk[0]), (_SM_KI, gk[1]), (_SM_KD, gk[2]))
-        coef, per_unit, n1 = table_args(ctrl._table)  # per_unit 0: fuzzy='exact'
-        extra_p = ((_SM_KP0, ctrl.kp), (_SM_KI0, ctrl.ki), (_SM_KD0, ctrl.kd), (_SM_A, ctrl._a), (_SM_BC, ctrl._b),
-                   (_SM_KE, ctrl.ke), (_SM_KEC, ctrl.kec), (_SM_SP, ctrl.sp), (_SM_SI, ctrl.si), (_SM_SD, ctrl.sd),
-                   (_SM_CT, zero), (_SM_PHF, zero), (_SM_OMF, zero))
+        coef, per_unit, n1 = table_args(co["table"])  # per_unit 0: fuzzy='exact'
+        extra_p = ((_SM_KP0, co["kp"]), (_SM_KI0, co["ki"]), (_SM_KD0, co["kd"]), (_SM_A, co["a"]),
+                   (_SM_BC, co["b"]), (_SM_KE, co["ke"]), (_SM_KEC, co["kec"]), (_SM_SP, co["sp"]),
+                   (_SM_SI, co["si"]), (_SM_SD, co["sd"]), (_SM_CT, zero), (_SM_PHF, zero), (_SM_OMF, zero))
     else:
-        extra_s = ((_SM_E, ctrl._e), (_SM_D, zero), (_SM_YH, ctrl._yhat), (_SM_XF, ctrl._xf), (_SM_KP, zero),
+        extra_s = ((_SM_E, zero), (_SM_D, zero), (_SM_YH, st["_yhat"]), (_SM_XF, st["_xf"]), (_SM_KP, zero),
                    (_SM_KI, zero), (_SM_KD, zero))
         coef, per_unit, n1 = table_args(None)  # never read (read-only, like a table's: one numba type)
-        extra_p = ((_SM_KP0, ctrl.kp), (_SM_CT, ctrl._c_track), (_SM_PHF, ctrl._phi), (_SM_OMF, ctrl._one_minus_phi),
-                   (_SM_KI0, zero), (_SM_KD0, zero), (_SM_A, zero), (_SM_BC, zero), (_SM_KE, zero), (_SM_KEC, zero),
-                   (_SM_SP, zero), (_SM_SI, zero), (_SM_SD, zero))
+        extra_p = ((_SM_KP0, co["kp"]), (_SM_CT, co["c_track"]), (_SM_PHF, co["phi"]),
+                   (_SM_OMF, co["one_minus_phi"]), (_SM_KI0, co["ki"]), (_SM_KD0, zero), (_SM_A, zero),
+                   (_SM_BC, zero), (_SM_KE, zero), (_SM_KEC, zero), (_SM_SP, zero), (_SM_SI, zero), (_SM_SD, zero))
     S = _blocked(_SM_NS, b, ((_SM_X, pl["x"]), (_SM_XO, zero), (_SM_XP, xP), (_SM_XM, xM), (_SM_XMO, zero),
-                             (_SM_I, ctrl.integral), (_SM_U, ctrl._u_last), (_SM_UH, common["u"]),
-                             (_SM_YL, ctrl._y_last), (_SM_NC, zero), *extra_s))
+                             (_SM_I, st["integral"]), (_SM_U, st["_u_last"]), (_SM_UH, common["u"]),
+                             (_SM_YL, st["_y_last"]), (_SM_NC, zero), (_SM_RC, zero), (_SM_LR, zero), *extra_s))
     P = _blocked(_SM_NP, b, ((_SM_PHI, pl["phi"]), (_SM_CN, pl["c_new"]), (_SM_CO, pl["c_old"]), (_SM_PHIP, phiP),
-                             (_SM_CNP, cnP), (_SM_PHIM, phiM), (_SM_CNM, cnM), (_SM_COM, coM), (_SM_DU, common["du"]),
-                             (_SM_LO, common["lo"]), (_SM_HI, common["hi"]), *extra_p))
+                             (_SM_CNP, cnP), (_SM_PHIM, phiM), (_SM_CNM, cnM), (_SM_COM, coM), (_SM_DU, co["du"]),
+                             (_SM_LO, co["lo"]), (_SM_HI, co["hi"]), (_SM_YLO, co["y_min"]), (_SM_YHI, co["y_max"]),
+                             (_SM_KMP, kmP), (_SM_KMM, kmM), *extra_p))
     I = _blocked(2, b, ((0, pl["n"]), (1, nM)), dtype=np.int64)
     ring, ringM = _ring_blocks(pl["buffer"], "plant"), _ring_blocks(bufM, "model")
-    ticks = _smith_kernel(n_run, m, phase0, fuzzy, first_tick, float(ctrl.ts), S, P, I, _uniform_rows(I, 2, b),
-                          ring, pl["k"], ringM, kM0, coef, per_unit, int(n1),
+    ticks = _smith_kernel(n_run, m, phase0, fuzzy, first_tick, pl["fractional"], fracM, float(ctrl.ts), S, P, I,
+                          _uniform_rows(I, 2, b), ring, pl["k"], ringM, kM0, coef, per_unit, int(n1),
                           *common["signals"], *common["flat_rec"], b)
     pl["buffer"] = _ring_rows(ring, pl["buffer"])
     row = lambda i: _unblocked(S, _SM_NS, i, b)  # noqa: E731
     pl["x"], common["u"] = row(_SM_X), row(_SM_U if ticks else _SM_UH)
-    ctrl.integral, ctrl._e = row(_SM_I), row(_SM_E)
+    st["integral"] = row(_SM_I)
     if ticks:
-        ctrl._u_last, ctrl._y_last = row(_SM_U), row(_SM_YL)
+        st["_u_last"], st["_y_last"] = row(_SM_U), row(_SM_YL)
         if first_tick >= 0:
-            ctrl._first = False
+            st["_first"] = False
         if fuzzy:
-            ctrl._d, ctrl._yfb = row(_SM_D), row(_SM_YH)
-            ctrl._gains = (row(_SM_KP), row(_SM_KI), row(_SM_KD))
+            st["_e"], st["_d"], st["_yfb"] = row(_SM_E), row(_SM_D), row(_SM_YH)
+            st["_gains"] = (row(_SM_KP), row(_SM_KI), row(_SM_KD))
         else:
-            ctrl._xf, ctrl._yhat = row(_SM_XF), row(_SM_YH)
-    ctrl.nan_count = ctrl.nan_count + row(_SM_NC).astype(np.int64)
-    # the delay-free model's 2-slot ring holds the last two applied commands
-    bufP = np.array(sim_p.buffer)
-    ur = common["rec"][1]
-    tick_steps = _last_ticks(n_run, m, phase0, bufP.shape[0])
-    for j, k in enumerate(tick_steps):
-        bufP[(kP0 + ticks - 1 - j) % bufP.shape[0]] = ur[k]
-    sim_p.x, sim_p.buffer, sim_p.k = row(_SM_XP), bufP, kP0 + ticks
-    sim_m.x, sim_m.buffer, sim_m.k = row(_SM_XM), _ring_rows(ringM, bufM), kM0 + ticks
+            st["_xf"], st["_yhat"] = row(_SM_XF), row(_SM_YH)
+    st["nan_count"] = st["nan_count"] + _count_rows(S, _SM_NS, _SM_NC, b)
+    st["recovery_count"] = st["recovery_count"] + _count_rows(S, _SM_NS, _SM_RC, b)
+    # the delay-free model's two slots hold the last two applied commands, both the last one for a
+    # loop recovered at the last sample (DiscreteFOPDT.reinit)
+    recovered_last = row(_SM_LR) == ticks
+    p_st["x"], p_st["k"] = row(_SM_XP), kP0 + ticks
+    p_st["buffer"] = _two_slot_ring(bufP, kP0, ticks, common["rec"][1], n_run, m, phase0, recovered_last)
+    m_st["x"], m_st["buffer"], m_st["k"] = row(_SM_XM), _ring_rows(ringM, bufM), kM0 + ticks
     return ticks
 
 
@@ -1043,38 +1196,38 @@ def run_prefix(sim: Any, controller: Any, *, r: np.ndarray | None, d_in: np.ndar
     if run is None:
         raise ValueError(unsupported_reason(sim, controller) or "unsupported loop")
     n_total, batch = y_rec.shape
-    inf = np.full(batch, np.inf)
     lag = sim._lag
-    # numpy adds the c_old term only for a fractional delay; 0 * old adds nothing here
-    c_old = lag.c_old if sim._fractional else np.zeros(1)
     buf = np.ascontiguousarray(sim.buffer, dtype=float)  # read only: the runner returns a new ring
     yr = y_rec if y_rec.flags.c_contiguous else np.empty_like(y_rec)
     ur = u_rec if u_rec.flags.c_contiguous else np.empty_like(u_rec)
+    # The controller's state and coefficients through its public interface: the runner fills the
+    # state dict with what the numpy steps would leave, and load_state checks and sets it.
     common: dict[str, Any] = {
         "batch": batch,
         "head": (int(n_run), int(m), int(phase0)),
-        "plant": {"x": sim.x, "phi": lag.phi, "c_new": lag.c_new, "c_old": c_old,
+        "plant": {"x": sim.x, "phi": lag.phi, "c_new": lag.c_new, "c_old": lag.c_old, "fractional": sim._fractional,
                   "n": np.ascontiguousarray(np.broadcast_to(sim.n, (batch,)), dtype=np.int64).copy(),
                   "buffer": buf, "k": int(sim.k), "fractional": bool(sim._fractional)},
         "signals": tuple(_signal_2d(a) for a in (r, d_in, d_out, noise)),
         "u": u,
-        "du": inf if controller.rate_limit is None else controller.rate_limit * controller.ts,
-        "lo": -inf if controller.u_min is None else controller.u_min,
-        "hi": inf if controller.u_max is None else controller.u_max,
+        "state": controller.state(arrays=True),
+        "coef": controller.coefficients(),
         "rec": (yr, ur),
         "flat_rec": (yr.reshape(-1), ur.reshape(-1)),
     }
     if obs_rec is not None:
         common["obs"] = obs_rec
     ticks = run(controller, common)
+    st = common["state"]
+    if ticks:
+        # r_last as step_array leaves it: the engine passes r[k]
+        k_last = max(k for k in range(n_run - 1, max(-1, n_run - 1 - m), -1) if (k + phase0) % m == 0)
+        st["_r_last"] = np.zeros(batch) if r is None else np.array(np.broadcast_to(r[k_last], (batch,)), dtype=float)
+    controller.load_state(st)
     if yr is not y_rec:
         y_rec[:n_run] = yr[:n_run]
         u_rec[:n_run] = ur[:n_run]
     sim.x = common["plant"]["x"]
     sim.buffer = common["plant"]["buffer"]
     sim.k = int(sim.k) + int(n_run)
-    if ticks:
-        # r_last as step_array leaves it: the engine passes r[k] (a scalar for a shared setpoint)
-        k_last = max(k for k in range(n_run - 1, max(-1, n_run - 1 - m), -1) if (k + phase0) % m == 0)
-        controller._r_last = 0.0 if r is None else (np.float64(r[k_last]) if np.ndim(r) == 1 else r[k_last].copy())
     return np.asarray(common["u"], dtype=float).copy()

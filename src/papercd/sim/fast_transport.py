@@ -46,7 +46,14 @@ import numpy as np
 from .._jit import HAVE_NUMBA as _HAVE_NUMBA
 from .._jit import inline as _inline
 from .._jit import njit as _njit
-from ..control.fuzzy_pid_smith import fuzzy_gains, table_args
+from ..control.base import measurement_ok
+from ..control.fuzzy_pid_smith import fuzzy_gains, pid_law, pid_rate, pid_track, table_args
+from ..control.ladrc import eso_bumpless, eso_correct, eso_law, eso_predict, eso_start
+from ..control.mpadrc import feedback_filtered, feedback_weighted, filters_start_filtered, filters_start_weighted
+from ..control.padrc import smith_feedback
+from ..control.pi import pi_bumpless, pi_law, pi_track
+from ..control.smith_pi import smith_filter
+from ..plant.fopdt import lag_step, lag_step_frac
 from .fast import _finite, _limit
 
 __all__ = ["available", "unsupported_reason", "run_prefix", "CHUNK"]
@@ -88,12 +95,12 @@ def _const_advance(TI, x, phi, cn, co, nd, buf, ui, B):
         # (k - n) mod size as one wrap, not an integer division per loop: 0 <= n, n + 1 < size
         j = s - nd[b]
         j = j + size if j < 0 else j
-        xv = phi[b] * x[b] + cn[b] * buf[j, b]
         if frac:
-            j = j - 1
-            j = j + size if j < 0 else j
-            xv = xv + co[b] * buf[j, b]
-        x[b] = xv
+            i = j - 1
+            i = i + size if i < 0 else i
+            x[b] = lag_step_frac(x[b], phi[b], cn[b], buf[j, b], co[b], buf[i, b])
+        else:
+            x[b] = lag_step(x[b], phi[b], cn[b], buf[j, b])
     TI[_K] = k + 1
 
 
@@ -132,7 +139,7 @@ def _transport_advance(TI, TF, x, phi, cn, Xs, Xp, C, U, Uprev, ptrp, length, ui
             un = C[slot, b] + U[slot, b] * d
             mean = (un - Uprev[b]) / vdt
             Uprev[b] = un
-            x[b] = phi[b] * x[b] + cn[b] * mean
+            x[b] = lag_step(x[b], phi[b], cn[b], mean)
     else:
         for b in range(B):
             vdt = V[kv, b * vc] * dt
@@ -148,22 +155,43 @@ def _transport_advance(TI, TF, x, phi, cn, Xs, Xp, C, U, Uprev, ptrp, length, ui
             un = C[slot, b] + U[slot, b] * (target - Xp[slot, b])
             mean = (un - Uprev[b]) / vdt
             Uprev[b] = un
-            x[b] = phi[b] * x[b] + cn[b] * mean
+            x[b] = lag_step(x[b], phi[b], cn[b], mean)
     TI[_K] = k + 1
 
 
 # ---------------------------------------------------------------------------
 # the closed loop
 # ---------------------------------------------------------------------------
+# The controllers' arithmetic is their own scalar step functions (papercd.control.*), the same
+# ones papercd.sim.fast inlines; what is written here is the layout and the per-mode selection.
 _PI, _LADRC, _DELAYED, _PADRC, _MP_FILTERED, _MP_WEIGHTED, _SMITH, _FUZZY = range(8)
 # rows of S (per-loop states); XF, YH: FilteredSmithPI's filter and prediction (YH is
-# FuzzyPIDSmith's y_fb), D and GKP..GKD: FuzzyPIDSmith's filtered rate and last gains
-_U, _UH, _YL, _NC, _I, _E, _XP1, _XP2, _Z1, _Z2, _XW, _XD, _XF, _YH, _D, _GKP, _GKI, _GKD = range(18)
-_NS = 18
-# rows of P (per-loop coefficients); KP is FuzzyPIDSmith's initial gain kp
+# FuzzyPIDSmith's y_fb), D and GKP..GKD: FuzzyPIDSmith's filtered rate and last gains; UR the
+# sample's raw command (for the fault check), RC the recoveries
+_U, _UH, _YL, _NC, _I, _E, _XP1, _XP2, _Z1, _Z2, _XW, _XD, _XF, _YH, _D, _GKP, _GKI, _GKD, _UR, _RC = range(20)
+_NS = 20
+# rows of P (per-loop coefficients); KP is FuzzyPIDSmith's initial gain kp; KMP, KMM the internal
+# models' gains (their steady state K u)
 (_DU, _LO, _HI, _KP, _CT, _B0, _L1, _L2, _KR, _K2, _B0TS, _GW, _PHD, _CD, _PHF, _OMF, _KI0, _KD0, _A, _BC, _KE,
- _KEC, _SP, _SI, _SD) = range(25)
-_NP = 25
+ _KEC, _SP, _SI, _SD, _YLO, _YHI, _WC, _KMP, _KMM) = range(30)
+_NP = 30
+
+
+@_inline
+def _reinit_line(TI, x, buf, Xs, Xp, C, U, Uprev, length, km, ub, b):
+    # DiscreteFOPDT.reinit of loop b: x = K u, the delay line as if u had always been applied
+    x[b] = km * ub
+    if TI[_KIND] == 1:  # TransportDelay.reinit
+        size = C.shape[0]
+        shared = TI[_SHARED] == 1
+        for s in range(size):
+            C[s, b] = ub * (Xs[s] if shared else Xp[s, b])
+            U[s, b] = ub
+        last = Xs[TI[_K] % size] if shared else Xp[TI[_K] % size, b]
+        Uprev[b] = ub * (last - length[b])
+    else:
+        for s in range(buf.shape[0]):
+            buf[s, b] = ub
 
 
 @_njit
@@ -182,11 +210,12 @@ def _kernel(ka, kb, m, phase0, mode, first_tick, ts, S, P, PHW, CW, tab_rs, LP, 
     twc = 0 if PHW.shape[1] == 1 else 1
     # the lines' arrays, unpacked once (a tuple unpacked per step costs a reference count per array)
     TIp, TFp, x, phip, cnp, cop, ndp, bufp, Xsp, Xpp, Cp, Up, Uprevp, ptrpp, lenp = LP
-    TIa, _, xp, phia, cna, coa, nda, bufa, _, _, _, _, _, _, _ = LMp
+    TIa, _, xp, phia, cna, coa, nda, bufa, Xsa, Xpa, Ca, Ua, Upreva, _, lena = LMp
     TIm, TFm, xm, phim, cnm, com, ndm, bufm, Xsm, Xpm, Cm, Um, Uprevm, ptrpm, lenm = LMm
     p_tr = TIp[_KIND] == 1
     m_tr = TIm[_KIND] == 1
     sizeU = ubuf.shape[0]
+    smith = mode == _SMITH or mode == _FUZZY
     Y = np.empty(B)
     UC = np.empty(B)
     UI = np.empty(B)
@@ -206,42 +235,42 @@ def _kernel(ka, kb, m, phase0, mode, first_tick, ts, S, P, PHW, CW, tab_rs, LP, 
             first = k == first_tick
             row = ticks * tab_rs
             for b in range(B):
-                # Controller.step_array: hold a non-finite y (counted), control, limit
+                # Controller.step_array: hold an invalid y (counted), control, limit
                 y = Y[b]
-                bad = not _finite(y)
-                S[_NC, b] += 1.0 if bad else 0.0
-                yc = S[_YL, b] if bad else y
+                ok = measurement_ok(y, P[_YLO, b], P[_YHI, b])
+                S[_NC, b] += 0.0 if ok else 1.0
+                yc = y if ok else S[_YL, b]
                 rv = r[k, b * rc] if r_on else 0.0
                 if mode == _PI:
                     # PI._control, Controller._limit, PI._commit
                     e = rv - yc
                     S[_E, b] = e
-                    u_raw = P[_KP, b] * e + S[_I, b]
+                    u_raw = pi_law(e, S[_I, b], P[_KP, b])
                     ub = _limit(u_raw, S[_U, b], P[_DU, b], P[_LO, b], P[_HI, b])
-                    S[_I, b] = ub + P[_CT, b] * e
+                    S[_I, b] = pi_track(ub, e, P[_CT, b])
                 elif mode == _SMITH:
                     # FilteredSmithPI._control (filter, prediction), PI._control, _limit, PI._commit
                     mis = yc - xm[b]
-                    xf = mis if first else P[_PHF, b] * S[_XF, b] + P[_OMF, b] * mis
+                    xf = mis if first else smith_filter(mis, S[_XF, b], P[_PHF, b], P[_OMF, b])
                     yh = xp[b] + xf
                     e = rv - yh
-                    u_raw = P[_KP, b] * e + S[_I, b]
+                    u_raw = pi_law(e, S[_I, b], P[_KP, b])
                     ub = _limit(u_raw, S[_U, b], P[_DU, b], P[_LO, b], P[_HI, b])
-                    S[_I, b] = ub + P[_CT, b] * e
+                    S[_I, b] = pi_track(ub, e, P[_CT, b])
                     S[_XF, b] = xf
                     S[_YH, b] = yh
                     S[_E, b] = e
                 elif mode == _FUZZY:
-                    # FuzzyPIDSmith._control (table), _limit, the integral of _commit
-                    v = xp[b] + (yc - xm[b])
+                    # FuzzyPIDSmith._control, _limit, the integral of _commit
+                    v = smith_feedback(yc, xp[b], xm[b])
                     e = rv - v
                     ep = e if first else S[_E, b]
-                    d = P[_A, b] * S[_D, b] + P[_BC, b] * (e - ep)
+                    d = pid_rate(e, ep, S[_D, b], P[_A, b], P[_BC, b])
                     kp, ki, kd = fuzzy_gains(e, d, P[_KE, b], P[_KEC, b], P[_KP, b], P[_KI0, b], P[_KD0, b],
                                               P[_SP, b], P[_SI, b], P[_SD, b], coef, per_unit, n1)
-                    u_raw = kp * e + S[_I, b] + kd * d
+                    u_raw = pid_law(e, S[_I, b], d, kp, kd)
                     ub = _limit(u_raw, S[_U, b], P[_DU, b], P[_LO, b], P[_HI, b])
-                    S[_I, b] = ub + (ki * ts - kp) * e - kd * d
+                    S[_I, b] = pid_track(ub, e, d, kp, ki, kd, ts)
                     S[_YH, b] = v
                     S[_E, b] = e
                     S[_D, b] = d
@@ -251,38 +280,31 @@ def _kernel(ka, kb, m, phase0, mode, first_tick, ts, S, P, PHW, CW, tab_rs, LP, 
                 else:
                     # _ADRCCore._control with each variant's _feedback
                     if mode == _MP_FILTERED:
-                        xpv, xmv = xp[b], xm[b]
-                        dw = xpv - xmv
-                        dd = yc - xmv
-                        xw0 = P[_GW, b] * dw if first else S[_XW, b]
-                        xd0 = dd if first else S[_XD, b]
-                        xwv = PHW[row, b * twc] * xw0 + CW[row, b * twc] * dw
-                        xdv = P[_PHD, b] * xd0 + P[_CD, b] * dd
+                        xw0, xd0 = filters_start_filtered(yc, xp[b], xm[b], P[_GW, b])
+                        xw0 = xw0 if first else S[_XW, b]
+                        xd0 = xd0 if first else S[_XD, b]
+                        yfb, xwv, xdv = feedback_filtered(yc, xp[b], xm[b], xw0, xd0, PHW[row, b * twc],
+                                                          CW[row, b * twc], P[_PHD, b], P[_CD, b])
                         S[_XW, b] = xwv
                         S[_XD, b] = xdv
-                        yfb = xmv + xwv + xdv
                     elif mode == _MP_WEIGHTED:
-                        dw = xp[b] - yc
-                        xw0 = P[_GW, b] * dw if first else S[_XW, b]
-                        xwv = PHW[row, b * twc] * xw0 + CW[row, b * twc] * dw
+                        xw0 = filters_start_weighted(yc, xp[b], P[_GW, b]) if first else S[_XW, b]
+                        yfb, xwv = feedback_weighted(yc, xp[b], xw0, PHW[row, b * twc], CW[row, b * twc])
                         S[_XW, b] = xwv
-                        yfb = yc + xwv
                     elif mode == _PADRC:
-                        yfb = xp[b] + (yc - xm[b])
+                        yfb = smith_feedback(yc, xp[b], xm[b])
                     else:
                         yfb = yc
                     if first:
                         # _ADRCCore._start: xhat = [y_fb, -b0 u0]
                         S[_XP1, b] = yfb
-                        S[_XP2, b] = -P[_B0, b] * S[_U, b]
-                    xp1 = S[_XP1, b]
-                    e = yfb - xp1
-                    z1 = xp1 + P[_L1, b] * e
-                    z2 = S[_XP2, b] + P[_L2, b] * e
+                        S[_XP2, b] = eso_start(S[_U, b], P[_B0, b])
+                    z1, z2 = eso_correct(yfb, S[_XP1, b], S[_XP2, b], P[_L1, b], P[_L2, b])
                     S[_Z1, b] = z1
                     S[_Z2, b] = z2
-                    u_raw = P[_KR, b] * (rv - z1) - P[_K2, b] * z2
+                    u_raw = eso_law(rv, z1, z2, P[_KR, b], P[_K2, b])
                     ub = _limit(u_raw, S[_U, b], P[_DU, b], P[_LO, b], P[_HI, b])
+                S[_UR, b] = u_raw
                 UC[b] = ub
                 S[_U, b] = ub
                 S[_UH, b] = ub
@@ -290,7 +312,6 @@ def _kernel(ka, kb, m, phase0, mode, first_tick, ts, S, P, PHW, CW, tab_rs, LP, 
             if mode != _PI:
                 # _commit: internal models with the applied command, then (ADRC) the ESO prediction.
                 # The Smith models (SmithModel.advance) are constant-delay lines (m_tr is False)
-                smith = mode == _SMITH or mode == _FUZZY
                 if mode == _PADRC or mode == _MP_FILTERED or mode == _MP_WEIGHTED or smith:
                     _const_advance(TIa, xp, phia, cna, coa, nda, bufa, UC, B)  # the delay-free model
                 if mode == _PADRC or mode == _MP_FILTERED or smith:
@@ -310,10 +331,78 @@ def _kernel(ka, kb, m, phase0, mode, first_tick, ts, S, P, PHW, CW, tab_rs, LP, 
                     else:
                         ue = ub
                     z2 = S[_Z2, b]
-                    S[_XP1, b] = S[_Z1, b] + ts * z2 + P[_B0TS, b] * ue
+                    S[_XP1, b] = eso_predict(S[_Z1, b], z2, ue, ts, P[_B0TS, b])
                     S[_XP2, b] = z2
                 if mode == _DELAYED:
                     UK[0] = ku + 1
+            # the fault check of Controller.step_array and the classes' _recover
+            has_p = mode == _PADRC or mode == _MP_FILTERED or mode == _MP_WEIGHTED or smith
+            has_m = mode == _PADRC or mode == _MP_FILTERED or smith
+            for b in range(B):
+                if mode == _PI:
+                    total = S[_UR, b] + S[_I, b]
+                elif mode == _SMITH:
+                    total = S[_UR, b] + S[_I, b] + S[_XF, b] + xp[b] + xm[b]
+                elif mode == _FUZZY:
+                    total = S[_UR, b] + S[_I, b] + S[_D, b] + xp[b] + xm[b]
+                else:
+                    total = S[_UR, b] + S[_XP1, b] + S[_XP2, b]
+                    if has_p:
+                        total = total + xp[b]
+                    if has_m:
+                        total = total + xm[b]
+                    if mode == _MP_FILTERED or mode == _MP_WEIGHTED:
+                        total = total + S[_XW, b] + S[_XD, b]
+                if _finite(total):
+                    continue
+                S[_RC, b] += 1.0
+                ub, yc = S[_U, b], S[_YL, b]
+                rv = r[k, b * rc] if r_on else 0.0
+                if mode == _PI:
+                    S[_I, b] = pi_bumpless(ub, rv - yc, P[_KP, b], P[_KI0, b], ts)
+                    continue
+                if has_p:
+                    _reinit_line(TIa, xp, bufa, Xsa, Xpa, Ca, Ua, Upreva, lena, P[_KMP, b], ub, b)
+                if has_m:
+                    _reinit_line(TIm, xm, bufm, Xsm, Xpm, Cm, Um, Uprevm, lenm, P[_KMM, b], ub, b)
+                if mode == _SMITH:
+                    xf = yc - xm[b]
+                    yh = xp[b] + xf
+                    S[_XF, b] = xf
+                    S[_YH, b] = yh
+                    S[_I, b] = pi_bumpless(ub, rv - yh, P[_KP, b], P[_KI0, b], ts)
+                elif mode == _FUZZY:
+                    v = smith_feedback(yc, xp[b], xm[b])
+                    e = rv - v
+                    kp, ki, kd = fuzzy_gains(e, 0.0, P[_KE, b], P[_KEC, b], P[_KP, b], P[_KI0, b], P[_KD0, b],
+                                              P[_SP, b], P[_SI, b], P[_SD, b], coef, per_unit, n1)
+                    S[_I, b] = pid_track(ub, e, 0.0, kp, ki, kd, ts)
+                    S[_YH, b] = v
+                    S[_E, b] = e
+                    S[_D, b] = 0.0
+                    S[_GKP, b] = kp
+                    S[_GKI, b] = ki
+                    S[_GKD, b] = kd
+                else:
+                    if mode == _DELAYED:
+                        for s in range(sizeU):
+                            ubuf[s, b] = ub
+                    if mode == _MP_FILTERED:
+                        xw, xd = filters_start_filtered(yc, xp[b], xm[b], P[_GW, b])
+                        S[_XW, b] = xw
+                        S[_XD, b] = xd
+                        yfb, _, _ = feedback_filtered(yc, xp[b], xm[b], xw, xd, PHW[row, b * twc], CW[row, b * twc],
+                                                      P[_PHD, b], P[_CD, b])
+                    elif mode == _MP_WEIGHTED:
+                        xw = filters_start_weighted(yc, xp[b], P[_GW, b])
+                        S[_XW, b] = xw
+                        yfb, _ = feedback_weighted(yc, xp[b], xw, PHW[row, b * twc], CW[row, b * twc])
+                    elif mode == _PADRC:
+                        yfb = smith_feedback(yc, xp[b], xm[b])
+                    else:
+                        yfb = yc
+                    S[_XP1, b] = yfb
+                    S[_XP2, b] = eso_bumpless(rv, yfb, ub, P[_WC, b], P[_B0, b])
             ticks += 1
         # hold, record, plant (input disturbance before the dead time)
         for b in range(B):
@@ -345,7 +434,7 @@ def _mode_of(controller: Any) -> int | None:
     mode = _FAMILIES.get(type(controller))
     if mode is None:
         return None
-    if mode == _MP_FILTERED and not controller._filtered:
+    if mode == _MP_FILTERED and controller.feedback != "filtered":
         return _MP_WEIGHTED
     return mode
 
@@ -409,49 +498,45 @@ def _first_unequal(rows: np.ndarray) -> int:
     return int(np.argmax(bad)) if bad.any() else -1
 
 
-def _line(sim: Any, batch: int, speed_rows: np.ndarray | None) -> tuple:
-    """A DiscreteFOPDT as the kernels' line tuple; ``speed_rows`` are the speeds of its next pushes."""
+def _line(st: dict[str, Any], co: dict[str, Any], batch: int, speed_rows: np.ndarray | None) -> tuple:
+    """A DiscreteFOPDT's ``state()`` and ``coefficients`` as the kernels' line tuple (arrays the kernel updates).
+
+    ``speed_rows`` are the speeds of its next pushes (a transport line's shared -> per-loop switch).
+    """
     z1, zi = np.zeros(1), np.zeros(1, dtype=np.int64)
     zz = np.zeros((1, 1))
-    lag = sim._lag
-    x = _bc(sim.x, batch)
-    phi, cn = _bc(lag.phi, batch), _bc(lag.c_new, batch)
-    tr = sim.transport
+    x = _bc(st["x"], batch)
+    phi, cn = _bc(co["phi"], batch), _bc(co["c_new"], batch)
+    tr = co.get("transport")
     if tr is None:
-        ti = np.array([sim.k, 0, 0, -1, 0, 1 if sim._fractional else 0], dtype=np.int64)
-        buf = _dense(sim.buffer)
-        return (ti, np.zeros(2), x, phi, cn, _bc(lag.c_old, batch), _bc(sim.n, batch, np.int64), buf,
-                z1, zz, zz, zz, z1, zi, z1)
+        ti = np.array([st["k"], 0, 0, -1, 0, 1 if co["fractional"] else 0], dtype=np.int64)
+        return (ti, np.zeros(2), x, phi, cn, _bc(co["c_old"], batch), _bc(co["n"], batch, np.int64),
+                _dense(st["buffer"]), z1, zz, zz, zz, z1, zi, z1)
+    ts = st["transport"]
     switch = -1
-    if tr.shared and speed_rows is not None:
+    if ts["shared"] and speed_rows is not None:
         i = _first_unequal(speed_rows)
-        switch = -1 if i < 0 else tr.k + i
-    if tr.shared:
-        xs = _dense(tr.X)
-        xp = np.zeros((tr.X.shape[0], batch)) if switch >= 0 else zz
-        ptr, ptrp = int(tr.ptr), np.zeros(batch, dtype=np.int64)
+        switch = -1 if i < 0 else int(ts["k"]) + i
+    if ts["shared"]:
+        xs = _dense(ts["X"])
+        xp = np.zeros((xs.shape[0], batch)) if switch >= 0 else zz
+        ptr, ptrp = int(ts["ptr"]), np.zeros(batch, dtype=np.int64)
     else:
-        xs, xp, ptr, ptrp = z1, _dense(tr.X), 0, _dense(tr.ptr, np.int64).copy()
-    ti = np.array([tr.k, ptr, 1 if tr.shared else 0, switch, 1, 0], dtype=np.int64)
+        xs, xp, ptr, ptrp = z1, _dense(ts["X"]), 0, _dense(ts["ptr"], np.int64).copy()
+    ti = np.array([ts["k"], ptr, 1 if ts["shared"] else 0, switch, 1, 0], dtype=np.int64)
     tf = np.array([float(tr.length[0]), float(tr.dt)])
-    return (ti, tf, x, phi, cn, z1, zi, zz, xs, xp, _dense(tr.C), _dense(tr.U), _bc(tr.U_prev, batch), ptrp,
+    return (ti, tf, x, phi, cn, z1, zi, zz, xs, xp, _dense(ts["C"]), _dense(ts["U"]), _bc(ts["U_prev"], batch), ptrp,
             _bc(tr.length, batch))
 
 
-def _line_back(sim: Any, L: tuple) -> None:
-    """Write a line tuple back into its DiscreteFOPDT (the state the numpy steps would leave)."""
+def _line_state(st: dict[str, Any], L: tuple) -> dict[str, Any]:
+    """The line tuple back into the DiscreteFOPDT ``state()`` it came from: what the numpy steps would leave."""
     ti, _, x, _, _, _, _, buf, xs, xp, C, U, uprev, ptrp, _ = L
-    sim.x = x
-    tr = sim.transport
-    if tr is None:
-        sim.buffer = buf
-        sim.k = int(ti[_K])
-        return
-    tr.C, tr.U, tr.U_prev, tr.k = C, U, uprev, int(ti[_K])
-    if ti[_SHARED] == 1:
-        tr.X, tr.ptr, tr.shared = xs, int(ti[_PTR]), True
-    else:
-        tr.X, tr.ptr, tr.shared = xp, ptrp, False
+    if "transport" not in st:
+        return {"x": x, "buffer": buf, "k": int(ti[_K])}
+    shared = bool(ti[_SHARED] == 1)
+    return {"x": x, "transport": {"X": xs if shared else xp, "C": C, "U": U, "k": int(ti[_K]),
+                                  "ptr": int(ti[_PTR]) if shared else ptrp, "U_prev": uprev, "shared": shared}}
 
 
 def _dummy_line(batch: int) -> tuple:
@@ -477,7 +562,10 @@ def run_prefix(sim: Any, controller: Any, *, r: np.ndarray | None, d_in: np.ndar
     """Run the first ``n_run`` engine steps compiled, updating ``sim`` and ``controller`` in place.
 
     The counterpart of :func:`papercd.sim.fast.run_prefix` for a varying-speed
-    process (``sim.transport`` set) or a speed-scheduled M-PADRC.
+    process (``sim.transport`` set) or a speed-scheduled M-PADRC. The
+    controller's state comes from its :meth:`~papercd.control.base.Controller.state`
+    and :meth:`~papercd.control.base.Controller.coefficients` and goes back
+    through its ``load_state``.
 
     Parameters
     ----------
@@ -531,59 +619,63 @@ def run_prefix(sim: Any, controller: Any, *, r: np.ndarray | None, d_in: np.ndar
             # MPADRC.set_speed raises its own message and changes no state when it refuses
             controller.set_speed(speed[int(tick_steps[int(np.argmax(low))])])
             raise AssertionError("MPADRC.set_speed accepted a speed below min_speed")  # pragma: no cover
-    inf = np.full(batch, np.inf)
     c = controller
-    du = inf if c.rate_limit is None else c.rate_limit * c.ts
-    lo = -inf if c.u_min is None else c.u_min
-    hi = inf if c.u_max is None else c.u_max
+    st, co = c.state(arrays=True), c.coefficients()
     S = np.zeros((_NS, batch))
     P = np.zeros((_NP, batch))
-    for i, v in ((_U, c._u_last), (_UH, u), (_YL, c._y_last)):
+    for i, v in ((_U, st["_u_last"]), (_UH, u), (_YL, st["_y_last"])):
         S[i] = v
-    for i, v in ((_DU, du), (_LO, lo), (_HI, hi)):
+    for i, v in ((_DU, co["du"]), (_LO, co["lo"]), (_HI, co["hi"]), (_YLO, co["y_min"]), (_YHI, co["y_max"])):
         P[i] = v
     LMp = LMm = _dummy_line(batch)
     ubuf, UK, nu = np.zeros((1, batch)), np.zeros(1, dtype=np.int64), np.zeros(batch, dtype=np.int64)
     PHW = CW = np.zeros((1, 1))
     coef, per_unit, n1 = table_args(None)  # read-only, like a table's (one numba type)
     first_tick = -1
+    has_p = mode in (_PADRC, _MP_FILTERED, _MP_WEIGHTED, _SMITH, _FUZZY)
+    has_m = mode in (_PADRC, _MP_FILTERED, _SMITH, _FUZZY)
+    if has_p:
+        # the Smith models are sampled at ts with the nominal delay (no speed), so they are
+        # constant-delay lines whatever the plant's transport does; M-PADRC's scheduled one is not
+        LMp = _line(st["_sim_p"], co["_sim_p"], batch, None)
+        P[_KMP] = co["_sim_p"]["gain"]
+    if has_m:
+        LMm = _line(st["_sim_m"], co["_sim_m"], batch, tick_v if scheduled else None)
+        P[_KMM] = co["_sim_m"]["gain"]
     if mode == _PI:
-        S[_I], S[_E] = c.integral, c._e
-        P[_KP], P[_CT] = c.kp, c._c_track
+        S[_I] = st["integral"]
+        P[_KP], P[_CT], P[_KI0] = co["kp"], co["c_track"], co["ki"]
     elif mode in (_SMITH, _FUZZY):
-        first_tick = (-phase0) % m if c._first else -1
-        S[_I], S[_E], S[_YH] = c.integral, c._e, c._yhat if mode == _SMITH else c._yfb
-        # SmithModel: both simulators are sampled at ts with the nominal delay (no speed), so
-        # they are constant-delay lines whatever the plant's transport does
-        LMp, LMm = _line(c._smith.free, batch, None), _line(c._smith.delayed, batch, None)
+        first_tick = (-phase0) % m if st["_first"] else -1
+        S[_I], S[_YH] = st["integral"], st["_yhat"] if mode == _SMITH else st["_yfb"]
         if mode == _SMITH:
-            S[_XF] = c._xf
-            for i, v in ((_KP, c.kp), (_CT, c._c_track), (_PHF, c._phi), (_OMF, c._one_minus_phi)):
+            S[_XF] = st["_xf"]
+            for i, v in ((_KP, co["kp"]), (_CT, co["c_track"]), (_PHF, co["phi"]), (_OMF, co["one_minus_phi"]),
+                         (_KI0, co["ki"])):
                 P[i] = v
         else:
-            S[_D] = c._d
-            S[_GKP], S[_GKI], S[_GKD] = c._gains
-            for i, v in ((_KP, c.kp), (_KI0, c.ki), (_KD0, c.kd), (_A, c._a), (_BC, c._b), (_KE, c.ke),
-                         (_KEC, c.kec), (_SP, c.sp), (_SI, c.si), (_SD, c.sd)):
+            S[_E], S[_D] = st["_e"], st["_d"]
+            S[_GKP], S[_GKI], S[_GKD] = st["_gains"]
+            for i, v in ((_KP, co["kp"]), (_KI0, co["ki"]), (_KD0, co["kd"]), (_A, co["a"]), (_BC, co["b"]),
+                         (_KE, co["ke"]), (_KEC, co["kec"]), (_SP, co["sp"]), (_SI, co["si"]), (_SD, co["sd"])):
                 P[i] = v
-            coef, per_unit, n1 = table_args(c._table)  # per_unit 0: fuzzy='exact'
+            coef, per_unit, n1 = table_args(co["table"])  # per_unit 0: fuzzy='exact'
     else:
-        first_tick = -1 if c._started else (-phase0) % m
-        S[_XP1], S[_XP2], S[_Z1], S[_Z2] = c._xp1, c._xp2, c._z1, c._z2
-        for i, v in ((_B0, c.b0), (_L1, c._l1), (_L2, c._l2), (_KR, c._kr), (_K2, c._k2), (_B0TS, c._b0ts)):
+        first_tick = -1 if st["_started"] else (-phase0) % m
+        S[_XP1], S[_XP2] = st["_xp1"], st["_xp2"]
+        for i, v in ((_B0, co["b0"]), (_L1, co["l1"]), (_L2, co["l2"]), (_KR, co["kr"]), (_K2, co["k2"]),
+                     (_B0TS, co["b0ts"]), (_WC, co["wc"])):
             P[i] = v
-        if mode in (_PADRC, _MP_FILTERED, _MP_WEIGHTED):
-            LMp = _line(c._sim_p, batch, None)
-        if mode in (_PADRC, _MP_FILTERED):
-            LMm = _line(c._sim_m, batch, tick_v if scheduled else None)
         if mode == _DELAYED:
-            ubuf, UK, nu = _dense(c._ubuf).copy(), np.array([c._k], dtype=np.int64), _bc(c._nb, batch, np.int64)
+            ubuf, UK, nu = _dense(st["_ubuf"]).copy(), np.array([st["_k"]], dtype=np.int64), _bc(co["n"], batch,
+                                                                                                  np.int64)
         if mode in (_MP_FILTERED, _MP_WEIGHTED):
-            S[_XW], S[_XD] = c._xw, c._xd
-            P[_GW], P[_PHD], P[_CD] = c._gw, c._phd, c._cd
+            S[_XW], S[_XD] = st["_xw"], st["_xd"]
+            P[_GW], P[_PHD], P[_CD] = co["gw"], co["phd"], co["cd"]
             if not scheduled:
-                PHW, CW = _dense(np.atleast_1d(c._phw)[None, :]), _dense(np.atleast_1d(c._cw)[None, :])
-    LP = _line(sim, batch, V[:n_run] if V.shape[0] > 1 else None)
+                PHW, CW = _dense(np.atleast_1d(co["phw"])[None, :]), _dense(np.atleast_1d(co["cw"])[None, :])
+    plant_state = sim.state()
+    LP = _line(plant_state, sim.coefficients, batch, V[:n_run] if V.shape[0] > 1 else None)
     sig = tuple(_signal(a) for a in (r, d_in, d_out, noise))
     yr = y_rec if y_rec.flags.c_contiguous else np.empty_like(y_rec)
     ur = u_rec if u_rec.flags.c_contiguous else np.empty_like(u_rec)
@@ -593,8 +685,8 @@ def run_prefix(sim: Any, controller: Any, *, r: np.ndarray | None, d_in: np.ndar
                         coef, per_unit, n1, *sig, V, yr, ur, batch)
     else:
         # W = g / (tau s + 1) with tau = (l_m / v) / (2 p_m): MPADRC._update_w's numpy expressions, per sample
-        w_rate = np.atleast_1d(c._w_rate)
-        gw = np.atleast_1d(c._gw)
+        w_rate = np.atleast_1d(co["w_rate"])
+        gw = np.atleast_1d(co["gw"])
         ticks = 0
         for ka in range(0, n_run, CHUNK):
             kb = min(n_run, ka + CHUNK)
@@ -612,53 +704,51 @@ def run_prefix(sim: Any, controller: Any, *, r: np.ndarray | None, d_in: np.ndar
     if yr is not y_rec:
         y_rec[:n_run] = yr[:n_run]
         u_rec[:n_run] = ur[:n_run]
-    # --- write back where the numpy objects keep their state
-    _line_back(sim, LP)
+    # --- the state the numpy steps would leave, back through load_state
+    sim.load_state(_line_state(plant_state, LP))
     row = lambda i: S[i].copy()  # noqa: E731
     if ticks:
-        c._u_last, c._y_last = row(_U), row(_YL)
-    c.nan_count = c.nan_count + S[_NC].astype(np.int64)
+        st["_u_last"], st["_y_last"] = row(_U), row(_YL)
+    st["nan_count"] = st["nan_count"] + S[_NC].astype(np.int64)
+    st["recovery_count"] = st["recovery_count"] + S[_RC].astype(np.int64)
+    if has_p:
+        st["_sim_p"] = _line_state(st["_sim_p"], LMp)
+    if has_m:
+        st["_sim_m"] = _line_state(st["_sim_m"], LMm)
     if mode == _PI:
-        c.integral, c._e = row(_I), row(_E)
+        st["integral"] = row(_I)
     elif mode in (_SMITH, _FUZZY):
-        c.integral, c._e = row(_I), row(_E)
-        _line_back(c._smith.free, LMp)
-        _line_back(c._smith.delayed, LMm)
+        st["integral"] = row(_I)
         if ticks:
             if first_tick >= 0:
-                c._first = False
+                st["_first"] = False
             if mode == _SMITH:
-                c._xf, c._yhat = row(_XF), row(_YH)
+                st["_xf"], st["_yhat"] = row(_XF), row(_YH)
             else:
-                c._d, c._yfb = row(_D), row(_YH)
-                c._gains = (row(_GKP), row(_GKI), row(_GKD))
+                st["_e"], st["_d"], st["_yfb"] = row(_E), row(_D), row(_YH)
+                st["_gains"] = (row(_GKP), row(_GKI), row(_GKD))
     else:
-        c._xp1, c._xp2, c._z1, c._z2 = row(_XP1), row(_XP2), row(_Z1), row(_Z2)
+        st["_xp1"], st["_xp2"] = row(_XP1), row(_XP2)
         if ticks and first_tick >= 0:
-            c._started = True
-        if mode in (_PADRC, _MP_FILTERED, _MP_WEIGHTED):
-            _line_back(c._sim_p, LMp)
-        if mode in (_PADRC, _MP_FILTERED):
-            _line_back(c._sim_m, LMm)
+            st["_started"] = True
         if mode == _DELAYED:
-            c._ubuf, c._k = ubuf, int(UK[0])
+            st["_ubuf"], st["_k"] = ubuf, int(UK[0])
         if mode == _MP_FILTERED:
-            c._xw, c._xd = row(_XW), row(_XD)
+            st["_xw"], st["_xd"] = row(_XW), row(_XD)
         elif mode == _MP_WEIGHTED:
-            c._xw = row(_XW)  # the weighted reading has no mismatch filter: _xd stays untouched
+            st["_xw"] = row(_XW)  # the weighted reading has no mismatch filter: _xd stays untouched
         if scheduled and ticks:
             # MPADRC.set_speed of the last sample: a float for a shared speed, the row for per-loop ones
             k_last = int(tick_steps[-1])
             if speed is None:
-                c._speed = 1.0
+                st["_speed"] = 1.0
             elif np.ndim(speed) == 1:
-                c._speed = float(speed[k_last])
+                st["_speed"] = float(speed[k_last])
             else:
-                c._speed = np.asarray(speed[k_last], dtype=float).copy()
-            c._update_w()
+                st["_speed"] = np.asarray(speed[k_last], dtype=float).copy()
     if ticks:
-        # r_last as step_array leaves it: the engine passes r[k] (a scalar for a shared setpoint)
+        # r_last as step_array leaves it: the engine passes r[k]
         k_last = int(tick_steps[-1])
-        c._r_last = 0.0 if r is None else (np.float64(r[k_last]) if np.ndim(r) == 1 else r[k_last].copy())
+        st["_r_last"] = np.zeros(batch) if r is None else np.array(np.broadcast_to(r[k_last], (batch,)), dtype=float)
+    c.load_state(st)  # checks every entry, sets them, and recomputes what follows from them (W at the speed)
     return S[_UH].copy()
-

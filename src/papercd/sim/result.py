@@ -24,7 +24,12 @@ class SimResult:
         speed. Shape ``(N,)`` for a single loop, ``(N, B)`` for a batch
         (one column per loop).
     nan_count : int or numpy.ndarray
-        Non-finite measurements the controller replaced (per loop for a batch).
+        Invalid measurements (NaN, inf or outside the controller's ``[y_min, y_max]``)
+        the controller held (per loop for a batch).
+    recovery_count : int or numpy.ndarray
+        Samples after which the controller found a loop's states non-finite and
+        re-initialised them from the last valid measurement and the applied command
+        (per loop for a batch; see :class:`papercd.control.base.Controller`).
     dt, ts : float
         Simulation step and controller sample time.
     final_state : dict
@@ -51,6 +56,7 @@ class SimResult:
     final_state: dict[str, Any] = field(default_factory=dict, repr=False)
     meta: dict[str, Any] = field(default_factory=dict)
     observer: Any = field(default=None, repr=False)
+    recovery_count: Any = field(default_factory=lambda: np.zeros(1, dtype=np.int64))
 
     def __post_init__(self) -> None:
         if self.squeeze:
@@ -58,8 +64,10 @@ class SimResult:
                 a = getattr(self, name)
                 if a.ndim == 2 and a.shape[1] == 1:
                     setattr(self, name, a[:, 0])
-            if np.size(self.nan_count) == 1:
-                self.nan_count = int(np.asarray(self.nan_count).reshape(-1)[0])
+            for name in ("nan_count", "recovery_count"):
+                v = getattr(self, name)
+                if np.size(v) == 1:
+                    setattr(self, name, int(np.asarray(v).reshape(-1)[0]))
 
     @property
     def batch_size(self) -> int:
@@ -76,7 +84,8 @@ class SimResult:
         return SimResult(t=self.t, r=pick("r"), y=pick("y"), u=pick("u"), disturbance=pick("disturbance"),
                          speed=pick("speed"), nan_count=np.atleast_1d(self.nan_count)[[i]], dt=self.dt,
                          ts=self.ts, squeeze=True, meta=dict(self.meta),
-                         observer=None if self.observer is None else self.observer.loop(i))
+                         observer=None if self.observer is None else self.observer.loop(i),
+                         recovery_count=np.broadcast_to(np.atleast_1d(self.recovery_count), (self.batch_size,))[[i]])
 
     # ------------------------------------------------------------ the observer record
     def _observer(self) -> Any:
