@@ -43,19 +43,19 @@ N_SHORT = 3_000
 P = pc.FOPDT(1.14, 2.43, 8.0)
 
 
-def _controllers() -> dict:
-    """One controller of every exported kind, each with limits that the scenario saturates."""
+def _controllers(**kw) -> dict:
+    """One controller of every exported kind, each with limits that the scenario saturates (``kw``: more options)."""
     return {
-        "pi": pc.PI(kp=0.5, ki=0.2, ts=0.1, u_min=-1.0, u_max=2.0, rate_limit=5.0, u0=0.3),
-        "ladrc": pc.LADRC(b0=0.94, wc=0.3, wo=1.0, ts=0.1, u_min=-1.0, u_max=2.0),
-        "padrc": pc.PADRC(b0=0.94, wc=0.5, wo=1.6, model=P, ts=0.1, u_min=-2.5, u_max=2.0, rate_limit=2.0),
-        "mpadrc": pc.MPADRC(b0=0.94, wc=0.3, wo=1.0, model=P, pm=4.0, tf=8.0, ts=0.1, u_min=-3.0, u_max=3.0),
+        "pi": pc.PI(kp=0.5, ki=0.2, ts=0.1, u_min=-1.0, u_max=2.0, rate_limit=5.0, u0=0.3, **kw),
+        "ladrc": pc.LADRC(b0=0.94, wc=0.3, wo=1.0, ts=0.1, u_min=-1.0, u_max=2.0, **kw),
+        "padrc": pc.PADRC(b0=0.94, wc=0.5, wo=1.6, model=P, ts=0.1, u_min=-2.5, u_max=2.0, rate_limit=2.0, **kw),
+        "mpadrc": pc.MPADRC(b0=0.94, wc=0.3, wo=1.0, model=P, pm=4.0, tf=8.0, ts=0.1, u_min=-3.0, u_max=3.0, **kw),
         "mpadrc_weighted": pc.MPADRC(b0=0.94, wc=0.3, wo=1.0, model=P, pm=4.0, tf=8.0, ts=0.1,
-                                     feedback="weighted", u_min=-1.5, u_max=2.5),
+                                     feedback="weighted", u_min=-1.5, u_max=2.5, **kw),
         "filtered_smith_pi": pc.FilteredSmithPI(kp=1.0, ki=0.41, model=P, ts=0.1, tf=2.0, u_min=-2.0, u_max=2.0,
-                                                rate_limit=1.0),
+                                                rate_limit=1.0, **kw),
         "delayed_input_adrc": pc.DelayedInputADRC(b0=0.94, wc=0.3, wo=1.0, delay=8.0, ts=0.1, u_min=-1.0,
-                                                  u_max=2.5),
+                                                  u_max=2.5, **kw),
     }
 
 
@@ -284,6 +284,91 @@ def test_c_fractional_model_delay_uses_two_taps(tmp_path):
     assert "mm_cold" in text
     u = _build_and_run(tmp_path, {**generate_c(prog), **generate_check(prog)}, "padrc_frac", tmp_path / "v.csv")
     assert np.max(np.abs(u - v.u)) <= 1e-12
+
+
+def _open_loop_vectors(c, r, y):
+    """Vectors of ``c`` (a copy, reset) stepped on given setpoint and measurement columns (no plant)."""
+    from papercd.export.vectors import Vectors
+
+    c = copy.deepcopy(c)
+    c.reset()
+    u = np.array([[c.step(float(rk), float(yk))] for rk, yk in zip(r, y)])
+    n = len(r)
+    params = {p: np.full((n, 1), float(np.ravel(getattr(c, p))[0])) for p in c.param_names}
+    return Vectors(r=np.asarray(r, float)[:, None], y=np.asarray(y, float)[:, None], manual=np.zeros(n, bool),
+                   u_manual=np.zeros((n, 1)), reset=np.zeros(n, bool), params=params, u=u), c
+
+
+def _overflowing(kind):
+    """A loop of ``kind`` whose arithmetic overflows on two opposite in-range spikes (huge gains, tiny b0)."""
+    big, lim = 1.3e154, dict(u_min=-5.0, u_max=5.0)
+    return {"pi": lambda: pc.PI(big, 0.1, 0.1, **lim),
+            "ladrc": lambda: pc.LADRC(1e-154, 1.0, 100.0, 0.1, **lim),
+            "padrc": lambda: pc.PADRC(1e-154, 1.0, 100.0, P, 0.1, **lim),
+            "mpadrc": lambda: pc.MPADRC(1e-154, 1.0, 100.0, P, 3.0, 0.0, 0.1, **lim),
+            "mpadrc_weighted": lambda: pc.MPADRC(1e-154, 1.0, 100.0, P, 3.0, 2.0, 0.1, feedback="weighted", **lim),
+            "filtered_smith_pi": lambda: pc.FilteredSmithPI(big, 0.1, P, 0.1, 0.0, **lim),
+            "delayed_input_adrc": lambda: pc.DelayedInputADRC(1e-154, 1.0, 100.0, 8.0, 0.1, **lim)}[kind]()
+
+
+def _c_and_st_equal_python(tmp_path, c, v, name, ran):
+    """Build ``c`` as C and as ST, replay ``v`` (one loop), compare with the Python commands and counts."""
+    write_vectors_csv(v, tmp_path / f"{name}.csv")
+    prog = build_program(c, name=name)
+    u = _build_and_run(tmp_path, {**generate_c(prog), **generate_check(prog)}, name, tmp_path / f"{name}.csv")
+    assert np.max(np.abs(u - v.u)) <= 1e-12
+    fb = FunctionBlock(to_st(c, name=name)[f"{name}.st"])
+    out = [fb(r=v.r[j, 0], y=v.y[j, 0], manual=False, u_manual=0.0, reset=False) for j in range(v.n_steps)]
+    assert np.max(np.abs(np.array([o["u"] for o in out]) - v.u[:, 0])) <= 1e-12
+    assert out[-1]["nan_count"] == int(ran.nan_count[0])
+    assert out[-1]["recovery_count"] == int(ran.recovery_count[0])
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_c_and_st_recover_from_overflowed_states_as_python(tmp_path, kind):
+    # issue 16 in the exported code: a loop whose states overflow is re-initialised as the Python step
+    # does (_recover); a sample beyond the default range +-sqrt(DBL_MAX) (1e300, DBL_MAX) is held
+    n = 140
+    k = np.arange(n)
+    y = 0.2 * np.sin(0.07 * k)
+    y[[30, 100]] = [1e300, 1.7976931348623157e308]  # beyond the default range: held
+    y[[50, 51, 120, 121]] = [1.3e154, -1.3e154, -1.3e154, 1.3e154]  # inside it: the states overflow
+    y[80] = np.nan
+    v, ran = _open_loop_vectors(_overflowing(kind), np.where(k < 10, 0.0, 0.5), y)
+    assert int(ran.recovery_count[0]) >= 1 and int(ran.nan_count[0]) == 3
+    assert np.isfinite(v.u).all()
+    _c_and_st_equal_python(tmp_path, _overflowing(kind), v, f"{kind}_ovf", ran)
+
+
+def test_c_and_st_hold_samples_outside_the_measurement_range(tmp_path):
+    # a physical range (a basis-weight deviation read in [-2, 3]): samples outside it are held like a NaN,
+    # a setpoint outside it too (the check is the same code for every kind)
+    n = 140
+    k = np.arange(n)
+    y = 0.3 * np.cos(0.05 * k)
+    y[[40, 41, 90]] = [5.0, -2.5, 1e3]
+    c = _controllers(y_min=-2.0, y_max=3.0)["mpadrc"]
+    v, ran = _open_loop_vectors(c, np.where(k == 110, 4.0, 1.0), y)
+    assert int(ran.nan_count[0]) == 3 and int(ran.recovery_count[0]) == 0
+    _c_and_st_equal_python(tmp_path, c, v, "mpadrc_rng", ran)
+    c0 = _controllers(y_min=0.5, y_max=3.0)["pi"]  # 0 outside the range: the hold value starts at y_min
+    v0, ran0 = _open_loop_vectors(c0, np.full(n, 1.0), np.where(k < 5, np.nan, 1.0))
+    assert int(ran0.nan_count[0]) == 5
+    _c_and_st_equal_python(tmp_path, c0, v0, "pi_rng", ran0)
+
+
+def test_c_rate_limit_is_exact(tmp_path):
+    # issue 16: fl(u_last + du) moved 1.0000036e-9 against a window of 1e-9; the exported limiter uses the
+    # same exact window as the Python step (papercd.control.base.rate_bounds)
+    c = pc.PI(1.0, 1.0, 0.001, rate_limit=1e-6, u0=100.0)  # ki > 0: every raw command lies far outside
+    n = 200
+    v, _ = _open_loop_vectors(c, np.where(np.arange(n) < 100, -1000.0, 1000.0), np.zeros(n))
+    write_vectors_csv(v, tmp_path / "v.csv")
+    prog = build_program(c, name="pi_rate")
+    u = _build_and_run(tmp_path, {**generate_c(prog), **generate_check(prog)}, "pi_rate", tmp_path / "v.csv")[:, 0]
+    moves = np.abs(np.diff(np.r_[100.0, u]))
+    assert np.all(moves <= 1e-6 * 0.001) and np.all(moves > 0.9e-9)
+    assert np.array_equal(u, v.u[:, 0])
 
 
 def test_c_state_is_fixed_size_without_allocation():

@@ -14,13 +14,17 @@ are scalars. The step is
 1. mode: leaving manual makes a bumpless transfer (the controller's
    ``_bumpless`` on the last setpoint, measurement and command), entering
    it latches the manual command;
-2. loop 1, per loop: setpoint and measurement checks (a non-finite value is
-   replaced by the last valid one and counted), observer correction and the
-   raw command, or the manual command;
+2. loop 1, per loop: setpoint and measurement checks (a value outside the
+   measurement range ``[y_min, y_max]``, NaN and inf included, is replaced
+   by the last valid one and counted), observer correction and the raw
+   command, or the manual command;
 3. (CD only) the joint move projection over all zones;
-4. loop 2, per loop: non-finite hold, rate limit, range (and, for a CD beam,
+4. loop 2, per loop: non-finite hold, rate limit (the exact window of
+   :func:`papercd.control.base.rate_bounds`), range (and, for a CD beam,
    the box of range and maximum move), then the internal states and model
-   delay lines are advanced with the *applied* command.
+   delay lines are advanced with the *applied* command; last the fault check:
+   a loop whose raw command plus states is not finite is re-initialised as
+   the controller's ``_recover`` does, and counted in ``recovery_count``.
 
 The delay line of an internal model is a ring of ``n_max + 2`` commands; the
 read ``u[k - n]`` and, when any loop's delay has a fractional part, the second
@@ -36,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from . import _ir as ir
+from .._validation import MAX_ABS
 from ._ir import Comment, Decl, For, If, Int, Num, Var, assign, exp, fmax, fmin, not_
 
 __all__ = ["Program", "build_program", "KINDS", "kind_of"]
@@ -98,6 +103,8 @@ class Program:
     after_control: list  # once
     commit: list  # per loop; reads ua
     after_commit: list  # once
+    fault_terms: list = field(default_factory=list)  # per loop: the states the fault check adds to uq, in order
+    recover: list = field(default_factory=list)  # per loop; reads rb, yb, ub (re-initialise a faulted loop)
     cd: CDPart | None = None
     info: dict[str, Any] = field(default_factory=dict)
 
@@ -164,10 +171,21 @@ def _common_decls(c: _Ctx, ctrl: Any) -> list[str]:
             c.add(name, "real", "limit", init=_arr(v, n), doc=doc)
             lims.append(name)
     c.add("u0", "real", "const", init=_arr(ctrl.u0, n), doc="command before the first sample")
+    # The measurement range: the default +-sqrt(DBL_MAX) is PARAM_MAX of the build (a bound of the number
+    # format, not of a process); a range the controller was given is a constant per loop.
+    for name, default, doc in (("y_min", -MAX_ABS, "lowest valid measurement"),
+                               ("y_max", MAX_ABS, "highest valid measurement")):
+        v = _arr(getattr(ctrl, name), n)
+        if not np.all(v == default):
+            c.add(name, "real", "const", init=v, doc=doc)
+    hold = _arr(np.where(ctrl.y_min > 0.0, ctrl.y_min, np.where(ctrl.y_max < 0.0, ctrl.y_max, 0.0)), n)
+    if np.any(hold != 0.0):
+        c.add("y_hold", "real", "const", init=hold, doc="hold value before any valid sample (0 clipped into range)")
     c.add("u_last", "real", "state", doc="command applied last")
     c.add("y_last", "real", "state", doc="last valid measurement")
     c.add("r_last", "real", "state", doc="last valid setpoint")
     c.add("nan_count", "int", "state", doc="measurements replaced by the last valid one")
+    c.add("recovery_count", "int", "state", doc="samples after which non-finite states were re-initialised")
     c.add("held", "bool", "state", doc="this sample's measurement was invalid and held")
     c.add("u_manual", "real", "state", doc="latched manual command")
     c.add("manual", "bool", "state", per_loop=False, doc="manual mode")
@@ -180,6 +198,44 @@ def _clip_range(c: _Ctx, x: ir.Expr, lims: list[str]) -> ir.Expr:
     if "u_max" in lims:
         x = fmin(x, c.z("u_max"))
     return x
+
+
+def _measurement_ok(c: _Ctx, x: ir.Expr, have: set[str]) -> ir.Expr:
+    # papercd.control.base.measurement_ok: y_min <= x <= y_max (false for NaN; the default bounds are
+    # -+PARAM_MAX, the build's sqrt of the largest real); ``have``: the program's declared names
+    lo = c.z("y_min") if "y_min" in have else -Var("PARAM_MAX")
+    hi = c.z("y_max") if "y_max" in have else Var("PARAM_MAX")
+    return x.ge(lo).and_(x.le(hi))
+
+
+def _select_limits(c: _Ctx, ua: Var, lims: list[str], ts: float) -> list:
+    # Controller._limit after the non-finite hold: the exact rate window of control.base.rate_bounds,
+    # then the range, as selects with the same comparisons (fmin/fmax may return either zero of a tie)
+    out: list = []
+    ul = c.z("u_last")
+    if "rate_limit" in lims:
+        du, a, st = Var("dumax"), Var("rb_a"), Var("rb_s")
+        out.append(assign(du, c.z("rate_limit") * Num(ts)))
+        for sign in (-1, 1):
+            bound = ul - du if sign < 0 else ul + du
+            past = (ul - a).gt(du) if sign < 0 else (a - ul).gt(du)
+            out += [assign(a, bound), assign(st, ir.fabs(a) * Var("REAL_EPS")),
+                    If(not_(st.gt(Var("REAL_TINY"))), [assign(st, Var("REAL_TINY"))]),
+                    If(past, [assign(a, a + st if sign < 0 else a - st)]),
+                    If(a.gt(ul) if sign < 0 else a.lt(ul), [assign(a, ul)]),
+                    If(a.gt(ua) if sign < 0 else a.lt(ua), [assign(ua, a)])]
+    if "u_min" in lims:
+        out.append(If(c.z("u_min").gt(ua), [assign(ua, c.z("u_min"))]))
+    if "u_max" in lims:
+        out.append(If(c.z("u_max").lt(ua), [assign(ua, c.z("u_max"))]))
+    return out
+
+
+def _left_sum(terms: list) -> ir.Expr:
+    total = terms[0]
+    for t in terms[1:]:
+        total = total + t
+    return total
 
 
 class _Model:
@@ -219,6 +275,14 @@ class _Model:
 
     def reset_once(self) -> list:
         return [assign(Var(f"{self.p}_k"), Int(0))] if self.delayed else []
+
+    def reinit(self, u: ir.Expr) -> list:
+        """``DiscreteFOPDT.reinit``: this loop at the steady state of ``u`` (output ``K u``, the line full of ``u``)."""
+        c, p = self.c, self.p
+        out = [assign(c.z(f"{p}_x"), c.z(f"{p}_gain") * u)]
+        if self.delayed:
+            out.append(For("j", Int(0), Int(self.size - 1), [assign(c.ring(f"{p}_buf", Var("j")), u)]))
+        return out
 
     def advance(self, u: ir.Expr) -> list:
         c, p = self.c, self.p
@@ -287,15 +351,22 @@ def _pi(c: _Ctx, ctrl: Any, smith: Any = None) -> dict:
         commit_models = free.advance(Var("ua")) + dly.advance(Var("ua"))
         out["after_commit"] = free.after() + dly.after()
         out["locals"] = [("mismatch", "real")]
+        # FilteredSmithPI._fault_sum and _recover: models at the steady state of u, the filter at the
+        # steady state of its input, PI's bumpless rule on the prediction
+        fault_terms = [z("integral"), z("xf"), z("mf_x"), z("md_x")]
+        recover = free.reinit(Var("ub")) + dly.reinit(Var("ub")) + [
+            assign(z("xf"), Var("yb") - z("md_x")), assign(z("yhat"), z("mf_x") + z("xf"))]
     else:
         commit_models = []
+        fault_terms, recover = [z("integral")], []
     control += [assign(z("e"), Var("ri") - yv), assign(Var("uraw"), z("kp") * z("e") + z("integral"))]
     commit += [assign(z("integral"), Var("ua") + z("c_track") * z("e"))] + commit_models
     eb = Var("eb")
     bumpless = [assign(eb, Var("rb") - yb),
                 assign(z("integral"), Var("ub") - z("kp") * eb + z("ki") * Num(ts) * eb)]
+    recover += bumpless  # PI._recover: the bumpless integral
     out.update(params=params, checks=checks, coeffs=coeffs, reset=reset, control=control, commit=commit,
-               bumpless=bumpless)
+               bumpless=bumpless, fault_terms=fault_terms, recover=recover)
     out.setdefault("locals", [])
     out["locals"] = out["locals"] + [("eb", "real")]
     return out
@@ -328,6 +399,7 @@ def _adrc(c: _Ctx, ctrl: Any, variant: str) -> dict:
     after_commit: list = []
     locals_ = [("beta", "real"), ("yfb", "real"), ("ee", "real"), ("ue", "real")]
     models: list[_Model] = []
+    recover_models: list = []
     ua = Var("ua")
     ue_stmts: list = [assign(Var("ue"), ua)]
 
@@ -342,6 +414,8 @@ def _adrc(c: _Ctx, ctrl: Any, variant: str) -> dict:
         c.add("ue_buf", "real", "state", dims=(size,), doc="delay line of applied commands")
         c.add("ue_k", "int", "state", per_loop=False, doc="write position")
         reset.append(For("j", Int(0), Int(size - 1), [assign(c.ring("ue_buf", Var("j")), z("u_last"))]))
+        # DelayedInputADRC._reinit_models: the delay line as if u had always been applied
+        recover_models.append(For("j", Int(0), Int(size - 1), [assign(c.ring("ue_buf", Var("j")), Var("ub"))]))
         reset_once.append(assign(Var("ue_k"), Int(0)))
         k, sz = Var("ue_k"), Var("UE_SIZE")
         ue_stmts = [assign(c.ring("ue_buf", k), ua), assign(Var("ue"), c.ring("ue_buf", (k + sz - z("ue_n")).mod(sz)))]
@@ -398,6 +472,11 @@ def _adrc(c: _Ctx, ctrl: Any, variant: str) -> dict:
             reset_once += m.reset_once()
             ue_stmts += m.advance(ua)
             after_commit += m.after()
+            recover_models += m.reinit(Var("ub"))
+        if variant == "filtered":  # filters_start_filtered on the re-initialised models
+            recover_models += [assign(z("xw"), z("gw") * (z("mp_x") - z("mm_x"))), assign(z("xd"), Var("yb") - z("mm_x"))]
+        elif variant == "weighted":  # filters_start_weighted
+            recover_models.append(assign(z("xw"), z("gw") * (z("mp_x") - Var("yb"))))
     yfb = Var("yfb")
     ee = Var("ee")
     control = feedback(Var("yi"), True) + [
@@ -410,9 +489,14 @@ def _adrc(c: _Ctx, ctrl: Any, variant: str) -> dict:
                          assign(z("xp2"), z("z2"))]
     bumpless = [If(Var("started"), feedback(Var("yb"), False) + [
         assign(z("xp1"), yfb), assign(z("xp2"), z("wc") * (Var("rb") - yfb) - z("b0") * Var("ub"))])]
+    # _ADRCCore._fault_sum (ESO, models, filters in this order) and _recover (models and filters, then the
+    # bumpless ESO: the same statements as the transfer from manual, the observer being started)
+    fault_terms = [z("xp1"), z("xp2")] + [z(f"{m.p}_x") for m in models]
+    if variant in ("filtered", "weighted"):
+        fault_terms += [z("xw"), z("xd")]
     return dict(params=params, checks=checks, coeffs=coeffs, reset=reset, reset_once=reset_once, control=control,
                 after_control=[assign(Var("started"), True)], commit=commit, after_commit=after_commit,
-                bumpless=bumpless, locals=locals_)
+                bumpless=bumpless, locals=locals_, fault_terms=fault_terms, recover=recover_models + bumpless)
 
 
 # ----------------------------------------------------------------------------- the program
@@ -515,7 +599,7 @@ def build_program(controller: Any, name: str | None = None) -> Program:
                    limits=lims, checks=parts["checks"], coeffs=parts["coeffs"], reset=parts["reset"],
                    reset_once=parts["reset_once"], bumpless=parts["bumpless"], control=parts["control"],
                    after_control=parts["after_control"], commit=parts["commit"], after_commit=parts["after_commit"],
-                   cd=cdpart, info={"locals": parts["locals"], "class": type(ctrl).__name__,
+                   fault_terms=parts["fault_terms"], recover=parts["recover"], cd=cdpart, info={"locals": parts["locals"], "class": type(ctrl).__name__,
                                     "feedback": getattr(fresh, "feedback", None)})
     return prog
 
@@ -539,8 +623,11 @@ def step_sections(prog: Program) -> dict[str, list]:
     c = _Ctx(prog.n)
     z = c.z
     lims = prog.limits
-    reset = loop(prog, [assign(z("u_last"), _clip_range(c, z("u0"), lims)), assign(z("y_last"), 0.0),
-                        assign(z("r_last"), 0.0), assign(z("nan_count"), Int(0)), assign(z("held"), False)]
+    have = {d.name for d in prog.decls}
+    hold: ir.Expr = z("y_hold") if "y_hold" in have else Num(0.0)
+    reset = loop(prog, [assign(z("u_last"), _clip_range(c, z("u0"), lims)), assign(z("y_last"), hold),
+                        assign(z("r_last"), hold), assign(z("nan_count"), Int(0)),
+                        assign(z("recovery_count"), Int(0)), assign(z("held"), False)]
                  + prog.reset) + prog.reset_once
     used = ir.names_used(prog.bumpless)
     bumpless = loop(prog, [assign(Var(b), z(last)) for b, last in (("rb", "r_last"), ("yb", "y_last"),
@@ -565,9 +652,9 @@ def step_sections(prog: Program) -> dict[str, list]:
     else:
         y_in, r_in = z("y"), z("r")
     first = [assign(Var("ri"), r_in)]
-    if cd is None:
-        first.append(If(not_(_finite(Var("ri"))), [assign(Var("ri"), z("r_last"))]))
-    valid = _finite(Var("yi"))
+    if cd is None:  # a setpoint that is not a valid measurement is held (Controller.step)
+        first.append(If(not_(_measurement_ok(c, Var("ri"), have)), [assign(Var("ri"), z("r_last"))]))
+    valid = _measurement_ok(c, Var("yi"), have)
     if cd is not None:
         valid = valid.and_(not_(z("offsheet")))
     first += [assign(Var("yi"), y_in), assign(z("held"), False),
@@ -575,7 +662,7 @@ def step_sections(prog: Program) -> dict[str, list]:
                                assign(z("held"), True)])]
     first += prog.control
     first += [If(Var("manual"), [assign(z("uw"), z("u_manual"))], [assign(z("uw"), Var("uraw"))]),
-              assign(z("ye"), Var("yi")), assign(z("re"), Var("ri"))]
+              assign(z("uq"), Var("uraw")), assign(z("ye"), Var("yi")), assign(z("re"), Var("ri"))]
     step += loop(prog, first) + prog.after_control
     if cd is not None and cd.projection is not None:
         acc = Var("acc")
@@ -588,10 +675,7 @@ def step_sections(prog: Program) -> dict[str, list]:
                             assign(z("uw"), z("u_last") + acc)])
     ua = Var("ua")
     second = [assign(ua, z("uw")), If(not_(_finite(ua)), [assign(ua, z("u_last"))])]
-    if "rate_limit" in lims:
-        second += [assign(Var("dumax"), z("rate_limit") * Num(prog.ts)),
-                   assign(ua, fmin(fmax(ua, z("u_last") - Var("dumax")), z("u_last") + Var("dumax")))]
-    second.append(assign(ua, _clip_range(c, ua, lims)))
+    second += _select_limits(c, ua, lims, prog.ts)
     neighbour = cd is not None and (cd.max_diff1 is not None or cd.max_diff2 is not None)
     if neighbour:
         from ._qp import projection_stmts
@@ -622,6 +706,10 @@ def step_sections(prog: Program) -> dict[str, list]:
         if hi is not None:
             second.append(assign(ua, fmin(ua, hi)))
     second += prog.commit
+    # Controller.step_array's fault check: the raw command plus the committed states, in the class's order
+    second.append(If(not_(_finite(_left_sum([z("uq"), *prog.fault_terms]))),
+                     [assign(z("recovery_count"), z("recovery_count") + Int(1)), assign(Var("rb"), z("re")),
+                      assign(Var("yb"), z("ye")), assign(Var("ub"), ua)] + prog.recover))
     second += [assign(z("u_last"), ua), assign(z("y_last"), z("ye")), assign(z("r_last"), z("re")),
                assign(z("u"), ua)]
     step += loop(prog, second) + prog.after_commit
@@ -632,9 +720,10 @@ def step_locals(prog: Program) -> list[tuple[str, str, tuple[int, ...]]]:
     """Temporaries of the step: ``(name, kind, dims)``."""
     per = (prog.n,) if prog.n > 1 else ()
     out = [("ri", "real", ()), ("yi", "real", ()), ("uraw", "real", ()), ("ua", "real", ()), ("rb", "real", ()),
-           ("yb", "real", ()), ("ub", "real", ()), ("uw", "real", per), ("ye", "real", per), ("re", "real", per)]
+           ("yb", "real", ()), ("ub", "real", ()), ("uw", "real", per), ("uq", "real", per), ("ye", "real", per),
+           ("re", "real", per)]
     if "rate_limit" in prog.limits:
-        out.append(("dumax", "real", ()))
+        out += [("dumax", "real", ()), ("rb_a", "real", ()), ("rb_s", "real", ())]
     if prog.cd is not None:
         out += [("acc", "real", ()), ("yz", "real", per)]
         if prog.cd.max_diff1 is not None or prog.cd.max_diff2 is not None:
