@@ -196,8 +196,9 @@ class Controller(ABC):
     y_min, y_max : float or array_like, optional
         Physical range of the measurement (``y_min < y_max``): a sample
         outside it is invalid, like a NaN (held, counted in :attr:`nan_count`).
-        Default ``-MAX_ABS`` and ``MAX_ABS`` (module docstring). A setpoint
-        outside it is held too.
+        Default ``-1.34e154`` and ``1.34e154`` (``sqrt`` of the largest
+        double: a bound of the number format, not of a process; give the
+        sensor's range). A setpoint outside it is held too.
 
     Attributes
     ----------
