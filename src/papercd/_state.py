@@ -92,11 +92,12 @@ def _floats(name: str, data: list) -> np.ndarray:
 
 
 def decode_array(name: str, value: Any, shape: tuple[int, ...], dtype: str = "float64", *,
-                 finite: bool = True, shapes: tuple[tuple[int, ...], ...] = ()) -> np.ndarray:
+                 finite: bool = True, shapes: tuple[tuple[int, ...], ...] = (), copy: bool = True) -> np.ndarray:
     """A state entry holding an array, checked: the array (a fresh copy) or :class:`StateError` naming ``name``.
 
     ``shape`` is the expected shape (``shapes``: further accepted shapes);
-    ``finite`` refuses NaN and inf.
+    ``finite`` refuses NaN and inf; ``copy=False`` takes a numpy array of the
+    right dtype over as it is (its caller gives it up).
     """
     ok_shapes = (tuple(shape), *(tuple(s) for s in shapes))
     if isinstance(value, np.ndarray):
@@ -105,7 +106,7 @@ def decode_array(name: str, value: Any, shape: tuple[int, ...], dtype: str = "fl
         if (dtype == "float64" and kind not in "f") or (dtype == "int64" and kind not in "iu") or \
                 (dtype == "bool" and kind != "b"):
             raise StateError(f"state entry {name!r} must be an array of {dtype}, got {arr.dtype}")
-        arr = np.array(arr, dtype=dtype)
+        arr = np.array(arr, dtype=dtype, copy=True if copy else None)
     elif isinstance(value, dict):
         if set(value) != {"dtype", "shape", "data"}:
             raise StateError(f"state entry {name!r} must be an array encoding with keys dtype, shape, data, got "

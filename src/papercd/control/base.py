@@ -583,12 +583,21 @@ class Controller(ABC):
         return ("format", "cls", "batch_size", "_u_last", "_y_last", "_r_last", "nan_count", "recovery_count",
                 "_manual", "_u_manual")
 
-    def load_state(self, state: dict[str, Any]) -> None:
+    def load_state(self, state: dict[str, Any], *, copy: bool = True) -> None:
         """Restore a state from :meth:`state` (or its JSON round trip) of a controller of the same kind.
 
         Every entry is checked (present, known, of the right type, shape and
         range) before any is set, so a refused state leaves the controller as
         it was.
+
+        Parameters
+        ----------
+        state : dict
+            From :meth:`state`, either form.
+        copy : bool
+            ``False`` takes the numpy arrays of ``state`` over instead of
+            copying them (the caller gives them up; the compiled engine hands
+            its fresh arrays back so, without a second copy of the delay lines).
 
         Raises
         ------
@@ -616,10 +625,10 @@ class Controller(ABC):
         b = self.batch_size
         new: dict[str, Any] = {}
         for n in self.state_names:
-            new[n] = self._decode(n, self.state_kinds.get(n, "vec"), state[n])
+            new[n] = self._decode(n, self.state_kinds.get(n, "vec"), state[n], copy)
         for n in ("_u_last", "_y_last"):
-            new[n] = decode_array(n, state[n], (b,))
-        new["_r_last"] = decode_array("_r_last", state["_r_last"], (b,))
+            new[n] = decode_array(n, state[n], (b,), copy=copy)
+        new["_r_last"] = decode_array("_r_last", state["_r_last"], (b,), copy=copy)
         for n in ("nan_count", "recovery_count"):
             v = decode_array(n, state[n], (b,), "int64")
             if np.any(v < 0):
@@ -634,15 +643,15 @@ class Controller(ABC):
                 raise StateError(f"state entry {n!r} does not match this controller's internal model "
                                  f"({'none' if sim is None else 'a simulator'})")
             if sim is not None:
-                loaded[n] = sim.check_state(state[n], n)
+                loaded[n] = sim.check_state(state[n], n, copy=copy)
         # everything checked: set it
         for n, v in new.items():
             setattr(self, n, v)
         for n, v in loaded.items():
-            sims[n].load_state(v)
+            sims[n].load_state(v, copy=False)  # checked and copied (if asked) above
         self._state_loaded()
 
-    def _decode(self, name: str, kind: str, value: Any) -> Any:
+    def _decode(self, name: str, kind: str, value: Any, copy: bool = True) -> Any:
         """One :attr:`state_names` entry checked against its kind (see :attr:`state_kinds`)."""
         b = self.batch_size
         if kind == "vec":
@@ -675,7 +684,7 @@ class Controller(ABC):
                 raise StateError(f"state entry {name!r} must hold gains >= 0")
             return out
         if kind == "ring":
-            return decode_array(name, value, getattr(self, name).shape)
+            return decode_array(name, value, getattr(self, name).shape, copy=copy)
         raise ValueError(f"unknown state kind {kind!r} of entry {name!r}")  # pragma: no cover - class definition
 
     def _state_loaded(self) -> None:

@@ -287,8 +287,10 @@ class DiscreteFOPDT:
             out.update(n=self.n, fractional=self._fractional)
         return out
 
-    def check_state(self, state: Any, name: str = "plant") -> dict[str, Any]:
+    def check_state(self, state: Any, name: str = "plant", *, copy: bool = True) -> dict[str, Any]:
         """:meth:`state` (or its JSON encoding, :mod:`papercd._state`) checked against this simulator.
+
+        ``copy=False`` takes numpy arrays of ``state`` over instead of copying them.
 
         Returns
         -------
@@ -303,19 +305,22 @@ class DiscreteFOPDT:
         b = self.batch_size
         if self.transport is not None:
             _check_keys(name, state, ("x", "transport"))
-            return {"x": decode_array(f"{name}.x", state["x"], (b,)),
-                    "transport": self.transport.check_state(state["transport"], f"{name}.transport")}
+            return {"x": decode_array(f"{name}.x", state["x"], (b,), copy=copy),
+                    "transport": self.transport.check_state(state["transport"], f"{name}.transport", copy=copy)}
         _check_keys(name, state, ("x", "buffer", "k"))
-        return {"x": decode_array(f"{name}.x", state["x"], (b,)),
-                "buffer": decode_array(f"{name}.buffer", state["buffer"], self.buffer.shape),
+        return {"x": decode_array(f"{name}.x", state["x"], (b,), copy=copy),
+                "buffer": decode_array(f"{name}.buffer", state["buffer"], self.buffer.shape, copy=copy),
                 "k": _count(f"{name}.k", state["k"])}
 
-    def load_state(self, state: dict[str, Any]) -> None:
-        """Restore a state returned by :meth:`state` (every entry checked first, see :meth:`check_state`)."""
-        st = self.check_state(state)
+    def load_state(self, state: dict[str, Any], *, copy: bool = True) -> None:
+        """Restore a state returned by :meth:`state` (every entry checked first, see :meth:`check_state`).
+
+        ``copy=False``: numpy arrays of ``state`` become the simulator's own (the caller gives them up).
+        """
+        st = self.check_state(state, copy=copy)
         self.x = st["x"]
         if self.transport is not None:
-            self.transport.load_state(st["transport"])
+            self.transport.load_state(st["transport"], copy=False)
         else:
             self.buffer = st["buffer"]
             self.k = st["k"]
@@ -460,7 +465,7 @@ class TransportDelay:
                 for k, v in {"X": self.X, "C": self.C, "U": self.U, "k": self.k, "ptr": self.ptr,
                              "U_prev": self.U_prev, "shared": self.shared}.items()}
 
-    def check_state(self, state: Any, name: str = "transport") -> dict[str, Any]:
+    def check_state(self, state: Any, name: str = "transport", *, copy: bool = True) -> dict[str, Any]:
         """:meth:`state` (or its JSON encoding) checked against this delay line; fresh arrays, or :class:`StateError`."""
         _check_keys(name, state, ("X", "C", "U", "k", "ptr", "U_prev", "shared"))
         shared = state["shared"]
@@ -468,22 +473,22 @@ class TransportDelay:
             raise StateError(f"state entry {name + '.shared'!r} must be true or false, got {shared!r}")
         size, b = self.C.shape
         out: dict[str, Any] = {"shared": bool(shared), "k": _count(f"{name}.k", state["k"])}
-        out["X"] = decode_array(f"{name}.X", state["X"], (size,) if shared else (size, b))
+        out["X"] = decode_array(f"{name}.X", state["X"], (size,) if shared else (size, b), copy=copy)
         for n in ("C", "U"):
-            out[n] = decode_array(f"{name}.{n}", state[n], (size, b))
-        out["U_prev"] = decode_array(f"{name}.U_prev", state["U_prev"], (b,))
+            out[n] = decode_array(f"{name}.{n}", state[n], (size, b), copy=copy)
+        out["U_prev"] = decode_array(f"{name}.U_prev", state["U_prev"], (b,), copy=copy)
         if shared:
             p = state["ptr"]
             if isinstance(p, (bool, np.bool_)) or not isinstance(p, (int, np.integer)):
                 raise StateError(f"state entry {name + '.ptr'!r} must be an integer, got {p!r}")
             out["ptr"] = int(p)
         else:
-            out["ptr"] = decode_array(f"{name}.ptr", state["ptr"], (b,), "int64")
+            out["ptr"] = decode_array(f"{name}.ptr", state["ptr"], (b,), "int64", copy=copy)
         return out
 
-    def load_state(self, state: dict[str, Any]) -> None:
-        """Restore :meth:`state` (every entry checked first, see :meth:`check_state`)."""
-        st = self.check_state(state)
+    def load_state(self, state: dict[str, Any], *, copy: bool = True) -> None:
+        """Restore :meth:`state` (every entry checked first, see :meth:`check_state`; ``copy`` as there)."""
+        st = self.check_state(state, copy=copy)
         for name in ("X", "C", "U", "U_prev", "shared", "ptr", "k"):
             setattr(self, name, st[name])
 

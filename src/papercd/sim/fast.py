@@ -1223,7 +1223,7 @@ def run_prefix(sim: Any, controller: Any, *, r: np.ndarray | None, d_in: np.ndar
         # r_last as step_array leaves it: the engine passes r[k]
         k_last = max(k for k in range(n_run - 1, max(-1, n_run - 1 - m), -1) if (k + phase0) % m == 0)
         st["_r_last"] = np.zeros(batch) if r is None else np.array(np.broadcast_to(r[k_last], (batch,)), dtype=float)
-    controller.load_state(st)
+    controller.load_state(st, copy=False)  # fresh arrays (the runners own them): no second copy
     if yr is not y_rec:
         y_rec[:n_run] = yr[:n_run]
         u_rec[:n_run] = ur[:n_run]

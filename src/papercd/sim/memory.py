@@ -95,7 +95,10 @@ def _state_bytes(controller: Any) -> float:
     if state is None:
         return 0.0
     try:
-        root = state()
+        try:
+            root = state(arrays=True)  # numpy arrays, not their JSON lists (a large delay line costs)
+        except TypeError:  # a controller without the keyword (a user's class)
+            root = state()
     except Exception:  # noqa: BLE001 - an estimate: a state that cannot be taken counts as empty
         return 0.0
     total, stack = 0.0, [root]
