@@ -255,3 +255,58 @@ def test_simulate_reports_recoveries_per_loop():
     assert res.recovery_count.tolist()[1] == 0 and res.recovery_count.tolist()[0] >= 1
     one = res.loop(0)
     assert one.recovery_count == res.recovery_count.tolist()[0]
+
+
+# ----------------------------------------------------------------- a new class gets all this without code
+class _Watch(pc.Controller):
+    """``u = kp (r - y)`` with a monitor state, the energy ``sum y^2``, that is not in the command."""
+
+    param_names = ("kp",)
+    state_names = ("_energy", "_samples", "_seen")
+
+    def __init__(self, kp, ts, **kw):
+        super().__init__(ts, **kw)
+        self.kp = np.atleast_1d(np.asarray(kp, dtype=float))
+        self._finish_init()
+
+    def _reset_states(self, batch_size):
+        self._energy, self._samples, self._seen = np.zeros(batch_size), 0, False
+
+    def _control(self, r, y):
+        self._y = y
+        return self.kp * (r - y)
+
+    def _commit(self, u):
+        self._energy = self._energy + self._y * self._y
+        self._samples += 1
+        self._seen = True
+
+    def _bumpless(self, r, y, u):
+        self._energy = np.zeros(self.batch_size)
+
+    def linear_form(self, index=0):
+        import control as ct
+
+        kp = float(self.kp[index if self.kp.size > 1 else 0])
+        d = [[kp, -kp]]
+        return pc.control.base.LinearForm(ct.ss(np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((1, 0)), d),
+                                          ct.ss(np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((1, 0)), d, self.ts))
+
+
+def test_a_new_class_is_checked_and_recovered_without_code_of_its_own():
+    import json
+
+    c = _Watch([0.5, 0.5], 0.1, u_min=-1.0, u_max=1.0)
+    for y in ([0.1, 0.2], [1e154, 0.3], [1e154, 0.1]):  # loop 0's energy overflows; its command stays finite
+        c.step(0.0, np.array(y))
+    assert c.recovery_count.tolist() == [1, 0]  # the default fault check adds every (B,) float state
+    assert c._energy.tolist() == [0.0, 0.2**2 + 0.3**2 + 0.1**2]  # loop 1 kept its state
+    # state(): kinds inferred from the attributes (an int count, a bool) and checked on load
+    st = json.loads(json.dumps(c.state(), allow_nan=False))
+    twin = _Watch([0.5, 0.5], 0.1, u_min=-1.0, u_max=1.0)
+    twin.load_state(st)
+    assert twin.state() == c.state()
+    with pytest.raises(ValueError, match=r"state entry '_samples' must be an integer >= 0"):
+        twin.load_state({**st, "_samples": -1})
+    with pytest.raises(ValueError, match=r"state entry '_seen' must be true or false"):
+        twin.load_state({**st, "_seen": 1})

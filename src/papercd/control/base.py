@@ -212,7 +212,8 @@ class Controller(ABC):
     param_names: ClassVar[tuple[str, ...]] = ()
     #: names of the state attributes saved by :meth:`state`
     state_names: ClassVar[tuple[str, ...]] = ()
-    #: what each entry of :attr:`state_names` holds, for :meth:`load_state`'s checks (default ``"vec"``):
+    #: what each entry of :attr:`state_names` holds, for :meth:`load_state`'s checks (default: inferred
+    #: from the attribute's value, see ``_state_kind``):
     #: ``"vec"`` a finite float array ``(B,)``, ``"vec1"`` ``(1,)`` or ``(B,)``, ``"bool"``, ``"count"``
     #: an int ``>= 0``, ``"speed"`` a positive float or ``(B,)`` array, ``"gains"`` three ``"vec1"``,
     #: ``"ring"`` a finite float array of the attribute's current shape
@@ -526,18 +527,32 @@ class Controller(ABC):
     def _fault_sum(self, u_raw: np.ndarray) -> np.ndarray:
         """``u_raw`` plus the committed states, in a fixed order (non-finite: the loop is faulted).
 
-        Subclasses add their states; the compiled kernels form the same sum in the same order.
+        The default adds every float state of :attr:`state_names` with one value per loop (a
+        ``(B,)`` array) in that order, so a new class is covered without writing this; the
+        classes with compiled kernels override it with the sum their kernels form.
         """
-        return u_raw
+        total = u_raw
+        for n in self.state_names:
+            v = getattr(self, n)
+            if isinstance(v, np.ndarray) and v.dtype.kind == "f" and v.shape == u_raw.shape:
+                total = total + v
+        return total
 
     def _recover(self, bad: np.ndarray, r: np.ndarray, y: np.ndarray, u: np.ndarray) -> None:
         """Re-initialise the loops ``bad`` (a ``(B,)`` mask) so that the next command equals ``u``.
 
         ``y`` is the last valid measurement, ``u`` the applied command, ``r`` the setpoint.
-        The default re-runs :meth:`_bumpless` for every loop; controllers with per-loop
-        internal models override it.
+        The default runs :meth:`_bumpless` and keeps the other loops' ``(B,)`` states as they
+        were; controllers with internal models override it (their models restart at the
+        steady state of ``u``).
         """
+        keep = {n: np.array(v) for n in self.state_names
+                if isinstance(v := getattr(self, n), np.ndarray) and v.shape == bad.shape}
         self._bumpless(r, y, u)
+        for n, old in keep.items():
+            new = getattr(self, n)
+            if isinstance(new, np.ndarray) and new.shape == bad.shape:
+                setattr(self, n, np.where(bad, new, old))
 
     # --------------------------------------------------------- state
     def _sim_entries(self) -> dict[str, Any]:
@@ -625,7 +640,7 @@ class Controller(ABC):
         b = self.batch_size
         new: dict[str, Any] = {}
         for n in self.state_names:
-            new[n] = self._decode(n, self.state_kinds.get(n, "vec"), state[n], copy)
+            new[n] = self._decode(n, self._state_kind(n), state[n], copy)
         for n in ("_u_last", "_y_last"):
             new[n] = decode_array(n, state[n], (b,), copy=copy)
         new["_r_last"] = decode_array("_r_last", state["_r_last"], (b,), copy=copy)
@@ -650,6 +665,20 @@ class Controller(ABC):
         for n, v in loaded.items():
             sims[n].load_state(v, copy=False)  # checked and copied (if asked) above
         self._state_loaded()
+
+    def _state_kind(self, name: str) -> str:
+        """What entry ``name`` holds (:attr:`state_kinds`; else inferred from the attribute's current value)."""
+        kind = self.state_kinds.get(name)
+        if kind is not None:
+            return kind
+        v = getattr(self, name)
+        if isinstance(v, (bool, np.bool_)):
+            return "bool"
+        if isinstance(v, (int, np.integer)):
+            return "count"
+        if isinstance(v, np.ndarray) and v.shape not in ((self.batch_size,), (1,)):
+            return "ring"  # any other array: the shape it has
+        return "vec1" if isinstance(v, np.ndarray) and v.shape == (1,) else "vec"
 
     def _decode(self, name: str, kind: str, value: Any, copy: bool = True) -> Any:
         """One :attr:`state_names` entry checked against its kind (see :attr:`state_kinds`)."""
