@@ -69,7 +69,8 @@ def _plot_sample(result: Any):
         return result.plot()
     idx = np.unique(np.linspace(0, b - 1, PLOTTED_LOOPS).round().astype(int))
     cols = {name: getattr(result, name)[:, idx] for name in ("r", "y", "u", "disturbance", "speed")}
-    sample = dataclasses.replace(result, nan_count=np.asarray(result.nan_count)[idx], squeeze=False,
+    sample = dataclasses.replace(result, nan_count=np.asarray(result.nan_count)[idx],
+                                 recovery_count=np.asarray(result.recovery_count)[idx], squeeze=False,
                                  final_state={}, **cols)
     fig = sample.plot()
     fig.axes[0].set_title(f"{idx.size} of {b:,} loops (evenly spaced; every loop is in timeseries.parquet)",
