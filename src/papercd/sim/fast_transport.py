@@ -705,7 +705,7 @@ def run_prefix(sim: Any, controller: Any, *, r: np.ndarray | None, d_in: np.ndar
         y_rec[:n_run] = yr[:n_run]
         u_rec[:n_run] = ur[:n_run]
     # --- the state the numpy steps would leave, back through load_state
-    sim.load_state(_line_state(plant_state, LP))
+    sim.load_state(_line_state(plant_state, LP), copy=False)  # its own state() copies: no second copy
     row = lambda i: S[i].copy()  # noqa: E731
     if ticks:
         st["_u_last"], st["_y_last"] = row(_U), row(_YL)
@@ -750,5 +750,5 @@ def run_prefix(sim: Any, controller: Any, *, r: np.ndarray | None, d_in: np.ndar
         # r_last as step_array leaves it: the engine passes r[k]
         k_last = int(tick_steps[-1])
         st["_r_last"] = np.zeros(batch) if r is None else np.array(np.broadcast_to(r[k_last], (batch,)), dtype=float)
-    c.load_state(st)  # checks every entry, sets them, and recomputes what follows from them (W at the speed)
+    c.load_state(st, copy=False)  # checks every entry, takes the fresh arrays over, recomputes W at the speed
     return S[_UH].copy()
