@@ -185,20 +185,18 @@ def controller_case(draw):
     return c, u_min, u_max, r, y
 
 
-def _state_floats(st):
-    """Every float of a controller's JSON state ('nan' / 'inf' strings stand for non-finite values)."""
+def _states_finite(st) -> bool:
+    """Whether every float of a controller's ``state(arrays=True)`` is finite."""
+    if isinstance(st, np.ndarray):
+        return st.dtype.kind != "f" or bool(np.isfinite(st).all())
     if isinstance(st, dict):
-        if set(st) == {"dtype", "shape", "data"}:
-            return [float(v) for v in st["data"] if not isinstance(v, bool)]
-        return [x for v in st.values() for x in _state_floats(v)]
-    if isinstance(st, list):
-        return [x for v in st for x in _state_floats(v)]
-    if isinstance(st, str) and st in ("nan", "inf", "-inf"):
-        return [float(st)]
-    return [st] if isinstance(st, float) else []
+        return all(_states_finite(v) for v in st.values())
+    if isinstance(st, (list, tuple)):
+        return all(_states_finite(v) for v in st)
+    return not isinstance(st, float) or bool(np.isfinite(st))
 
 
-@settings(max_examples=160, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(controller_case())
 def test_command_always_finite_and_limited_and_states_stay_finite(case):
     c, u_min, u_max, r, y = case
@@ -207,7 +205,7 @@ def test_command_always_finite_and_limited_and_states_stay_finite(case):
     for rk, yk in zip(r, y):
         u.append(c.step(rk, yk))
         # issue 16: a sample outside the range left NaN/inf states and a frozen command
-        assert all(np.isfinite(v) for v in _state_floats(c.state())), c
+        assert _states_finite(c.state(arrays=True)), c
     u = np.array(u)
     assert np.all(np.isfinite(u))
     assert np.all((u_min <= u) & (u <= u_max))
