@@ -39,6 +39,9 @@ def _make():
         "FilteredSmithPI": lambda: pc.FilteredSmithPI([1.0, 0.8], 0.41, MODEL, 0.1, 1.0, **lim),
         # numpy backend: the same state entries as the compiled one, without its compile time here
         "FuzzyPIDSmith": lambda: pc.FuzzyPIDSmith([1.0, 0.8], 0.4, 0.05, MODEL, 0.1, backend="numpy", **lim),
+        "LADRC2": lambda: pc.LADRC2(B0, [0.4, 0.5], 1.3, 0.1, **lim),
+        "NLADRC-td": lambda: pc.NLADRC(B0, [0.4, 0.5], 1.3, 0.1, order=2, td=True, **lim),
+        "PNLADRC": lambda: pc.PNLADRC(B0, [0.4, 0.5], 1.3, MODEL, 0.1, **lim),
     }
 
 

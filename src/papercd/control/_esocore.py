@@ -52,8 +52,9 @@ class _ESOCore(Controller):
     def _init_core(self, order: int, b0: Any, wc: Any, wo: Any, ts: float, discretization: str, u_min: Any,
                    u_max: Any, rate_limit: Any, u0: Any, *, alpha: tuple = (), alpha_law: tuple = (),
                    delta: Any = None, delta_law: Any = None, td: bool = False, r0: Any = None,
-                   h0: Any = None) -> None:
-        Controller.__init__(self, ts, u_min=u_min, u_max=u_max, rate_limit=rate_limit, u0=u0)
+                   h0: Any = None, y_min: Any = None, y_max: Any = None) -> None:
+        Controller.__init__(self, ts, u_min=u_min, u_max=u_max, rate_limit=rate_limit, u0=u0, y_min=y_min,
+                            y_max=y_max)
         if order not in (1, 2) or isinstance(order, bool):
             raise ValueError(f"order must be 1 or 2 (the plant model's order), got {order!r}")
         self.order = int(order)
@@ -164,25 +165,17 @@ class _ESOCore(Controller):
             self._v2 = zero.copy()
         self._started = True
 
-    def state(self) -> dict[str, Any]:
-        """Deep copy of everything needed to continue exactly, internal model simulators included."""
-        st = super().state()
-        for name in self._sim_names:
-            sim = getattr(self, name, None)
-            st[name] = None if sim is None else sim.state()
-        return st
+    def _sim_entries(self) -> dict[str, Any]:
+        # the internal model simulators, saved (and checked) through Controller.state / load_state
+        return {name: getattr(self, name, None) for name in self._sim_names}
 
-    def load_state(self, state: dict[str, Any]) -> None:
-        """Restore a state from :meth:`state` of a controller of the same kind, batch size and model."""
-        st = dict(state)
-        sims = {name: st.pop(name, None) for name in self._sim_names}
-        super().load_state(st)
-        for name, sub in sims.items():
-            sim = getattr(self, name, None)
-            if (sim is None) != (sub is None):
-                raise ValueError(f"state does not match this controller's internal model {name}")
-            if sim is not None:
-                sim.load_state(sub)
+    def coefficients(self) -> dict[str, Any]:
+        """:meth:`Controller.coefficients` and the ESO's: ``b0``, the observer gains ``l`` and the law's ``kl``
+        (tuples, one array per state), ``b0ts``, ``b0ts2``, ``ts2``, ``inv_d``, ``inv_dl`` and the TD's ``r0``,
+        ``d0``, ``h0``."""
+        return {**super().coefficients(), "b0": self.b0, "l": self._l, "kl": self._kl, "b0ts": self._b0ts,
+                "b0ts2": self._b0ts2, "ts2": self._ts2, "inv_d": self._inv_d, "inv_dl": self._inv_dl, "r0": self._r0,
+                "d0": self._d0, "h0": self._h0}
 
     # ------------------------------------------------------------ hooks
     def _feedback(self, y: np.ndarray, update: bool) -> np.ndarray:

@@ -76,8 +76,9 @@ class LADRC2(_ESOCore):
         return [("b0", 0.1 * b, 50.0 * b), ("wc", 0.1 / (T + l), 10.0 / T), ("ko", 1.0, 20.0)]
 
     def __init__(self, b0: Any, wc: Any, wo: Any, ts: float, u_min: Any = None, u_max: Any = None, *,
-                 discretization: str = "current", rate_limit: Any = None, u0: Any = 0.0, **kwargs: Any) -> None:
+                 discretization: str = "current", rate_limit: Any = None, u0: Any = 0.0, y_min: Any = None,
+                 y_max: Any = None, **kwargs: Any) -> None:
         check_no_kwargs("LADRC2()", kwargs, ("b0", "wc", "wo", "ts", "discretization", *_COMMON_KWARGS))
-        self._init_core(2, b0, wc, wo, ts, discretization, u_min, u_max, rate_limit, u0)
+        self._init_core(2, b0, wc, wo, ts, discretization, u_min, u_max, rate_limit, u0, y_min=y_min, y_max=y_max)
         self._validate_params()
         self._finish_init()

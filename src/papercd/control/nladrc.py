@@ -119,15 +119,16 @@ class NLADRC(_ESOCore):
     def __init__(self, b0: Any, wc: Any, wo: Any, ts: float, u_min: Any = None, u_max: Any = None, *,
                  order: int = 1, alpha: Any = None, delta: Any = 0.1, alpha_law: Any = None, delta_law: Any = None,
                  td: bool = False, r0: Any = None, h0: Any = None, discretization: str = "euler",
-                 rate_limit: Any = None, u0: Any = 0.0, **kwargs: Any) -> None:
+                 rate_limit: Any = None, u0: Any = 0.0, y_min: Any = None, y_max: Any = None,
+                 **kwargs: Any) -> None:
         check_no_kwargs("NLADRC()", kwargs, ("b0", "wc", "wo", "ts", *_NL_KWARGS, *_COMMON_KWARGS))
         self._init_nl(b0, wc, wo, ts, u_min, u_max, order, alpha, delta, alpha_law, delta_law, td, r0, h0,
-                      discretization, rate_limit, u0)
+                      discretization, rate_limit, u0, y_min, y_max)
         self._validate_params()
         self._finish_init()
 
     def _init_nl(self, b0, wc, wo, ts, u_min, u_max, order, alpha, delta, alpha_law, delta_law, td, r0, h0,
-                 discretization, rate_limit, u0) -> None:
+                 discretization, rate_limit, u0, y_min=None, y_max=None) -> None:
         if isinstance(order, bool) or order not in (1, 2):
             raise ValueError(f"order must be 1 or 2 (the plant model's order), got {order!r}")
         if delta is None:
@@ -135,7 +136,7 @@ class NLADRC(_ESOCore):
         self._init_core(order, b0, wc, wo, ts, discretization, u_min, u_max, rate_limit, u0,
                         alpha=DEFAULT_ALPHA[order] if alpha is None else alpha,
                         alpha_law=DEFAULT_ALPHA_LAW[order] if alpha_law is None else alpha_law,
-                        delta=delta, delta_law=delta_law, td=td, r0=r0, h0=h0)
+                        delta=delta, delta_law=delta_law, td=td, r0=r0, h0=h0, y_min=y_min, y_max=y_max)
 
     # ------------------------------------------------------------ Han's gains
     @property
@@ -186,10 +187,11 @@ class PNLADRC(NLADRC):
     def __init__(self, b0: Any, wc: Any, wo: Any, model: FOPDT, ts: float, u_min: Any = None, u_max: Any = None,
                  *, order: int = 1, alpha: Any = None, delta: Any = 0.1, alpha_law: Any = None,
                  delta_law: Any = None, td: bool = False, r0: Any = None, h0: Any = None,
-                 discretization: str = "euler", rate_limit: Any = None, u0: Any = 0.0, **kwargs: Any) -> None:
+                 discretization: str = "euler", rate_limit: Any = None, u0: Any = 0.0, y_min: Any = None,
+                 y_max: Any = None, **kwargs: Any) -> None:
         check_no_kwargs("PNLADRC()", kwargs, ("b0", "wc", "wo", "model", "ts", *_NL_KWARGS, *_COMMON_KWARGS))
         self._init_nl(b0, wc, wo, ts, u_min, u_max, order, alpha, delta, alpha_law, delta_law, td, r0, h0,
-                      discretization, rate_limit, u0)
+                      discretization, rate_limit, u0, y_min, y_max)
         self.model = _check_model(model)
         _model_steps(self.model, self.ts)
         self._validate_params()

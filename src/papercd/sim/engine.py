@@ -305,9 +305,10 @@ def simulate(
             raise ValueError(f"backend='numba' cannot run this loop: {why}")
         if why is None:
             kw_obs = {"obs_rec": obs_rec} if n_obs else {}
-            u = fast.run_prefix(sim, controller, r=r, d_in=d_in, d_out=d_out, noise=nz, u=u, phase0=phase0,
-                                m=m, n_run=n - 1, y_rec=y_rec, u_rec=u_rec, speed=v, **kw_obs)
-            k_first = n - 1
+            u_fast = fast.run_prefix(sim, controller, r=r, d_in=d_in, d_out=d_out, noise=nz, u=u, phase0=phase0,
+                                     m=m, n_run=n - 1, y_rec=y_rec, u_rec=u_rec, speed=v, **kw_obs)
+            if u_fast is not None:  # None: a loop faulted in a kernel that leaves recovery to numpy
+                u, k_first = u_fast, n - 1
     # --- end of compiled path
     if obs_rec is not None:
         held = obs_rec[k_first - 1].copy() if k_first > 0 else np.full((batch, n_obs), np.nan)

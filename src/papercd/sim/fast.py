@@ -1184,8 +1184,11 @@ def run_prefix(sim: Any, controller: Any, *, r: np.ndarray | None, d_in: np.ndar
 
     Returns
     -------
-    numpy.ndarray, shape (B,)
-        The held command after step ``n_run - 1``.
+    numpy.ndarray, shape (B,), or None
+        The held command after step ``n_run - 1``; ``None`` when a runner that
+        leaves fault recovery to numpy (:func:`papercd.sim.fast_eso.run_eso`)
+        found a faulted loop: nothing is changed then, and the caller runs the
+        steps on numpy.
     """
     if getattr(sim, "transport", None) is not None or getattr(controller, "uses_speed", False):
         from . import fast_transport
@@ -1218,6 +1221,10 @@ def run_prefix(sim: Any, controller: Any, *, r: np.ndarray | None, d_in: np.ndar
     if obs_rec is not None:
         common["obs"] = obs_rec
     ticks = run(controller, common)
+    if ticks < 0:
+        # the runner found a faulted loop it does not recover itself: nothing was changed, the
+        # engine runs the loop on numpy, which recovers (Controller.step_array)
+        return None
     st = common["state"]
     if ticks:
         # r_last as step_array leaves it: the engine passes r[k]

@@ -36,17 +36,18 @@ from .._jit import inline as _inline
 from .._jit import njit as _njit
 from ..control._eso import (EULER, eso1_correct, eso1_euler, eso1_zoh, eso2_correct, eso2_euler, eso2_zoh, law1,
                             law2, nfal, td_step)
+from ..control.base import measurement_ok
 from .fast import _limit, _wrap
 
 __all__ = ["run_eso"]
 
 # rows of S (states)
-(_X, _XP, _XM, _Z1, _Z2, _Z3, _V1, _V2, _U, _UC, _YL, _NC, _O1, _O2, _O3, _O4, _O5) = range(17)
-_NS = 17
+(_X, _XP, _XM, _Z1, _Z2, _Z3, _V1, _V2, _U, _UC, _YL, _NC, _O1, _O2, _O3, _O4, _O5, _RC) = range(18)
+_NS = 18
 # rows of P (coefficients)
 (_PHI, _CN, _CO, _PHIP, _CNP, _COP, _PHIM, _CNM, _COM, _B0, _L1, _L2, _L3, _K1, _K2, _K3, _B0TS, _B0TS2, _INVD,
- _INVDL, _R0, _D0, _H0, _DU, _LO, _HI) = range(26)
-_NP = 26
+ _INVDL, _R0, _D0, _H0, _DU, _LO, _HI, _YLO, _YHI) = range(28)
+_NP = 28
 # entries of the integer configuration
 _C_ORDER, _C_DCODE, _C_TD, _C_SMITH, _C_NLE1, _C_NLE2, _C_NLE3, _C_NLL1, _C_NLL2, _C_FIRST, _C_OBS, _C_FRACP, \
     _C_FRACMP, _C_FRACMM, _C_HDIN, _C_HDOUT, _C_HNZ = range(17)
@@ -88,10 +89,10 @@ def _eso_kernel(n_run, m, phase0, cfg, am, ts, ts2, S, P, nP, ring, k0, nMP, rin
                 y = y + _sig(nz, k, j)
             yf[k * B + j] = y
             if tick:
-                # Controller.step_array: hold a non-finite y (counted), _control, _limit, _commit
-                bad = not (y - y == 0.0)
-                S[_NC, j] += 1.0 if bad else 0.0
-                yc = S[_YL, j] if bad else y
+                # Controller.step_array: hold an invalid y (counted), _control, _limit, _commit
+                ok = measurement_ok(y, P[_YLO, j], P[_YHI, j])
+                S[_NC, j] += 0.0 if ok else 1.0
+                yc = y if ok else S[_YL, j]
                 xpv, xmv = S[_XP, j], S[_XM, j]
                 yfb = xpv + (yc - xmv) if smith else yc
                 if k == first_tick:
@@ -168,6 +169,14 @@ def _eso_kernel(n_run, m, phase0, cfg, am, ts, ts2, S, P, nP, ring, k0, nMP, rin
                 S[_Z1, j] = n1
                 S[_Z2, j] = n2
                 S[_Z3, j] = n3
+                # the fault check of Controller.step_array (its default sum: u_raw and the (B,) states in
+                # state_names order); this kernel leaves the recovery to numpy (run_eso falls back)
+                tot = u_raw + n1 + n2
+                if order == 2:
+                    tot = tot + n3
+                if td:
+                    tot = tot + S[_V1, j] + S[_V2, j]
+                S[_RC, j] += 0.0 if tot - tot == 0.0 else 1.0
                 S[_U, j] = ub
                 S[_UC, j] = ub
                 S[_YL, j] = yc
@@ -212,15 +221,17 @@ def _col(v: Any, batch: int) -> np.ndarray:
     return np.broadcast_to(np.asarray(v, dtype=float).reshape(-1), (batch,))
 
 
-def _model(sim: Any, batch: int) -> tuple:
-    """An internal ``DiscreteFOPDT`` as (x, phi, c_new, c_old, fractional, n, ring copy, k); a 1-slot dummy for None."""
-    if sim is None:
+def _model(st: Any, co: Any, batch: int) -> tuple:
+    """An internal model's ``state()`` and ``coefficients`` as (x, phi, c_new, c_old, fractional, n, ring, k).
+
+    A 1-slot dummy for ``None`` (no such model).
+    """
+    if st is None:
         z = np.zeros(1)
         return z, z, z, z, False, np.zeros(batch, dtype=np.int64), np.zeros((1, batch)), 0
-    lag = sim._lag
-    n = np.ascontiguousarray(np.broadcast_to(np.asarray(sim.n, dtype=np.int64), (batch,))).copy()
-    return (sim.x, lag.phi, lag.c_new, lag.c_old, bool(sim._fractional), n,
-            np.array(sim.buffer, dtype=float, order="C"), int(sim.k))
+    n = np.ascontiguousarray(np.broadcast_to(np.asarray(co["n"], dtype=np.int64), (batch,))).copy()
+    return (st["x"], co["phi"], co["c_new"], co["c_old"], bool(co["fractional"]), n,
+            np.array(st["buffer"], dtype=float, order="C"), int(st["k"]))
 
 
 def run_eso(ctrl: Any, common: dict[str, Any]) -> int:
@@ -238,36 +249,39 @@ def run_eso(ctrl: Any, common: dict[str, Any]) -> int:
     Returns
     -------
     int
-        The number of controller samples the run took.
+        The number of controller samples the run took, or ``-1`` when a loop faulted (its states
+        turned non-finite): the kernel does not re-initialise a loop, so nothing is written
+        back and the engine runs the loop on numpy, which recovers it (``Controller.step_array``).
     """
     from ..control.nladrc import PNLADRC
 
     b = common["batch"]
     n_run, m, phase0 = common["head"]
     smith = isinstance(ctrl, PNLADRC)
-    first_tick = -1 if ctrl._started else (-phase0) % m
+    st, co = common["state"], common["coef"]  # the controller's public state() and coefficients()
+    first_tick = -1 if st["_started"] else (-phase0) % m
     pl = common["plant"]
-    xP, phiP, cnP, coP, fracP, nMP, ringMP, kMP0 = _model(ctrl._sim_p if smith else None, b)
-    xM, phiM, cnM, coM, fracM, nMM, ringMM, kMM0 = _model(ctrl._sim_m if smith else None, b)
+    xP, phiP, cnP, coP, fracP, nMP, ringMP, kMP0 = _model(st.get("_sim_p"), co.get("_sim_p"), b)
+    xM, phiM, cnM, coM, fracM, nMM, ringMM, kMM0 = _model(st.get("_sim_m"), co.get("_sim_m"), b)
     order = ctrl.order
-    xp = ctrl._xp()
+    xp = tuple(st[f"_xp{i + 1}"] for i in range(order + 1))
     zero = np.zeros(1)
-    l = ctrl._l + (zero,) * (3 - len(ctrl._l))
-    kl = ctrl._kl + (zero,) * (3 - len(ctrl._kl))
+    l = co["l"] + (zero,) * (3 - len(co["l"]))
+    kl = co["kl"] + (zero,) * (3 - len(co["kl"]))
     nan = np.full(1, np.nan)
     # the observer values held before this run's first sample: NaN (as the numpy engine's)
     srows = [(_X, pl["x"]), (_XP, xP), (_XM, xM), (_Z1, xp[0]), (_Z2, xp[1]), (_Z3, xp[2] if order == 2 else zero),
-             (_V1, ctrl._v1 if ctrl.td else zero), (_V2, ctrl._v2 if ctrl.td else zero), (_U, ctrl._u_last),
-             (_UC, common["u"]), (_YL, ctrl._y_last), (_NC, zero), (_O1, nan), (_O2, nan), (_O3, nan), (_O4, nan),
-             (_O5, nan)]
+             (_V1, st["_v1"] if ctrl.td else zero), (_V2, st["_v2"] if ctrl.td else zero), (_U, st["_u_last"]),
+             (_UC, common["u"]), (_YL, st["_y_last"]), (_NC, zero), (_O1, nan), (_O2, nan), (_O3, nan), (_O4, nan),
+             (_O5, nan), (_RC, zero)]
     S = np.empty((_NS, b))
     for i, v in srows:
         S[i] = _col(v, b)
     prows = [(_PHI, pl["phi"]), (_CN, pl["c_new"]), (_CO, pl["c_old"]), (_PHIP, phiP), (_CNP, cnP), (_COP, coP),
-             (_PHIM, phiM), (_CNM, cnM), (_COM, coM), (_B0, ctrl.b0), (_L1, l[0]), (_L2, l[1]), (_L3, l[2]),
-             (_K1, kl[0]), (_K2, kl[1]), (_K3, kl[2]), (_B0TS, ctrl._b0ts), (_B0TS2, ctrl._b0ts2),
-             (_INVD, ctrl._inv_d), (_INVDL, ctrl._inv_dl), (_R0, ctrl._r0), (_D0, ctrl._d0), (_H0, ctrl._h0),
-             (_DU, common["du"]), (_LO, common["lo"]), (_HI, common["hi"])]
+             (_PHIM, phiM), (_CNM, cnM), (_COM, coM), (_B0, co["b0"]), (_L1, l[0]), (_L2, l[1]), (_L3, l[2]),
+             (_K1, kl[0]), (_K2, kl[1]), (_K3, kl[2]), (_B0TS, co["b0ts"]), (_B0TS2, co["b0ts2"]),
+             (_INVD, co["inv_d"]), (_INVDL, co["inv_dl"]), (_R0, co["r0"]), (_D0, co["d0"]), (_H0, co["h0"]),
+             (_DU, co["du"]), (_LO, co["lo"]), (_HI, co["hi"]), (_YLO, co["y_min"]), (_YHI, co["y_max"])]
     P = np.empty((_NP, b))
     for i, v in prows:
         P[i] = _col(v, b)
@@ -281,24 +295,27 @@ def run_eso(ctrl: Any, common: dict[str, Any]) -> int:
                     pl["fractional"], fracP, fracM, d_in.shape[0] > 1, d_out.shape[0] > 1, nz.shape[0] > 1],
                    dtype=np.int64)
     ring = np.array(pl["buffer"], dtype=float, order="C")
-    ticks = _eso_kernel(n_run, m, phase0, cfg, np.array(am_e + am_l), float(ctrl.ts), float(ctrl._ts2), S, P,
+    ticks = _eso_kernel(n_run, m, phase0, cfg, np.array(am_e + am_l), float(ctrl.ts), float(co["ts2"]), S, P,
                         pl["n"], ring, pl["k"], nMP, ringMP, kMP0, nMM, ringMM, kMM0, r, d_in, d_out, nz,
                         *common["flat_rec"], np.empty(1) if obs is None else obs.reshape(-1), b)
-    # write everything back where the numpy objects keep it
+    if np.any(S[_RC] != 0.0):
+        return -1  # a faulted loop: numpy runs (and recovers) it; nothing above was written back
+    # the state the numpy steps would leave, into the state dict run_prefix loads back
     pl["buffer"] = ring
     pl["x"] = S[_X].copy()
     common["u"] = S[_UC].copy()
-    ctrl.nan_count = ctrl.nan_count + S[_NC].astype(np.int64)
+    st["nan_count"] = st["nan_count"] + S[_NC].astype(np.int64)
     if ticks:
-        ctrl._set_xp(tuple(S[i].copy() for i in (_Z1, _Z2, _Z3)[:order + 1]))
+        for i, row in enumerate((_Z1, _Z2, _Z3)[:order + 1]):
+            st[f"_xp{i + 1}"] = S[row].copy()
         if ctrl.td:
-            ctrl._v1, ctrl._v2 = S[_V1].copy(), S[_V2].copy()
-        ctrl._u_last, ctrl._y_last = S[_U].copy(), S[_YL].copy()
-        ctrl._zhat = tuple(S[i].copy() for i in (_O1, _O2, _O3)[:order + 1])
-        ctrl._yfb_last, ctrl._ue_last = S[_O4].copy(), S[_O5].copy()
-        ctrl._started = True
+            st["_v1"], st["_v2"] = S[_V1].copy(), S[_V2].copy()
+        st["_u_last"], st["_y_last"] = S[_U].copy(), S[_YL].copy()
+        st["_started"] = True
         if smith:
             for name, x, ring_m, k_m in (("_sim_p", _XP, ringMP, kMP0), ("_sim_m", _XM, ringMM, kMM0)):
-                sim = getattr(ctrl, name)
-                sim.x, sim.buffer, sim.k = S[x].copy(), ring_m, k_m + ticks
+                st[name] = {"x": S[x].copy(), "buffer": ring_m, "k": k_m + ticks}
+        # what the last sample computed, for observer_record() (a display, not state: not saved)
+        ctrl._zhat = tuple(S[i].copy() for i in (_O1, _O2, _O3)[:order + 1])
+        ctrl._yfb_last, ctrl._ue_last = S[_O4].copy(), S[_O5].copy()
     return ticks
