@@ -216,6 +216,32 @@ def test_the_report_names_the_real_folder(tmp_path, runner, monkeypatch):
     assert f"report in {out}wrote {out}" in printed and ".tmp-" not in printed
 
 
+
+def test_a_summary_printed_to_a_pipe_keeps_its_cells_and_says_what_to_open(tmp_path, runner, monkeypatch):
+    # was: rich's 80 columns for a pipe or a log file cut the reproduction's table ("delay+2…", "control…")
+    from rich.table import Table
+
+    cells = ["fairly tuned", "Filtered Smith PI", "delay+20% and gain-20%", "IAE disturbance 12.1",
+             "IAE tracking 11.6", "stable yes"]  # 95 characters of cells, over 80 columns with the rules
+
+    def fake_reproduce(out, quick):
+        table = Table()
+        for i in range(len(cells)):
+            table.add_column(f"c{i}")
+        table.add_row(*cells)
+        return table
+
+    fake = types.ModuleType("papercd.report.reproduce")
+    fake.run_reproduce = fake_reproduce
+    monkeypatch.setitem(sys.modules, "papercd.report.reproduce", fake)
+    out = tmp_path / "a-rather-long-folder-name-for-the-reproduction-report" / "rep"
+    res = runner.invoke(app, ["reproduce", "--out", str(out), "--quick"])
+    assert res.exit_code == 0, res.stderr
+    row = next(ln for ln in res.stdout.splitlines() if "fairly tuned" in ln)
+    assert all(c in row for c in cells), row
+    assert res.stdout.splitlines()[-1] == f"wrote {out} (open {out / 'report.html'} or {out / 'report.md'})"
+
+
 # ------------------------------------------------------------- help and optional parts
 def _help(runner, command: str) -> str:
     """A command's help as one line of words (without rich's box drawing)."""
@@ -246,6 +272,34 @@ def test_a_missing_dask_is_exit_2_with_the_install_hint(tmp_path, runner, monkey
     assert res.exit_code == 2
     assert 'pip install ".[dist]"' in _line(res.stderr)
     assert not (tmp_path / "o").exists()
+
+
+
+@pytest.mark.parametrize("command", ["twin", "run"])
+def test_a_missing_opc_ua_is_exit_2_with_an_install_hint_for_the_source_folder(runner, monkeypatch, command):
+    # was: pip install 'papercd[opcua]', a package index's name (papercd is installed from its folder)
+    monkeypatch.setitem(sys.modules, "asyncua", None)  # as if asyncua were not installed
+    monkeypatch.delitem(sys.modules, "papercd.runtime.commands", raising=False)
+    res = runner.invoke(app, [command, str(EXAMPLES / f"{command}_loop.toml")])
+    assert res.exit_code == 2
+    assert f"`papercd {command}` is not available in this build" in _line(res.stderr)
+    assert 'pip install ".[opcua]" in the source folder' in res.stderr
+
+
+def test_the_numba_hints_name_the_install_of_the_source_folder():
+    from papercd import _jit
+    from papercd.sim import fast, fast_transport
+
+    with pytest.raises(ImportError, match=r'pip install "\.\[fast\]" in the source folder'):
+        _jit.require_numba(False)
+    hint = 'pip install ".[fast]" in the source folder'
+    for module in (fast, fast_transport):
+        saved = module._HAVE_NUMBA
+        module._HAVE_NUMBA = False
+        try:
+            assert hint in module.unsupported_reason(None, pc.PI(0.2, 0.1, 0.1))
+        finally:
+            module._HAVE_NUMBA = saved
 
 
 # ------------------------------------------------------------- a large batch

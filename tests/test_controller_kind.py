@@ -114,8 +114,9 @@ def test_the_configuration_schema_accepts_the_new_kind(new_kind):
     np.testing.assert_allclose(res.u, ref.u, rtol=0, atol=1e-12)
     assert not res.unstable and res.u.max() > 0.5
     ctl = setup["controller"]
-    assert fast.unsupported_reason(None, ctl) in ("no compiled kernel for controller IntegralOnly",
-                                                  "numba is not installed (pip install papercd[fast])")
+    assert fast.unsupported_reason(None, ctl) in (
+        "no compiled kernel for controller IntegralOnly",
+        'numba is not installed (pip install ".[fast]" in the source folder, or "papercd[fast]")')
 
 
 def test_the_tuner_searches_the_class_box(new_kind):

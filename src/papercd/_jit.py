@@ -158,4 +158,5 @@ def require_numba(have: bool | None = None) -> None:
     ``False`` to exercise the path without numba).
     """
     if not (HAVE_NUMBA if have is None else have):
-        raise ImportError("backend='numba' needs numba, which is not installed: pip install papercd[fast]")
+        raise ImportError("backend='numba' needs numba, which is not installed: "
+                          "pip install \".[fast]\" in the source folder (or pip install \"papercd[fast]\")")

@@ -319,25 +319,33 @@ def _one_line_errors() -> Iterator[None]:
 
 
 def _run_external(command: str, importer: Callable[[], Callable[..., Any]], out: Path, overwrite: bool,
-                  *args: Any, **kwargs: Any) -> None:
+                  *args: Any, wrote: str = "", **kwargs: Any) -> None:
     """Run ``runner(*args, out=<fresh dir>, **kwargs)`` with the all-or-nothing output directory.
 
     The runner gets an empty temporary directory as ``out``; it becomes the
     user's ``--out`` only if the runner returns normally. A returned string or
     rich renderable is printed; a pandas DataFrame is printed as a table.
+    The last line is ``wrote OUT`` followed by ``wrote`` (what to open first).
     """
-    from rich.console import Console
-
     with _one_line_errors():
         runner = _load_runner(command, importer)
         with output_directory(out, overwrite) as tmp:
             summary = runner(*args, out=tmp, **kwargs)
     if getattr(summary, "out_dir", None) is not None and Path(summary.out_dir) == tmp:
         summary.out_dir = out  # what it reports is where the files are now, not the temporary name
-    console = Console()
+    console = _console()
     if summary is not None:
         console.print(summary.to_string(index=False) if hasattr(summary, "to_string") else summary)
-    console.print(f"wrote {out}")
+    console.print(f"wrote {out}{wrote}", soft_wrap=True)
+
+
+def _console():
+    """A rich console; 120 columns when the output is not a terminal (rich's 80 would cut a table's cells
+    in a log file or a pipe, where the width costs nothing)."""
+    from rich.console import Console
+
+    console = Console()
+    return console if console.is_terminal else Console(width=max(console.width, 120))
 
 
 def _config_exists(config: Path) -> None:
@@ -366,7 +374,8 @@ def reproduce(
 
         return run_reproduce
 
-    _run_external("reproduce", importer, out, overwrite, quick=quick)
+    _run_external("reproduce", importer, out, overwrite, quick=quick,
+                  wrote=f" (open {out / 'report.html'} or {out / 'report.md'})")
 
 
 @app.command("analyze")

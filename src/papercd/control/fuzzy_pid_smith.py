@@ -305,7 +305,8 @@ class FuzzyPIDSmith(SmithStateMixin, Controller):
         if backend not in ("auto", "numpy", "numba"):
             raise ValueError(f"backend must be 'auto', 'numpy' or 'numba', got {backend!r}")
         if backend == "numba" and not HAVE_NUMBA:
-            raise ImportError("backend='numba' needs numba, which is not installed: pip install papercd[fast]")
+            raise ImportError("backend='numba' needs numba, which is not installed: "
+                              "pip install \".[fast]\" in the source folder (or pip install \"papercd[fast]\")")
         self.fuzzy = fuzzy
         self.backend = backend
         self._compiled = backend == "numba" or (backend == "auto" and HAVE_NUMBA)

@@ -14,7 +14,8 @@ from .security import SecretError
 __all__ = ["ConfigError", "twin", "run", "browse"]
 
 if importlib.util.find_spec("asyncua") is None:  # the CLI turns this into "not available in this build"
-    raise ImportError("OPC UA support is not installed: pip install 'papercd[opcua]' (asyncua)")
+    raise ImportError("OPC UA support is not installed: pip install \".[opcua]\" in the source folder "
+                      "(or pip install \"papercd[opcua]\"; asyncua, cryptography)")
 
 
 class ConfigError(ValueError):

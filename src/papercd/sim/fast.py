@@ -1122,7 +1122,7 @@ def unsupported_reason(sim: Any, controller: Any, *, observer: bool = False) -> 
         A short reason, or ``None`` when the compiled path supports the loop.
     """
     if not _HAVE_NUMBA:
-        return "numba is not installed (pip install papercd[fast])"
+        return 'numba is not installed (pip install ".[fast]" in the source folder, or "papercd[fast]")'
     if controller.limit_hook is not None:
         return "controller has a joint limit hook (set_limit_hook)"
     if _kernel_for(controller) is None:

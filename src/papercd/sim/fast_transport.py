@@ -455,7 +455,7 @@ def unsupported_reason(sim: Any, controller: Any) -> str | None:
         A short reason, or ``None`` when :func:`run_prefix` supports the loop.
     """
     if not _HAVE_NUMBA:
-        return "numba is not installed (pip install papercd[fast])"
+        return 'numba is not installed (pip install ".[fast]" in the source folder, or "papercd[fast]")'
     name = type(controller).__name__
     if _mode_of(controller) is None:
         if getattr(sim, "transport", None) is not None:
