@@ -242,6 +242,28 @@ def test_a_summary_printed_to_a_pipe_keeps_its_cells_and_says_what_to_open(tmp_p
     assert res.stdout.splitlines()[-1] == f"wrote {out} (open {out / 'report.html'} or {out / 'report.md'})"
 
 
+
+def test_the_readme_command_list_runs_small_examples_of_commands_that_exist():
+    # was: the README's sweep line ran examples/sweep_mpadrc.toml, 100,000 runs at dt = 0.01 s, as a first try
+    import re
+    import tomllib
+
+    from papercd.app.sweep import sweep_runs
+
+    readme = (EXAMPLES.parent / "README.md").read_text()
+    block = readme.split("## Command line", 1)[1].split("\n\n", 2)[1]
+    lines = [ln.split() for ln in block.splitlines() if ln.startswith("    papercd ")]
+    commands = {c.name for c in app.registered_commands}
+    assert len(lines) >= 8 and all(ln[1] in commands for ln in lines)
+    for ln in lines:
+        for arg in ln[2:]:
+            if re.fullmatch(r"examples/\S+", arg):
+                assert (EXAMPLES.parent / arg).is_file(), arg
+    (sweep,) = [ln for ln in lines if ln[1] == "sweep"]
+    _, values = sweep_runs(tomllib.loads((EXAMPLES.parent / sweep[2]).read_text()))
+    assert len(next(iter(values.values()))) <= 100
+
+
 # ------------------------------------------------------------- help and optional parts
 def _help(runner, command: str) -> str:
     """A command's help as one line of words (without rich's box drawing)."""
