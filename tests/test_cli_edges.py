@@ -297,15 +297,19 @@ def test_a_missing_dask_is_exit_2_with_the_install_hint(tmp_path, runner, monkey
 
 
 
-@pytest.mark.parametrize("command", ["twin", "run"])
-def test_a_missing_opc_ua_is_exit_2_with_an_install_hint_for_the_source_folder(runner, monkeypatch, command):
+@pytest.mark.parametrize("command, missing, extra, example", [
+    ("twin", "asyncua", "opcua", "twin_loop.toml"), ("run", "asyncua", "opcua", "run_loop.toml"),
+    ("view", "fastapi", "view", "view_cd_64.toml"), ("view", "plotly", "view", "view_cd_64.toml")])
+def test_a_missing_extra_is_exit_2_with_an_install_hint_for_the_source_folder(runner, monkeypatch, command, missing,
+                                                                               extra, example):
     # was: pip install 'papercd[opcua]', a package index's name (papercd is installed from its folder)
-    monkeypatch.setitem(sys.modules, "asyncua", None)  # as if asyncua were not installed
-    monkeypatch.delitem(sys.modules, "papercd.runtime.commands", raising=False)
-    res = runner.invoke(app, [command, str(EXAMPLES / f"{command}_loop.toml")])
+    monkeypatch.setitem(sys.modules, missing, None)  # as if it were not installed
+    for module in ("papercd.runtime.commands", "papercd.view.commands"):
+        monkeypatch.delitem(sys.modules, module, raising=False)
+    res = runner.invoke(app, [command, str(EXAMPLES / example)])
     assert res.exit_code == 2
     assert f"`papercd {command}` is not available in this build" in _line(res.stderr)
-    assert 'pip install ".[opcua]" in the source folder' in res.stderr
+    assert f'pip install ".[{extra}]" in the source folder' in res.stderr
 
 
 def test_the_numba_hints_name_the_install_of_the_source_folder():

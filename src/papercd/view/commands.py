@@ -14,7 +14,8 @@ __all__ = ["ConfigError", "view"]
 for _mod, _what in (("fastapi", "FastAPI"), ("uvicorn", "uvicorn"), ("plotly", "plotly.js (the plotly package)"),
                     ("asyncua", "asyncua")):
     if importlib.util.find_spec(_mod) is None:  # the CLI turns this into "not available in this build"
-        raise ImportError(f"the operator view needs {_what}: pip install 'papercd[view]'")
+        raise ImportError(f"the operator view needs {_what}: pip install \".[view]\" in the source folder "
+                          "(or pip install \"papercd[view]\")")
 
 
 class ConfigError(ValueError):

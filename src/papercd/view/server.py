@@ -57,7 +57,8 @@ def plotly_js_path() -> Path:
     """
     spec = importlib.util.find_spec("plotly")
     if spec is None or not spec.submodule_search_locations:
-        raise ImportError("the operator view needs plotly.js from the plotly package: pip install 'papercd[view]'")
+        raise ImportError("the operator view needs plotly.js from the plotly package: pip install \".[view]\" in "
+                          "the source folder (or pip install \"papercd[view]\")")
     p = Path(list(spec.submodule_search_locations)[0]) / "package_data" / "plotly.min.js"
     if not p.is_file():
         raise ImportError(f"the plotly package has no {p.name} (looked in {p.parent})")
