@@ -231,7 +231,7 @@ def test_backend_errors(monkeypatch):
     with pytest.raises(ValueError, match="manual"):
         pc.simulate(plant, c, 1.0, 0.1, backend="numba")
     monkeypatch.setattr(fast, "_HAVE_NUMBA", False)
-    with pytest.raises(ImportError, match=r"pip install papercd\[fast\]"):
+    with pytest.raises(ImportError, match=r"pip install \"\.\[fast\]\" in the source folder"):
         pc.simulate(plant, pc.PI(0.1, 0.05, ts=0.1), 1.0, 0.1, backend="numba")
     # auto without numba: the numpy path
     res = pc.simulate(plant, pc.PI(0.1, 0.05, ts=0.1), 1.0, 0.1)

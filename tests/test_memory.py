@@ -185,3 +185,78 @@ def test_numpy_metrics_of_a_large_batch_take_a_bounded_block_not_the_batch_again
     np.testing.assert_array_equal(blocked[exact].to_numpy(), one_pass[exact].to_numpy())
     np.testing.assert_allclose(blocked[list(M.METRIC_NAMES)].to_numpy(), one_pass[list(M.METRIC_NAMES)].to_numpy(),
                                rtol=1e-12, atol=1e-15)  # the sums, to their rounding
+
+
+# ------------------------------------------------------------------ the CD process
+def _cd_setup(n_scans: int):
+    import tomllib
+    from pathlib import Path
+
+    from papercd.app.cd import build_cd
+
+    cfg = tomllib.loads((Path(__file__).resolve().parents[1] / "examples" / "cd_pilot_64.toml").read_text())
+    cfg["run"]["n_scans"] = n_scans
+    cfg["control"] = {"kind": "none"}  # no controller design: the process and its records are what is sized
+    return cfg, build_cd(cfg)
+
+
+def test_cd_estimate_matches_what_a_cd_run_allocates():
+    from papercd.sim.cd_sim import simulate_cd
+    from papercd.sim.memory import estimate_cd_memory
+
+    _, setup = _cd_setup(300)
+    kw = dict(gauge=setup.gauge, separator=setup.separator, disturbance=setup.disturbance, dt=0.1, speed=setup.speed)
+    simulate_cd(setup.process, None, 2, **kw)  # imports and first calls outside the measurement
+    tracemalloc.start()
+    try:
+        simulate_cd(setup.process, None, 300, **kw)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    est = estimate_cd_memory(setup.process, 300, dt=0.1, scan_time=20.0, speed=setup.speed, md=True)
+    assert peak > 5 << 20 and est.parts[0][0] == "scan records"
+    assert 0.9 * peak <= est.total <= 1.35 * peak, (est.total / 2**20, peak / 2**20)
+
+
+def test_a_cd_run_over_the_limit_is_refused_before_it_allocates(limit):
+    # was: no estimate at all; n_scans = 1e8 asked numpy for 149 GiB (a MemoryError, or an OOM kill for less)
+    from papercd.sim.cd_sim import simulate_cd
+
+    _, setup = _cd_setup(90)
+    limit(1 << 30)
+    tracemalloc.start()
+    try:
+        with pytest.raises(RunTooLargeError) as info:
+            simulate_cd(setup.process, None, 10**8, gauge=setup.gauge, dt=0.1)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 1 << 20  # refused before any record
+    text = str(info.value)
+    assert text.startswith("simulate_cd(): the run needs about") and "\n" not in text
+    assert info.value.parameters[:2] in (("n_scans", "scan_time"), ("n_scans", "n_bins"))
+
+
+def test_papercd_cd_over_the_limit_is_a_config_error_naming_n_scans(tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+
+    from papercd.app import cd as app_cd
+    from papercd.app.config import dump_toml
+    from papercd.cli import app
+
+    cfg, _ = _cd_setup(20_000)  # the open run and its outputs: about 1.4 GiB (a limit of 512 MiB)
+    path = tmp_path / "cd.toml"
+    path.write_text(dump_toml(cfg))
+    calls = []
+    monkeypatch.setattr(app_cd, "simulate_cd", lambda *a, **k: calls.append(1))
+    monkeypatch.setenv("PAPERCD_MEMORY_LIMIT", "512MiB")
+    old = set_memory_limit("default")  # the environment decides
+    try:
+        res = CliRunner().invoke(app, ["cd", str(path), "--out", str(tmp_path / "out")])
+    finally:
+        set_memory_limit(old)
+    assert res.exit_code == 2, res.output
+    line = " ".join(res.stderr.split())
+    assert line.startswith("config error: run.n_scans: papercd cd: the runs and their outputs need about")
+    assert "profiles table" in line and "PAPERCD_MEMORY_LIMIT" in line
+    assert calls == [] and not (tmp_path / "out").exists()

@@ -712,6 +712,7 @@ def run_cd_config(config: dict, out_dir: str | Path) -> dict:
     t0 = time.perf_counter()
     setup = build_cd(config)
     cfg = setup.config
+    _check_cd_memory(setup)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     common = dict(gauge=setup.gauge, separator=setup.separator, disturbance=setup.disturbance, dt=cfg.run.dt,
@@ -767,6 +768,49 @@ def run_cd_config(config: dict, out_dir: str | Path) -> dict:
                "spatial_analysis": None if assessment["spatial"] is None else assessment["spatial"].summary()}
     (out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2))
     return metrics
+
+
+#: estimate_cd_memory's names of what sizes a CD run, as configuration paths
+_CD_PATHS = {"n_scans": "run.n_scans", "dt": "run.dt", "scan_time": "scanner.scan_time",
+             "n_bins": "machine.n_bins", "n_zones": "machine.n_zones", "dynamics.delay": "dynamics.delay",
+             "speed": "dynamics.speed"}
+
+
+def _check_cd_memory(setup: CDSetup) -> None:
+    """Refuse a CD run whose runs and outputs would not fit in memory, before any of it is allocated.
+
+    What ``papercd cd`` holds at once: the open and the closed run
+    (:func:`papercd.sim.memory.estimate_cd_memory` each) and, while writing
+    ``profiles.parquet``, the long table of both runs' profiles (7 columns of
+    ``n_scans x n_bins`` rows per run, built, concatenated and converted to
+    Arrow: about two copies at once, as measured). The controller's design and
+    the figures (drawn one at a time) are not counted: the first does not grow
+    with the run, the second take less than the table.
+
+    Raises
+    ------
+    ConfigError
+        Over the limit: one line naming the field that sizes it most
+        (``run.n_scans``, ``machine.n_bins``, ...), the estimate and the limit.
+    """
+    from ..sim.memory import MemoryEstimate, RunTooLargeError, check_memory, estimate_cd_memory
+    from ._schema import ConfigError
+
+    cfg = setup.config
+    runs = 2 if setup.controller is not None else 1
+    one = estimate_cd_memory(setup.process, cfg.run.n_scans, dt=cfg.run.dt, scan_time=setup.gauge.scan_time,
+                             speed=setup.speed, md=getattr(setup.disturbance, "md", None) is not None)
+    rows = float(cfg.run.n_scans) * setup.process.n_bins
+    parts = [(f"{what} ({runs} runs)", runs * nb, f"{runs} x {how}", params) for what, nb, how, params in one.parts]
+    parts.append(("profiles table", 2 * runs * 7 * 8 * rows,
+                  f"2 copies x {runs} runs x 7 columns x {rows:,.0f} rows (n_scans x n_bins)", ("n_scans", "n_bins")))
+    parts.sort(key=lambda p: -p[1])
+    job = MemoryEstimate(float(sum(p[1] for p in parts)), tuple(parts))
+    try:
+        check_memory(job, "papercd cd", "the runs and their outputs need")
+    except RunTooLargeError as exc:
+        first = exc.parameters[0] if exc.parameters else "run.n_scans"
+        raise ConfigError(_CD_PATHS.get(first, first), " ".join(str(exc).split())) from None
 
 
 def _with_model_file(data: dict[str, Any], config_path: Path) -> dict[str, Any]:

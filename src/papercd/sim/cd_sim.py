@@ -34,6 +34,7 @@ from .._validation import check_multiple, check_no_kwargs, check_scalar_positive
 from ..plant.cd import CDDisturbance, CDProcess, MultiBeamCDProcess
 from ..plant.disturbances import as_signal
 from ..plant.scanner import MDCDSeparator, ScanningGauge
+from .memory import check_memory, estimate_cd_memory
 
 __all__ = ["CDResult", "simulate_cd", "cd_metrics", "max_limit_violation", "profile_spectrum", "two_sigma",
            "GRADE_BASIS_WEIGHT"]
@@ -300,6 +301,9 @@ def simulate_cd(process: CDProcess, controller: Any, n_scans: int, *, gauge: Sca
     if isinstance(control_start, bool) or int(control_start) != control_start or control_start < 0:
         raise ValueError(f"control_start must be an integer >= 0, got {control_start!r}")
     control_start = int(control_start)
+    # the memory, before any of it is allocated (one line naming what sizes it, not an OOM kill halfway)
+    check_memory(estimate_cd_memory(process, k_scans, dt=dt, scan_time=s, speed=speed,
+                                    md=getattr(disturbance, "md", None) is not None), "simulate_cd()")
 
     n_steps = k_scans * ns
     t_grid = dt * np.arange(n_steps + 1)

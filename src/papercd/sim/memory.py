@@ -35,8 +35,8 @@ import numpy as np
 from .._memory import (_ENV, DEFAULT_FRACTION, RunTooLargeError, _fmt_bytes, _parse_limit,  # noqa: F401
                        available_memory, memory_limit, set_memory_limit)
 
-__all__ = ["MemoryEstimate", "RunTooLargeError", "estimate_memory", "check_memory", "set_memory_limit",
-           "memory_limit", "available_memory", "steps_of", "DEFAULT_FRACTION"]
+__all__ = ["MemoryEstimate", "RunTooLargeError", "estimate_memory", "estimate_cd_memory", "check_memory",
+           "set_memory_limit", "memory_limit", "available_memory", "steps_of", "DEFAULT_FRACTION"]
 
 class MemoryEstimate(NamedTuple):
     """Bytes a run will allocate, by part.
@@ -235,6 +235,63 @@ def estimate_memory(plant: Any, controller: Any, n_steps: int | float, batch: in
     if observer:
         parts.append(("observer record", 8 * n * b * observer, f"{observer} x {_count(n)} steps x {_loops(b)}",
                       ("t_end", "dt", "batch", "observer")))
+    parts.sort(key=lambda p: -p[1])
+    return MemoryEstimate(float(sum(p[1] for p in parts)), tuple(parts))
+
+
+def estimate_cd_memory(process: Any, n_scans: int | float, *, dt: float, scan_time: float, speed: Any = None,
+                       md: bool = True) -> MemoryEstimate:
+    """Estimate the bytes a run of :func:`papercd.sim.simulate_cd` allocates.
+
+    Parameters
+    ----------
+    process : CDProcess
+        The process: ``n_zones``, ``n_bins`` and its zone dynamics' delay.
+    n_scans : int or float
+        Scans of the run.
+    dt : float
+        Simulation step, seconds.
+    scan_time : float
+        The gauge's scan time, seconds (a whole number of ``dt``).
+    speed : None, number, array, callable or Signal
+        Relative machine speed (as for :func:`estimate_memory`).
+    md : bool
+        The disturbance has an MD variation (sampled on the simulation grid).
+
+    Returns
+    -------
+    MemoryEstimate
+        Parts: the per-step arrays (time grid, MD variation and its sampling
+        temporaries, speed; ``K S / dt`` samples), the per-scan records (five profiles of ``n_bins``, the
+        actuators and zone measurements of ``n_zones``, the drift profiles),
+        the zones' delay line (twice: live and the result's copy) and the
+        one-scan buffer of the zones' outputs. Parameters are named
+        ``n_scans``, ``scan_time``, ``dt``, ``n_bins``, ``n_zones``,
+        ``dynamics.delay`` and ``speed``.
+    """
+    k, m, z = float(n_scans), int(process.n_bins), int(process.n_zones)
+    ns = float(scan_time) / float(dt)
+    steps = k * ns + 1.0
+    # the time grid; the MD variation with two sampling temporaries of its size (a sum of signals);
+    # a varying speed's samples
+    per_step = 1 + 3 * int(md) + int(speed is not None and not isinstance(speed, (int, float, np.floating,
+                                                                                      np.integer)))
+    parts: list[tuple[str, float, str, tuple[str, ...]]] = [
+        ("per-step arrays", 8.0 * per_step * steps,
+         f"{per_step} x {_count(steps)} steps (n_scans x scan_time / dt)", ("n_scans", "scan_time", "dt")),
+        ("scan records", 8.0 * k * (6 * m + 2 * z),
+         f"{_count(k)} scans x (6 x {m:,} bins + 2 x {z:,} zones)", ("n_scans", "n_bins", "n_zones")),
+        ("scan buffer", 8.0 * (ns + 1.0) * z, f"{_count(ns + 1.0)} steps (scan_time / dt) x {z:,} zones",
+         ("scan_time", "dt", "n_zones")),
+    ]
+    delays = np.asarray(process.dynamics.delay, dtype=float).reshape(-1)
+    vmin, varying = _speed_info(speed)
+    v = vmin if vmin is not None and vmin > 0 else 1.0
+    rows = (float(delays.max()) if delays.size else 0.0) / (v * float(dt))
+    copies = 2 * (5 if varying else 1)
+    parts.append(("zone delay line", copies * 8.0 * (rows + 4.0) * z,
+                  f"{copies} x {_count(rows)} steps (dynamics.delay / dt) x {z:,} zones",
+                  ("dynamics.delay", "dt", *(("speed",) if speed is not None else ()), "n_zones")))
     parts.sort(key=lambda p: -p[1])
     return MemoryEstimate(float(sum(p[1] for p in parts)), tuple(parts))
 
