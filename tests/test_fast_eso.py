@@ -122,3 +122,37 @@ def test_runs_compiled_and_records_without_the_observer():
     assert res.observer is None and res_obs.observer is not None
     assert fast.unsupported_reason(PLANT.discretize(0.1), pc.PNLADRC(0.94, 0.3, 1.0, MODEL, 0.1),
                                    observer=True) is None
+
+
+FIRST_ORDER = {
+    "ladrc": lambda: pc.LADRC(2 * K / T, 0.3, 1.0, 0.1, u_max=2.0, rate_limit=1.0),
+    "delayed": lambda: pc.DelayedInputADRC(2 * K / T, 0.3, 1.0, 8.0, 0.1),
+    "padrc": lambda: pc.PADRC(2 * K / T, 0.5, 1.6, MODEL, 0.1),
+    "mpadrc": lambda: pc.MPADRC(2 * K / T, 0.3, 1.0, MODEL, 4.0, 8.0, 0.1),
+    "mpadrc-weighted": lambda: pc.MPADRC(2 * K / T, 0.3, 1.0, MODEL, 4.0, 8.0, 0.1, feedback="weighted"),
+}
+
+
+@pytest.mark.parametrize("kind", list(FIRST_ORDER))
+def test_first_order_family_records_the_observer_compiled(kind):
+    # the first-order kernel (papercd.sim.fast) records z1, z2, y_fb, u_eso as the numpy engine does;
+    # 3 loops with their own plants, ts = 2 dt, dropouts
+    dt, t_end, nb = 0.05, 24.0, 3
+    n = int(round(t_end / dt)) + 1
+    noise = np.zeros((n, nb))
+    noise[::29, 1] = np.nan
+    plant = pc.FOPDT([K, 1.1 * K, 0.9 * K], T, [8.0, 7.7, 8.3])
+    kw = dict(disturbance=pc.Step(12.0, -0.5), noise=noise, observer=True)
+    a = pc.simulate(plant, FIRST_ORDER[kind](), t_end, dt, backend="numpy", **kw)
+    b = pc.simulate(plant, FIRST_ORDER[kind](), t_end, dt, backend="numba", **kw)
+    _same(a, b)
+    assert np.isfinite(a.observer.values[0]).all()  # sampled at step 0
+
+
+def test_observer_at_a_varying_speed_runs_on_numpy():
+    speed = lambda t: 1.0 - 0.1 * np.clip((t - 2.0) / 5.0, 0.0, 1.0)  # noqa: E731
+    with pytest.raises(ValueError, match="does not record the observer at a varying speed"):
+        pc.simulate(PLANT, pc.LADRC(2 * K / T, 0.3, 1.0, 0.1), 10.0, 0.1, speed=speed, observer=True,
+                    backend="numba")
+    res = pc.simulate(PLANT, pc.LADRC(2 * K / T, 0.3, 1.0, 0.1), 10.0, 0.1, speed=speed, observer=True)
+    assert np.isfinite(res.eso).all()

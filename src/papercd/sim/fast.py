@@ -30,8 +30,9 @@ speed and the speed-scheduled M-PADRC run in :mod:`papercd.sim.fast_transport`
 (every family registered here). FuzzyPIDSmith runs compiled with either
 ``fuzzy`` mode, the exact inference through
 :func:`~papercd.control.fuzzy.infer_one` (same bits as numpy's). LADRC2,
-NLADRC and PNLADRC run in :mod:`papercd.sim.fast_eso` (at constant speed),
-which also records their observer (:data:`OBSERVER_KERNELS`).
+NLADRC and PNLADRC run in :mod:`papercd.sim.fast_eso` (at constant speed).
+At constant speed the ADRC kernels also record the observer
+(``simulate(..., observer=True)``, :data:`OBSERVER_KERNELS`).
 
 Batch layout: the batch is cut into blocks of :data:`BLK` loops and time
 into tiles of :data:`TT` steps; for each tile, each block runs the tile's
@@ -424,8 +425,9 @@ def _pi_run(ctrl: Any, common: dict[str, Any]) -> int:
 _LADRC, _DELAYED, _PADRC, _MPADRC_FILTERED, _MPADRC_WEIGHTED = 0, 1, 2, 3, 4
 # rows of S (states); RC counts recoveries, LR is the sample count at a loop's last recovery + 1
 # (no z rows: after a sample z2 equals xp2, the ESO prediction's rate, and z1 is not kept)
-_X, _XP, _XM, _XP1, _XP2, _U, _YL, _XW, _XD, _NC, _UH, _XO, _XMO, _RC, _LR = range(15)
-_NS = 15
+# O1..O4: the observer's last sample (z1, z2, y_fb, u_eso), written only by a recording run
+_X, _XP, _XM, _XP1, _XP2, _U, _YL, _XW, _XD, _NC, _UH, _XO, _XMO, _RC, _LR, _O1, _O2, _O3, _O4 = range(19)
+_NS = 19
 # rows of P (coefficients); KMP, KMM: the internal models' gains (their steady state K u)
 (_PHI, _CN, _CO, _PHIP, _CNP, _PHIM, _CNM, _COM, _B0, _L1, _L2, _KR, _K2, _B0TS, _GW, _PHW, _CW, _PHD, _CD,
  _DU, _LO, _HI, _YLO, _YHI, _WC, _KMP, _KMM) = range(27)
@@ -438,7 +440,7 @@ _G_NEW, _G_OLD, _G_MNEW, _G_MOLD, _G_U = range(5)
 
 @_njit
 def _adrc_kernel(n_run, m, phase0, mode, first_tick, frac_p, frac_m, ts, S_all, P_all, I_all, U_all, buf, k0, bufM,
-                 kM0, ubuf, ku0, r, d_in, d_out, nz, yf, uf, B):
+                 kM0, ubuf, ku0, obs, rec_obs, r, d_in, d_out, nz, yf, uf, B):
     # M-PADRC (filtered), the paper's controller, gets its own copy of the body with the mode
     # a constant: LLVM then drops the other variants' selects and branches (33.7 instructions
     # per loop-step at batch 1000, against 39.1 for PADRC through the generic body, before the
@@ -447,9 +449,9 @@ def _adrc_kernel(n_run, m, phase0, mode, first_tick, frac_p, frac_m, ts, S_all, 
     # the two (its "generic body" row).
     if mode == _MPADRC_FILTERED:
         return _adrc_body(n_run, m, phase0, _MPADRC_FILTERED, first_tick, frac_p, frac_m, ts, S_all, P_all, I_all,
-                          U_all, buf, k0, bufM, kM0, ubuf, ku0, r, d_in, d_out, nz, yf, uf, B)
+                          U_all, buf, k0, bufM, kM0, ubuf, ku0, obs, rec_obs, r, d_in, d_out, nz, yf, uf, B)
     return _adrc_body(n_run, m, phase0, mode, first_tick, frac_p, frac_m, ts, S_all, P_all, I_all, U_all, buf, k0,
-                      bufM, kM0, ubuf, ku0, r, d_in, d_out, nz, yf, uf, B)
+                      bufM, kM0, ubuf, ku0, obs, rec_obs, r, d_in, d_out, nz, yf, uf, B)
 
 
 @_inline
@@ -468,7 +470,7 @@ def _adrc_feedback(mode, yc, xpv, xmv, xw, xd, phw, cw, phd, cd):
 
 @_inline
 def _adrc_body(n_run, m, phase0, mode, first_tick, frac_p, frac_m, ts, S_all, P_all, I_all, U_all, buf, k0, bufM,
-               kM0, ubuf, ku0, r, d_in, d_out, nz, yf, uf, B):
+               kM0, ubuf, ku0, obs, rec_obs, r, d_in, d_out, nz, yf, uf, B):
     nblk = (B + BLK - 1) // BLK
     nbb = nblk * BLK
     size, sizeM, sizeU = buf.size // nbb, bufM.size // nbb, ubuf.size // nbb
@@ -543,6 +545,8 @@ def _adrc_body(n_run, m, phase0, mode, first_tick, frac_p, frac_m, ts, S_all, P_
                                                                  S_all[sb + _XO * BLK + j]) if frac_p \
                             else lag_step(xv, phv, cnv, new)
                         S_all[sb + _XO * BLK + j] = new
+                    if rec_obs:
+                        _adrc_obs_write(obs, k * B + b0, nb, sb, S_all)
                     continue
                 if use_m:
                     g = U_all[3 * bi + 1]
@@ -585,6 +589,29 @@ def _adrc_body(n_run, m, phase0, mode, first_tick, frac_p, frac_m, ts, S_all, P_
                                                    P_all[pb + _CD * BLK + j])
                         S_all[sb + _XP1 * BLK + j] = yfb
                         S_all[sb + _XP2 * BLK + j] = eso_start(S_all[sb + _U * BLK + j], P_all[pb + _B0 * BLK + j])
+                if rec_obs:
+                    # simulate(observer=True): the sample's z1, z2, y_fb, u_eso, computed by the same
+                    # functions as below in a pass of their own, so that a run without the observer
+                    # runs the loop below unchanged
+                    for j in range(nb):
+                        y = S_all[sb + _X * BLK + j] + W[BLK + j] + W[2 * BLK + j]
+                        ok = measurement_ok(y, P_all[pb + _YLO * BLK + j], P_all[pb + _YHI * BLK + j])
+                        yc = y if ok else S_all[sb + _YL * BLK + j]
+                        yfb, _, _ = _adrc_feedback(mode, yc, S_all[sb + _XP * BLK + j], S_all[sb + _XM * BLK + j],
+                                                   S_all[sb + _XW * BLK + j], S_all[sb + _XD * BLK + j],
+                                                   P_all[pb + _PHW * BLK + j], P_all[pb + _CW * BLK + j],
+                                                   P_all[pb + _PHD * BLK + j], P_all[pb + _CD * BLK + j])
+                        z1v, z2v = eso_correct(yfb, S_all[sb + _XP1 * BLK + j], S_all[sb + _XP2 * BLK + j],
+                                               P_all[pb + _L1 * BLK + j], P_all[pb + _L2 * BLK + j])
+                        u_raw = eso_law(W[3 * BLK + j], z1v, z2v, P_all[pb + _KR * BLK + j],
+                                        P_all[pb + _K2 * BLK + j])
+                        ub = _limit(u_raw, S_all[sb + _U * BLK + j], P_all[pb + _DU * BLK + j],
+                                    P_all[pb + _LO * BLK + j], P_all[pb + _HI * BLK + j])
+                        S_all[sb + _O1 * BLK + j] = z1v
+                        S_all[sb + _O2 * BLK + j] = z2v
+                        S_all[sb + _O3 * BLK + j] = yfb
+                        S_all[sb + _O4 * BLK + j] = ub if I_all[ib + _NU * BLK + j] == 0 else G[_G_U * BLK + j]
+                    _adrc_obs_write(obs, k * B + b0, nb, sb, S_all)
                 nbad = 0
                 for j in range(nb):
                     # measure: y = x + d_out + noise (engine order); hold an invalid y, counted
@@ -646,6 +673,17 @@ def _adrc_body(n_run, m, phase0, mode, first_tick, frac_p, frac_m, ts, S_all, P_
                             _adrc_recover(mode, j, bi, sb, pb, RW[k, 4] + 1, S_all, P_all, W[3 * BLK + j], bufM,
                                           sizeM, ubuf, sizeU)
     return RW[n_run, 4]
+
+
+@_inline
+def _adrc_obs_write(obs, o0, nb, sb, S_all):
+    # the observer record's rows (N, B, 4) of loops o0 .. o0 + nb - 1 of this step: the held values
+    for j in range(nb):
+        o = _u((o0 + j) * 4)
+        obs[o] = S_all[sb + _O1 * BLK + j]
+        obs[o + _u(1)] = S_all[sb + _O2 * BLK + j]
+        obs[o + _u(2)] = S_all[sb + _O3 * BLK + j]
+        obs[o + _u(3)] = S_all[sb + _O4 * BLK + j]
 
 
 @_inline
@@ -745,12 +783,13 @@ def _adrc_run(ctrl: Any, common: dict[str, Any]) -> int:
     else:
         ubuf, nu, ku0 = np.zeros((1, b)), np.zeros(b, dtype=np.int64), 0
     zero = np.zeros(1)
+    nan = np.full(1, np.nan)  # the observer rows before this run's first sample (as the numpy engine's)
     mp = mode >= _MPADRC_FILTERED
     pl = common["plant"]
     S = _blocked(_NS, b, ((_X, pl["x"]), (_XP, xP), (_XM, xM), (_XP1, st["_xp1"]), (_XP2, st["_xp2"]),
                  (_U, st["_u_last"]), (_YL, st["_y_last"]), (_XW, st["_xw"] if mp else zero),
                  (_XD, st["_xd"] if mp else zero), (_NC, zero), (_UH, common["u"]), (_XO, zero), (_XMO, zero),
-                 (_RC, zero), (_LR, zero)))
+                 (_RC, zero), (_LR, zero), (_O1, nan), (_O2, nan), (_O3, nan), (_O4, nan)))
     P = _blocked(_NP, b, ((_PHI, pl["phi"]), (_CN, pl["c_new"]), (_CO, pl["c_old"]), (_PHIP, phiP), (_CNP, cnP),
                  (_PHIM, phiM), (_CNM, cnM), (_COM, coM), (_B0, co["b0"]), (_L1, co["l1"]), (_L2, co["l2"]),
                  (_KR, co["kr"]), (_K2, co["k2"]), (_B0TS, co["b0ts"]), (_GW, co["gw"] if mp else zero),
@@ -761,8 +800,10 @@ def _adrc_run(ctrl: Any, common: dict[str, Any]) -> int:
     I = _blocked(3, b, ((_ND, pl["n"]), (_NM, nM), (_NU, nu)), dtype=np.int64)
     ring, ringM = _ring_blocks(pl["buffer"], "plant"), _ring_blocks(bufM, "model")
     ringU = _ring_blocks(ubuf, "u")
+    obs = common.get("obs")
     ticks = _adrc_kernel(n_run, m, phase0, mode, first_tick, pl["fractional"], fracM, float(ctrl.ts), S, P, I,
-                         _uniform_rows(I, 3, b), ring, pl["k"], ringM, kM0, ringU, ku0, *common["signals"],
+                         _uniform_rows(I, 3, b), ring, pl["k"], ringM, kM0, ringU, ku0,
+                         np.empty(1) if obs is None else obs.reshape(-1), obs is not None, *common["signals"],
                          *common["flat_rec"], b)
     pl["buffer"] = _ring_rows(ring, pl["buffer"])
     row = lambda i: _unblocked(S, _NS, i, b)  # noqa: E731
@@ -788,6 +829,9 @@ def _adrc_run(ctrl: Any, common: dict[str, Any]) -> int:
         st["_xw"] = row(_XW)
         if mode == _MPADRC_FILTERED:  # the weighted reading has no D filter: numpy leaves _xd alone
             st["_xd"] = row(_XD)
+    if ticks and obs is not None:
+        # what observer_record() reads (not part of the state): the last sample's rows
+        ctrl._z1, ctrl._z2, ctrl._yfb, ctrl._ue = row(_O1), row(_O2), row(_O3), row(_O4)
     return ticks
 
 
@@ -1093,7 +1137,7 @@ def _register_builtin() -> None:
     from ..control import LADRC2, NLADRC, PNLADRC
 
     register_kernel(_eso_run, LADRC2, NLADRC, PNLADRC)
-    OBSERVER_KERNELS.update((LADRC2, NLADRC, PNLADRC))
+    OBSERVER_KERNELS.update((LADRC, DelayedInputADRC, PADRC, MPADRC, LADRC2, NLADRC, PNLADRC))
 
 
 _register_builtin()
@@ -1127,8 +1171,10 @@ def unsupported_reason(sim: Any, controller: Any, *, observer: bool = False) -> 
         return "controller has a joint limit hook (set_limit_hook)"
     if _kernel_for(controller) is None:
         return f"no compiled kernel for controller {type(controller).__name__}"
-    if observer and type(controller) not in OBSERVER_KERNELS:
-        return f"the compiled kernel of {type(controller).__name__} does not record the observer"
+    varying = getattr(sim, "transport", None) is not None or getattr(controller, "uses_speed", False)
+    if observer and (type(controller) not in OBSERVER_KERNELS or varying):
+        return (f"the compiled kernel of {type(controller).__name__} does not record the observer"
+                + (" at a varying speed" if varying else ""))
     if getattr(sim, "transport", None) is not None or getattr(controller, "uses_speed", False):
         from . import fast_transport  # varying speed / speed-scheduled: its own kernels
 
