@@ -12,7 +12,7 @@ Run: ``python benchmarks/bench_engine.py``
 from __future__ import annotations
 
 
-import control
+import control as ct
 import numpy as np
 from scipy import signal
 
@@ -34,10 +34,10 @@ def papercd_run(batch: int, backend: str | None = None):
 
 
 def closed_loop_pade():
-    num, den = control.pade(L, 10)
-    g = control.tf([K], [T, 1]) * control.tf(num, den)
-    c = control.tf([KC, KI], [1, 0])
-    return control.feedback(c * g, 1)
+    num, den = ct.pade(L, 10)
+    g = ct.tf([K], [T, 1]) * ct.tf(num, den)
+    c = ct.tf([KC, KI], [1, 0])
+    return ct.feedback(c * g, 1)
 
 
 def main() -> None:
@@ -58,10 +58,10 @@ def main() -> None:
             sec = best_of(fn, 3 if batch == 1 else 2)
             rows.append((f"papercd ({be or 'numpy'}) batch {batch}", sec, sec / (n_steps * batch)))
     cl = closed_loop_pade()
-    io_sys = control.ss(cl)
-    sec = best_of(lambda: control.input_output_response(io_sys, t, r), 1)
+    io_sys = ct.ss(cl)
+    sec = best_of(lambda: ct.input_output_response(io_sys, t, r), 1)
     rows.append(("python-control input_output_response (Pade 10)", sec, sec / n_steps))
-    ss = control.ss(cl)
+    ss = ct.ss(cl)
     lti = signal.StateSpace(ss.A, ss.B, ss.C, ss.D)
     sec = best_of(lambda: signal.lsim(lti, r, t), 3)
     rows.append(("scipy lsim (Pade 10)", sec, sec / n_steps))

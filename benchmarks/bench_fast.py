@@ -31,7 +31,7 @@ import resource
 import time
 import warnings
 
-import control
+import control as ct
 import numba
 import numpy as np
 
@@ -94,14 +94,14 @@ def python_control_loop():
     """Plant and M-PADRC's continuous linear form as interconnected LTI systems, dead times as Pade 10."""
     lf = controller(1).linear_form()
     c = lf.continuous  # inputs r, y, w1 -> outputs u, z1 (w1 = z1 delayed by l_m)
-    ctrl = control.ss(c.A, c.B, c.C, c.D, inputs=["r", "y", "w1"], outputs=["u", "z1"], name="mpadrc")
-    num, den = control.pade(L, 10)
-    dly_model = control.ss(control.tf(num, den), inputs=["z1"], outputs=["w1"], name="model_delay")
-    plant = control.ss(control.tf([K], [T, 1]) * control.tf(num, den), inputs=["ud"], outputs=["y"], name="plant")
-    load = control.summing_junction(["u", "d"], "ud", name="load")
+    ctrl = ct.ss(c.A, c.B, c.C, c.D, inputs=["r", "y", "w1"], outputs=["u", "z1"], name="mpadrc")
+    num, den = ct.pade(L, 10)
+    dly_model = ct.ss(ct.tf(num, den), inputs=["z1"], outputs=["w1"], name="model_delay")
+    plant = ct.ss(ct.tf([K], [T, 1]) * ct.tf(num, den), inputs=["ud"], outputs=["y"], name="plant")
+    load = ct.summing_junction(["u", "d"], "ud", name="load")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return control.interconnect([ctrl, dly_model, plant, load], inputs=["r", "d"], outputs=["y", "u"])
+        return ct.interconnect([ctrl, dly_model, plant, load], inputs=["r", "d"], outputs=["y", "u"])
 
 
 @numba.njit(cache=True, fastmath=False)
@@ -213,7 +213,7 @@ def main() -> None:
     t = DT * np.arange(n_pc + 1)
     u_in = np.vstack([np.ones_like(t), np.zeros_like(t)])
     # best of 3, like the papercd rows (one run used to be taken: a slow one flattered the ratio)
-    sec = best_of(lambda: control.input_output_response(loop, t, u_in), 3)
+    sec = best_of(lambda: ct.input_output_response(loop, t, u_in), 3)
     per["io"] = sec / n_pc
     rows.append((f"python-control input_output_response ({loop.nstates} states, 40 s)", sec, per["io"]))
 
@@ -265,7 +265,7 @@ def rounds(loop, t, u_in, n_pc: int, count: int = 5) -> None:
         run(1000, "numba")  # untimed: leaves what a loop's previous iteration leaves, one dropped result
         res["cached"].append(best_of(lambda: run(1000, "numba"), 1) / (N_STEPS * 1000))
         res["out"].append(best_of(lambda: run(1000, "numba", out=rec), 1) / (N_STEPS * 1000))
-        res["io"].append(best_of(lambda: control.input_output_response(loop, t, u_in), 1) / n_pc)
+        res["io"].append(best_of(lambda: ct.input_output_response(loop, t, u_in), 1) / n_pc)
     io = np.array(res["io"])
     print()
     print(f"{count} interleaved rounds at batch 1000 (each path once per round; min / median / max):")

@@ -2,7 +2,7 @@
 
 import warnings
 
-import control
+import control as ct
 import numpy as np
 import pytest
 from scipy.optimize import brentq
@@ -21,7 +21,7 @@ def ctrl_tf(controller):
     """The controller's feedback part C_fb = -C_y as a python-control TransferFunction (no internal delays)."""
     lf = controller.linear_form()
     assert lf.delays == ()
-    return -control.ss2tf(lf.continuous)[0, 1]
+    return -ct.ss2tf(lf.continuous)[0, 1]
 
 
 def independent_margins(controller, plant, w_hi=20.0, n=400_001):
@@ -56,7 +56,7 @@ def test_delay_free_margins_equal_python_control(make):
     c = make()
     plant = pc.FOPDT(K, T, 0.0)
     m = margins(plant, c)
-    gm, pm_, sm, wpc, wgc, wms = control.stability_margins(ctrl_tf(c) * control.tf([K], [T, 1.0]))
+    gm, pm_, sm, wpc, wgc, wms = ct.stability_margins(ctrl_tf(c) * ct.tf([K], [T, 1.0]))
     assert m.stable
     assert m.pm == pytest.approx(pm_, rel=1e-9)
     assert m.w_gc == pytest.approx(wgc, rel=1e-9)
@@ -72,16 +72,16 @@ def test_sampled_loop_margins_equal_python_control_discrete(kp, ki, delay):
     c = pc.PI(kp, ki, ts=ts)
     m = margins(pc.FOPDT(K, T, delay), c, discrete=True)
     n = int(round(delay / ts))
-    cd = -control.ss2tf(c.linear_form().discrete)[0, 1]
-    gd = control.c2d(control.tf([K], [T, 1.0]), ts, "zoh") * control.tf([1.0], [1.0] + [0.0] * n, ts)
-    gm, pm_, _, wpc, wgc, _ = control.stability_margins(cd * gd)
+    cd = -ct.ss2tf(c.linear_form().discrete)[0, 1]
+    gd = ct.c2d(ct.tf([K], [T, 1.0]), ts, "zoh") * ct.tf([1.0], [1.0] + [0.0] * n, ts)
+    gm, pm_, _, wpc, wgc, _ = ct.stability_margins(cd * gd)
     assert m.stable
     assert m.pm == pytest.approx(pm_, rel=1e-7)
     assert m.w_gc == pytest.approx(wgc, rel=1e-7)
     assert m.gm == pytest.approx(gm, rel=1e-7)
     assert m.w_pc == pytest.approx(wpc, rel=1e-7, nan_ok=True)
     # the closed-loop poles of the rational sampled loop decide stability independently
-    assert np.max(np.abs(control.feedback(cd * gd, 1).poles())) < 1
+    assert np.max(np.abs(ct.feedback(cd * gd, 1).poles())) < 1
 
 
 # ---------------------------------------------------------------------------- loops with dead time
@@ -112,7 +112,7 @@ def test_margins_with_delay_equal_independent_frequency_response(make):
 def test_ms_mt_against_python_control_frd_evaluation():
     c = pc.LADRC(b0=4.0, wc=0.25, wo=1.0, ts=0.01)
     w = np.concatenate([np.logspace(-8, -3, 500, endpoint=False), np.linspace(1e-3, 10, 300_001)])
-    frd = control.frd(ctrl_tf(c) * control.tf([K], [T, 1.0]), w)
+    frd = ct.frd(ctrl_tf(c) * ct.tf([K], [T, 1.0]), w)
     lv = frd.frdata[0, 0] * np.exp(-1j * w * L)
     m = margins(NOMINAL, c)
     assert m.ms == pytest.approx(np.max(np.abs(1 / (1 + lv))), rel=1e-6)
@@ -231,7 +231,7 @@ def test_loop_frd_equals_analytic_pi_loop():
     kp, ki = 0.3, 0.06
     w = np.array([0.01, 0.1, 0.5, 2.0])
     lfrd = loop(NOMINAL, pc.PI(kp, ki, ts=0.01), omega=w)
-    assert isinstance(lfrd, control.FrequencyResponseData)
+    assert isinstance(lfrd, ct.FrequencyResponseData)
     s = 1j * w
     expected = (kp + ki / s) * K / (T * s + 1) * np.exp(-L * s)
     np.testing.assert_allclose(lfrd.frdata[0, 0], expected, rtol=1e-12)

@@ -166,20 +166,20 @@ def test_matches_python_control_discrete_loop():
     (n = l / dt = 80 at dt = 0.1), the controller its own discrete linear form;
     the closed loop is solved by ``control.forced_response``.
     """
-    import control
+    import control as ct
 
     dt, n_d = 0.1, 80
     c = LADRC(b0=B0, wc=0.3, wo=1.0, ts=dt)
     phi = np.exp(-dt / T)
-    lag = control.ss([[phi]], [[K * (1 - phi)]], [[1.0]], [[0.0]], dt)
-    shift = control.ss(np.eye(n_d, k=-1), np.eye(n_d, 1), np.eye(1, n_d, n_d - 1), [[0.0]], dt)
-    plant = control.series(shift, lag)  # y[k] = lag(u[k - n])
+    lag = ct.ss([[phi]], [[K * (1 - phi)]], [[1.0]], [[0.0]], dt)
+    shift = ct.ss(np.eye(n_d, k=-1), np.eye(n_d, 1), np.eye(1, n_d, n_d - 1), [[0.0]], dt)
+    plant = ct.series(shift, lag)  # y[k] = lag(u[k - n])
     ctrl = c.linear_form().discrete  # inputs r, y; output u
-    ctrl_io = control.ss(ctrl.A, ctrl.B, ctrl.C, ctrl.D, dt, inputs=["r", "y"], outputs=["u"], name="c")
-    plant_io = control.ss(plant.A, plant.B, plant.C, plant.D, dt, inputs=["u"], outputs=["y"], name="p")
-    loop = control.interconnect([ctrl_io, plant_io], inputs=["r"], outputs=["y", "u"])
+    ctrl_io = ct.ss(ctrl.A, ctrl.B, ctrl.C, ctrl.D, dt, inputs=["r", "y"], outputs=["u"], name="c")
+    plant_io = ct.ss(plant.A, plant.B, plant.C, plant.D, dt, inputs=["u"], outputs=["y"], name="p")
+    loop = ct.interconnect([ctrl_io, plant_io], inputs=["r"], outputs=["y", "u"])
     t = dt * np.arange(601)
-    ref = control.forced_response(loop, t, np.ones_like(t))
+    ref = ct.forced_response(loop, t, np.ones_like(t))
     # the controller's first sample initialises the observer from y(0) = 0 (bumpless start),
     # which the zero initial state of the linear form reproduces
     res = pc.simulate(pc.FOPDT(K, T, L), c, 60.0, dt, backend="numba")

@@ -10,7 +10,7 @@ References are computed here, independently of the controller code:
 
 from __future__ import annotations
 
-import control
+import control as ct
 import numpy as np
 import pytest
 
@@ -20,7 +20,7 @@ K, T = 1.14, 2.43
 
 
 def closed_forms(b0, wc, wo):
-    s = control.tf("s")
+    s = ct.tf("s")
     c_fb = ((2 * wc * wo + wo**2) * s + wc * wo**2) / (b0 * s * (s + wc + 2 * wo))
     c_r = wc * (s + wo) ** 2 / (b0 * s * (s + wc + 2 * wo))
     return c_fb, c_r
@@ -56,14 +56,14 @@ def test_closed_loop_matches_continuous_reference_first_order():
     # P C_r / (1 - P C_y) at first order in ts (ZOH and the sampled observer).
     b0, wc, wo = 2 * K / T, 1.0, 4.0
     c_fb, c_r = closed_forms(b0, wc, wo)
-    p = control.tf([K], [T, 1])
-    g_y = control.minreal(p * c_r / (1 + p * c_fb), verbose=False)
-    g_u = control.minreal(c_r / (1 + p * c_fb), verbose=False)
+    p = ct.tf([K], [T, 1])
+    g_y = ct.minreal(p * c_r / (1 + p * c_fb), verbose=False)
+    g_u = ct.minreal(c_r / (1 + p * c_fb), verbose=False)
     errs = []
     for ts in (1e-2, 1e-3):
         res = pc.simulate(pc.FOPDT(K, T, 0.0), pc.LADRC(b0, wc, wo, ts), 10, ts)
-        _, y_ref = control.step_response(g_y, T=res.t)
-        _, u_ref = control.step_response(g_u, T=res.t)
+        _, y_ref = ct.step_response(g_y, T=res.t)
+        _, u_ref = ct.step_response(g_u, T=res.t)
         errs.append((np.max(np.abs(res.y - y_ref)), np.max(np.abs(res.u - u_ref))))
     (ey2, eu2), (ey3, eu3) = errs
     assert ey3 < 1e-3 and eu3 < 1e-3 * 1.2  # |u| peaks near 1.2

@@ -14,7 +14,7 @@ model of eq. (15) from python-control.
 
 from __future__ import annotations
 
-import control
+import control as ct
 import numpy as np
 import pytest
 from scipy.integrate import trapezoid
@@ -168,8 +168,8 @@ def test_dead_time_cut_to_lm_over_pm(pm):
 
     # (2) The paper's eq. (15) prediction G_m (2 pm - l s) / (2 pm + l s), simulated by python-control,
     # has the same moment dead time ...
-    pade = control.tf([K], [T, 1]) * control.tf([-L, 2 * pm], [L, 2 * pm])
-    _, y_p = control.step_response(pade, T=t)
+    pade = ct.tf([K], [T, 1]) * ct.tf([-L, 2 * pm], [L, 2 * pm])
+    _, y_p = ct.step_response(pade, T=t)
     assert trapezoid(1 - y_p / K, t) - T == pytest.approx(theta_m, abs=2e-4)
 
     # (3) ... and a least-squares FOPDT fit (K, T known, dead time free) gives about l/pm: the real
@@ -189,7 +189,7 @@ def test_pade_prediction_improves_with_pm():
     gaps = []
     for pm in PMS:
         t, y = pc.MPADRC(B0, WC, WO, MODEL, pm, TF, 0.01).feedback_signal_response(60.0)
-        _, y_p = control.step_response(control.tf([K], [T, 1]) * control.tf([-L, 2 * pm], [L, 2 * pm]), T=t)
+        _, y_p = ct.step_response(ct.tf([K], [T, 1]) * ct.tf([-L, 2 * pm], [L, 2 * pm]), T=t)
         gaps.append(np.sqrt(np.mean((y - y_p) ** 2)))
     assert gaps[0] > gaps[1] > gaps[2]
 

@@ -9,7 +9,7 @@ zero offset, and a manual recursion of the discrete linear form.
 
 from __future__ import annotations
 
-import control
+import control as ct
 import numpy as np
 import pytest
 
@@ -37,10 +37,10 @@ def test_smith_property_perfect_model():
 
     # independent reference for the delay-free loop: discrete closed loop of ZOH lag and the PI
     phi = np.exp(-ts / T)
-    g = control.ss([[phi]], [[K * (1 - phi)]], [[1.0]], [[0.0]], ts)
-    pi = control.ss([[1.0]], [[KI * ts]], [[1.0]], [[KP]], ts)
-    cl = control.feedback(g * pi, 1)
-    resp = control.forced_response(cl, T=free.t, U=np.ones_like(free.t))
+    g = ct.ss([[phi]], [[K * (1 - phi)]], [[1.0]], [[0.0]], ts)
+    pi = ct.ss([[1.0]], [[KI * ts]], [[1.0]], [[KP]], ts)
+    cl = ct.feedback(g * pi, 1)
+    resp = ct.forced_response(cl, T=free.t, U=np.ones_like(free.t))
     np.testing.assert_allclose(free.y, np.asarray(resp.outputs).ravel(), atol=1e-10)
 
 

@@ -113,9 +113,9 @@ def loop_response(plant: Any, controller: Controller | LinearForm, omega: Any = 
 
 
 def _frd(values: np.ndarray, w: np.ndarray, ts: float | None, name: str):
-    import control
+    import control as ct
 
-    out = [control.frd(v, w, dt=ts if ts is not None else 0, name=f"{name}[{i}]" if values.shape[0] > 1 else name)
+    out = [ct.frd(v, w, dt=ts if ts is not None else 0, name=f"{name}[{i}]" if values.shape[0] > 1 else name)
            for i, v in enumerate(values)]
     return out[0] if len(out) == 1 else out
 
@@ -188,7 +188,7 @@ def pade_delay(tau: float, order: int):
     -------
     control.StateSpace
     """
-    import control
+    import control as ct
 
     order = int(order)
     if order < 1:
@@ -196,25 +196,25 @@ def pade_delay(tau: float, order: int):
     if not (np.isfinite(tau) and tau >= 0):
         raise ValueError(f"tau must be a finite delay >= 0, got {tau!r}")
     if tau == 0:
-        return control.ss([], [], [], [[1.0]])
+        return ct.ss([], [], [], [[1.0]])
     k = int(np.ceil(order / 10))
     sizes = [order // k + (1 if i < order % k else 0) for i in range(k)]
     sys = None
     for n in sizes:
-        num, den = control.pade(tau * n / order, n)
-        sec = control.tf2ss(control.tf(num, den))
-        sys = sec if sys is None else control.series(sys, sec)
+        num, den = ct.pade(tau * n / order, n)
+        sec = ct.tf2ss(ct.tf(num, den))
+        sys = sec if sys is None else ct.series(sys, sec)
     return sys
 
 
 def _pade_bank(delays: tuple[float, ...] | np.ndarray, order: int):
-    import control
+    import control as ct
 
     if len(delays) == 0:
         return None
     bank = pade_delay(float(delays[0]), order)
     for tau in delays[1:]:
-        bank = control.append(bank, pade_delay(float(tau), order))
+        bank = ct.append(bank, pade_delay(float(tau), order))
     return bank
 
 
@@ -237,12 +237,12 @@ def pade_controller(controller: Controller | LinearForm, order: int, index: int 
         controller's (infinitely many, for an internal delay loop) poles;
         the ones near the origin converge first as ``order`` grows.
     """
-    import control
+    import control as ct
 
     form = controller if isinstance(controller, LinearForm) else controller.linear_form(index)
     p = form.continuous
     m = len(form.delays)
-    p = control.ss(p.A, p.B, p.C, p.D)
+    p = ct.ss(p.A, p.B, p.C, p.D)
     if not m:
         return p
     return p.lft(_pade_bank(form.delays, order), nu=m, ny=m)
@@ -280,7 +280,7 @@ def pade_loop(plant: Any, controller: Controller | LinearForm, order: int, index
         Inputs ``[r, d]`` (setpoint, load at the process input), outputs
         ``[y, u]``; ``.poles()`` are the approximate closed-loop poles.
     """
-    import control
+    import control as ct
 
     if check not in ("warn", "raise", "ignore"):
         raise ValueError(f"check must be 'warn', 'raise' or 'ignore', got {check!r}")
@@ -292,7 +292,7 @@ def pade_loop(plant: Any, controller: Controller | LinearForm, order: int, index
     form = controller if isinstance(controller, LinearForm) else controller.linear_form(index)
     c = pade_controller(form, order)
     k, t, l = float(ps.gain[0]), float(ps.time_constant[0]), float(ps.delay[0])
-    g = control.series(pade_delay(l, order), control.ss([[-1.0 / t]], [[k / t]], [[1.0]], [[0.0]]))
+    g = ct.series(pade_delay(l, order), ct.ss([[-1.0 / t]], [[k / t]], [[1.0]], [[0.0]]))
     # u = c_r r + c_y y,  y = g (u + d):  close by hand to keep the state order [controller, plant]
     ac, bc, cc, dc = (np.atleast_2d(np.asarray(x, dtype=float)) for x in (c.A, c.B, c.C, c.D))
     ag, bg, cg, dg = (np.atleast_2d(np.asarray(x, dtype=float)) for x in (g.A, g.B, g.C, g.D))
@@ -308,7 +308,7 @@ def pade_loop(plant: Any, controller: Controller | LinearForm, order: int, index
     b = np.block([[bc[:, 0:1], np.zeros((nc, 1))], [bg * dcr, bg]])
     cmat = np.block([[np.zeros((1, nc)), cg], [cc, dcy * cg]])
     d = np.array([[0.0, 0.0], [dcr, 0.0]])
-    sys = control.ss(a, b, cmat, d, inputs=["r", "d"], outputs=["y", "u"])
+    sys = ct.ss(a, b, cmat, d, inputs=["r", "d"], outputs=["y", "u"])
     if check != "ignore":
         err, w_chk = _pade_error(ps, form, order)
         if err > tol:
@@ -322,7 +322,7 @@ def pade_loop(plant: Any, controller: Controller | LinearForm, order: int, index
 
 def _pade_response(tau: float, order: int, s: np.ndarray) -> np.ndarray:
     """Frequency response of :func:`pade_delay` (the same sections), evaluated as rational functions."""
-    import control
+    import control as ct
 
     if tau == 0:
         return np.ones(s.shape, dtype=complex)
@@ -330,7 +330,7 @@ def _pade_response(tau: float, order: int, s: np.ndarray) -> np.ndarray:
     sizes = [order // k + (1 if i < order % k else 0) for i in range(k)]
     out = np.ones(s.shape, dtype=complex)
     for n in sizes:
-        num, den = control.pade(tau * n / order, n)
+        num, den = ct.pade(tau * n / order, n)
         out *= np.polyval(num, s) / np.polyval(den, s)
     return out
 

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import as_param, check_no_kwargs
+from .._validation import as_param
 from ..control.base import Controller
 from ..plant.fopdt import FOPDT
 from .margins import margins
@@ -142,8 +142,7 @@ def robustness_map(plant: FOPDT, controller: Controller, gain: Any = None, time_
 
 
 def robustness_map_simulated(plant: FOPDT, controller: Controller, gain: Any = None, time_constant: Any = None,
-                             delay: Any = None, *, t_end: float | None = None, dt: float | None = None,
-                             **kwargs: Any) -> RobustnessMap:
+                             delay: Any = None, *, t_end: float | None = None, dt: float | None = None) -> RobustnessMap:
     """Stability over the same grid as :func:`robustness_map`, decided by simulation.
 
     Every grid point is one loop of a single batched :func:`papercd.simulate`
@@ -179,7 +178,6 @@ def robustness_map_simulated(plant: FOPDT, controller: Controller, gain: Any = N
     """
     from ..sim.engine import simulate
 
-    check_no_kwargs("robustness_map_simulated()", kwargs, ("gain", "time_constant", "delay", "t_end", "dt"))
     g, t, d = _factors("gain", gain), _factors("time_constant", time_constant), _factors("delay", delay)
     batch = grid_plants(plant, g, t, d)
     if controller.batch_size != 1:

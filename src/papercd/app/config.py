@@ -774,7 +774,7 @@ def _constructor_error(prefix: str, exc: Exception, names: list[str]) -> ConfigE
     if m and m.group(1) in names:
         return ConfigError(f"{prefix}.{m.group(1)}", m.group(2))
     for name in names:
-        # e.g. "u_min must be < u_max, ..." or "PI() got unexpected keyword argument(s): x"
+        # e.g. "u_min must be < u_max, ..." or "PI.__init__() got an unexpected keyword argument 'x'"
         if re.search(rf"\b{re.escape(name)}\b", msg):
             return ConfigError(f"{prefix}.{name}", msg)
     return ConfigError(prefix, msg)

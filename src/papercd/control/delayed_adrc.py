@@ -13,8 +13,8 @@ from typing import Any
 import numpy as np
 
 from .._memory import check_allocation
-from .._validation import as_param, check_no_kwargs
-from .ladrc import _COMMON_KWARGS, _ADRCCore, _whole_steps
+from .._validation import as_param
+from .ladrc import _ADRCCore, _whole_steps
 
 __all__ = ["DelayedInputADRC"]
 
@@ -55,8 +55,7 @@ class DelayedInputADRC(_ADRCCore):
     state_kinds = {**_ADRCCore.state_kinds, "_ubuf": "ring", "_k": "count"}
 
     def __init__(self, b0: Any, wc: Any, wo: Any, delay: Any, ts: float, u_min: Any = None, u_max: Any = None, *,
-                 rate_limit: Any = None, u0: Any = 0.0, y_min: Any = None, y_max: Any = None, **kwargs: Any) -> None:
-        check_no_kwargs("DelayedInputADRC()", kwargs, ("b0", "wc", "wo", "delay", "ts", *_COMMON_KWARGS))
+                 rate_limit: Any = None, u0: Any = 0.0, y_min: Any = None, y_max: Any = None) -> None:
         self._init_core(b0, wc, wo, ts, u_min, u_max, rate_limit, u0, y_min, y_max)
         self.delay = as_param("delay", delay, lo=0.0)
         self._n = _whole_steps("delay", self.delay, "ts", self.ts)
@@ -98,11 +97,11 @@ class DelayedInputADRC(_ADRCCore):
         return buf[(k - self._nb) % size, self._cols]
 
     def _linear_blocks(self, index: int, discrete: bool) -> tuple[list, list[str], list[float]]:
-        import control
+        import control as ct
 
         dt = self.ts if discrete else 0
         # z1 = u, w1 = u(t - delay) drives the ESO prediction
-        blocks = [control.summing_junction(["y"], "yfb", dt=dt, name="fb"),
-                  control.summing_junction(["w1"], "ueso", dt=dt, name="ue"),
-                  control.summing_junction(["u"], "zu", dt=dt, name="ucopy")]
+        blocks = [ct.summing_junction(["y"], "yfb", dt=dt, name="fb"),
+                  ct.summing_junction(["w1"], "ueso", dt=dt, name="ue"),
+                  ct.summing_junction(["u"], "zu", dt=dt, name="ucopy")]
         return blocks, ["zu"], [self._p("delay", index)]

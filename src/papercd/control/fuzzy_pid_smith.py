@@ -29,7 +29,7 @@ from .._jit import HAVE_NUMBA
 from .._jit import inline as _inline
 from .._jit import njit as _njit
 from .._jit import py_func
-from .._validation import as_param, check_no_kwargs
+from .._validation import as_param
 from ..plant.fopdt import FOPDT, lag_step
 from .base import Controller, LinearForm
 from .fuzzy import fuzzy_table, infer, infer_one
@@ -295,10 +295,7 @@ class FuzzyPIDSmith(SmithStateMixin, Controller):
     def __init__(self, kp: Any, ki: Any, kd: Any, model: FOPDT, ts: float, *, ke: Any = 3.0, kec: Any = None,
                  sp: Any = None, si: Any = None, sd: Any = None, tdf: Any = None, fuzzy: str = "table",
                  backend: str = "auto", u_min: Any = None, u_max: Any = None, rate_limit: Any = None,
-                 u0: Any = 0.0, y_min: Any = None, y_max: Any = None, **kwargs: Any) -> None:
-        check_no_kwargs("FuzzyPIDSmith()", kwargs,
-                        ("kp", "ki", "kd", "model", "ts", "ke", "kec", "sp", "si", "sd", "tdf", "fuzzy",
-                         "backend", "u_min", "u_max", "rate_limit", "u0", "y_min", "y_max"))
+                 u0: Any = 0.0, y_min: Any = None, y_max: Any = None) -> None:
         super().__init__(ts, u_min=u_min, u_max=u_max, rate_limit=rate_limit, u0=u0, y_min=y_min, y_max=y_max)
         if fuzzy not in ("table", "exact"):
             raise ValueError(f"fuzzy must be 'table' or 'exact', got {fuzzy!r}")
@@ -463,7 +460,7 @@ class FuzzyPIDSmith(SmithStateMixin, Controller):
         Discrete: exactly the recursion :meth:`step` runs with ``sp = si = sd
         = 0`` and no limits (states ``[I, d_prev, e_prev, z]``).
         """
-        import control
+        import control as ct
 
         kp, ki, kd, tdf = (self._p(name, index) for name in ("kp", "ki", "kd", "tdf"))
         ts = self.ts
@@ -480,7 +477,7 @@ class FuzzyPIDSmith(SmithStateMixin, Controller):
         a[1], b[1] = (ce - np.array([0.0, 1.0, 0.0])) / tdf, de / tdf
         a[2], b[2] = km / tm * cu, km / tm * du
         a[2, 2] -= 1.0 / tm
-        cont = control.ss(a, b, np.vstack([cu, [0.0, 0.0, 1.0]]), np.vstack([du, np.zeros(3)]))
+        cont = ct.ss(a, b, np.vstack([cu, [0.0, 0.0, 1.0]]), np.vstack([du, np.zeros(3)]))
         # ---- discrete: states [I, d_prev, e_prev, xm]
         al = float(np.exp(-ts / tdf))
         be = (1.0 - al) / ts
@@ -500,5 +497,5 @@ class FuzzyPIDSmith(SmithStateMixin, Controller):
         ad[2], bd[2] = ce, de
         ad[3], bd[3] = cm * cu, cm * du
         ad[3, 3] += phim
-        disc = control.ss(ad, bd, np.vstack([cu, [0.0, 0.0, 0.0, 1.0]]), np.vstack([du, np.zeros(3)]), ts)
+        disc = ct.ss(ad, bd, np.vstack([cu, [0.0, 0.0, 0.0, 1.0]]), np.vstack([du, np.zeros(3)]), ts)
         return LinearForm(cont, disc, (n * ts,))

@@ -33,13 +33,10 @@ from typing import Any
 import numpy as np
 
 from .._jit import inline, py_func
-from .._validation import TINY, as_param, check_no_kwargs, check_positive
+from .._validation import TINY, as_param, check_positive
 from .base import Controller, LinearForm
 
 __all__ = ["LADRC", "eso_correct", "eso_law", "eso_predict", "eso_bumpless", "eso_start"]
-
-_COMMON_KWARGS = ("u_min", "u_max", "rate_limit", "u0", "y_min", "y_max")
-
 
 # The ESO's arithmetic, once: scalar step functions the compiled kernels inline (papercd.sim.fast,
 # papercd.sim.fast_transport) and _ADRCCore calls on (B,) arrays; the same bits either way.
@@ -264,7 +261,7 @@ class _ADRCCore(Controller):
     # ------------------------------------------------------------ linear form
     def _eso_blocks(self, index: int):
         """Continuous and discrete ESO + control law blocks: inputs ``r, yfb, ueso``, output ``u``."""
-        import control
+        import control as ct
 
         b0, wc, wo, ts = self._p("b0", index), self._p("wc", index), self._p("wo", index), self.ts
         # continuous: z' = (A - L C) z + L yfb + B ueso, u = (wc (r - z1) - z2) / b0
@@ -272,7 +269,7 @@ class _ADRCCore(Controller):
         bc = np.array([[0.0, 2 * wo, b0], [0.0, wo * wo, 0.0]])
         cc = np.array([[-wc / b0, -1.0 / b0]])
         dc = np.array([[wc / b0, 0.0, 0.0]])
-        cont = control.ss(ac, bc, cc, dc, inputs=["r", "yfb", "ueso"], outputs=["u"], name="eso")
+        cont = ct.ss(ac, bc, cc, dc, inputs=["r", "yfb", "ueso"], outputs=["u"], name="eso")
         # discrete, state = predicted xhat: z = M xp + l yfb, u = K z + kr r, xp+ = Ad z + Bd ueso
         beta = np.exp(-wo * ts)
         l = np.array([1 - beta**2, (1 - beta) ** 2 / ts])
@@ -284,16 +281,16 @@ class _ADRCCore(Controller):
         b = np.column_stack([np.zeros(2), ad @ l, bd])
         c = k @ m
         d = np.array([[wc / b0, float((k @ l)[0]), 0.0]])
-        disc = control.ss(a, b, c, d, ts, inputs=["r", "yfb", "ueso"], outputs=["u"], name="eso")
+        disc = ct.ss(a, b, c, d, ts, inputs=["r", "yfb", "ueso"], outputs=["u"], name="eso")
         return cont, disc
 
     def _linear_blocks(self, index: int, discrete: bool) -> tuple[list, list[str], list[float]]:
         """Subsystems besides the ESO, the names of the delay ports' ``z`` outputs, and their delays."""
-        import control
+        import control as ct
 
         dt = self.ts if discrete else 0
-        return [control.summing_junction(["y"], "yfb", dt=dt, name="fb"),
-                control.summing_junction(["u"], "ueso", dt=dt, name="ue")], [], []
+        return [ct.summing_junction(["y"], "yfb", dt=dt, name="fb"),
+                ct.summing_junction(["u"], "ueso", dt=dt, name="ue")], [], []
 
     def linear_form(self, index: int = 0) -> LinearForm:
         """Linear structure of loop ``index``: inputs ``[r, y, w...]``, outputs ``[u, z...]``.
@@ -304,7 +301,7 @@ class _ADRCCore(Controller):
         """
         import warnings
 
-        import control
+        import control as ct
 
         eso_c, eso_d = self._eso_blocks(index)
         forms = []
@@ -314,8 +311,8 @@ class _ADRCCore(Controller):
             wnames = [f"w{i + 1}" for i in range(len(znames))]
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # python-control warns about signals used only as outputs
-                p = control.interconnect([eso, *blocks], inputs=["r", "y", *wnames], outputs=["u", *znames])
-            forms.append(control.ss(p.A, p.B, p.C, p.D, self.ts if discrete else 0,
+                p = ct.interconnect([eso, *blocks], inputs=["r", "y", *wnames], outputs=["u", *znames])
+            forms.append(ct.ss(p.A, p.B, p.C, p.D, self.ts if discrete else 0,
                                     inputs=["r", "y", *wnames], outputs=["u", *[f"z{i + 1}" for i in
                                                                                   range(len(znames))]]))
         return LinearForm(forms[0], forms[1], tuple(float(t) for t in delays))
@@ -363,8 +360,7 @@ class LADRC(_ADRCCore):
     kind = "ladrc"
 
     def __init__(self, b0: Any, wc: Any, wo: Any, ts: float, u_min: Any = None, u_max: Any = None, *,
-                 rate_limit: Any = None, u0: Any = 0.0, y_min: Any = None, y_max: Any = None, **kwargs: Any) -> None:
-        check_no_kwargs("LADRC()", kwargs, ("b0", "wc", "wo", "ts", *_COMMON_KWARGS))
+                 rate_limit: Any = None, u0: Any = 0.0, y_min: Any = None, y_max: Any = None) -> None:
         self._init_core(b0, wc, wo, ts, u_min, u_max, rate_limit, u0, y_min, y_max)
         self._validate_params()
         self._finish_init()

@@ -32,10 +32,10 @@ from typing import Any
 import numpy as np
 
 from .._jit import inline, py_func
-from .._validation import as_param, check_no_kwargs, check_scalar_positive
+from .._validation import as_param, check_scalar_positive
 from ..plant.fopdt import FOPDT
 from .base import LinearForm
-from .ladrc import _COMMON_KWARGS, _ADRCCore
+from .ladrc import _ADRCCore
 from .padrc import _check_model, _lag_block, _model_steps, check_model_lines
 
 __all__ = ["MPADRC", "FEEDBACK_READINGS", "feedback_filtered", "feedback_weighted", "filters_start_filtered",
@@ -98,15 +98,15 @@ def _w_rate(delay: np.ndarray, pm: np.ndarray, ts: float) -> np.ndarray:
 
 def _filter_block(tau: float, gain: float, ts: float, discrete: bool, inp: str, out: str, name: str):
     """python-control block of ``g / (tau s + 1)``, discretised exactly as the step code runs it."""
-    import control
+    import control as ct
 
     if discrete:
         phi, c = (float(v[0]) for v in _current_form(np.array([tau]), np.array([gain]), ts))
         # state = x_{k-1}; output x_k = phi x_{k-1} + c in_k; next state x_k
-        return control.ss([[phi]], [[c]], [[phi]], [[c]], ts, inputs=[inp], outputs=[out], name=name)
+        return ct.ss([[phi]], [[c]], [[phi]], [[c]], ts, inputs=[inp], outputs=[out], name=name)
     if tau > 0:
-        return control.ss([[-1 / tau]], [[gain / tau]], [[1.0]], [[0.0]], inputs=[inp], outputs=[out], name=name)
-    return control.ss(np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), [[gain]], inputs=[inp],
+        return ct.ss([[-1 / tau]], [[gain / tau]], [[1.0]], [[0.0]], inputs=[inp], outputs=[out], name=name)
+    return ct.ss(np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), [[gain]], inputs=[inp],
                       outputs=[out], name=name)
 
 
@@ -165,9 +165,7 @@ class MPADRC(_ADRCCore):
     def __init__(self, b0: Any, wc: Any, wo: Any, model: FOPDT, pm: Any, tf: Any, ts: float,
                  feedback: str = "filtered", speed_scheduled: bool = False, u_min: Any = None, u_max: Any = None,
                  *, rate_limit: Any = None, u0: Any = 0.0, min_speed: float = 0.5, y_min: Any = None,
-                 y_max: Any = None, **kwargs: Any) -> None:
-        check_no_kwargs("MPADRC()", kwargs, ("b0", "wc", "wo", "model", "pm", "tf", "ts", "feedback",
-                                             "speed_scheduled", *_COMMON_KWARGS, "min_speed"))
+                 y_max: Any = None) -> None:
         self._init_core(b0, wc, wo, ts, u_min, u_max, rate_limit, u0, y_min, y_max)
         if feedback not in FEEDBACK_READINGS:
             raise ValueError(f"feedback must be one of {', '.join(repr(f) for f in FEEDBACK_READINGS)}, "
@@ -311,7 +309,7 @@ class MPADRC(_ADRCCore):
 
     # ------------------------------------------------------------ analysis
     def _linear_blocks(self, index: int, discrete: bool) -> tuple[list, list[str], list[float]]:
-        import control
+        import control as ct
 
         dt = self.ts if discrete else 0
         m = self.model[index] if self.model.batch_size > 1 else self.model
@@ -321,19 +319,19 @@ class MPADRC(_ADRCCore):
         if discrete:  # exactly the coefficients the step uses
             phw = float(np.broadcast_to(self._phw, (self.batch_size,))[index])
             cw = float(np.broadcast_to(self._cw, (self.batch_size,))[index])
-            w = control.ss([[phw]], [[cw]], [[phw]], [[cw]], self.ts, inputs=["dw"], outputs=["xw"], name="W")
+            w = ct.ss([[phw]], [[cw]], [[phw]], [[cw]], self.ts, inputs=["dw"], outputs=["xw"], name="W")
         else:
             w = _filter_block(lm / (2 * pm), (pm - 1) / pm, self.ts, False, "dw", "xw", "W")
         blocks = [_lag_block(self.model, index, self.ts, discrete, "ypm"), w,
-                  control.summing_junction(["u"], "ueso", dt=dt, name="ue")]
+                  ct.summing_junction(["u"], "ueso", dt=dt, name="ue")]
         if self._filtered:
-            blocks += [control.summing_junction(["ypm", "-w1"], "dw", dt=dt, name="sw"),
-                       control.summing_junction(["y", "-w1"], "dd", dt=dt, name="sd"),
+            blocks += [ct.summing_junction(["ypm", "-w1"], "dw", dt=dt, name="sw"),
+                       ct.summing_junction(["y", "-w1"], "dd", dt=dt, name="sd"),
                        _filter_block(tf, 1.0, self.ts, discrete, "dd", "xd", "F"),
-                       control.summing_junction(["w1", "xw", "xd"], "yfb", dt=dt, name="fb")]
+                       ct.summing_junction(["w1", "xw", "xd"], "yfb", dt=dt, name="fb")]
             return blocks, ["ypm"], [lm]
-        blocks += [control.summing_junction(["ypm", "-y"], "dw", dt=dt, name="sw"),
-                   control.summing_junction(["y", "xw"], "yfb", dt=dt, name="fb")]
+        blocks += [ct.summing_junction(["ypm", "-y"], "dw", dt=dt, name="sw"),
+                   ct.summing_junction(["y", "xw"], "yfb", dt=dt, name="fb")]
         return blocks, [], []
 
     def linear_form(self, index: int = 0) -> LinearForm:

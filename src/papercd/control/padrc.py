@@ -16,9 +16,8 @@ import numpy as np
 
 from .._jit import inline, py_func
 from .._memory import check_allocation
-from .._validation import check_no_kwargs
 from ..plant.fopdt import FOPDT
-from .ladrc import _COMMON_KWARGS, _ADRCCore, _whole_steps
+from .ladrc import _ADRCCore, _whole_steps
 
 __all__ = ["PADRC", "smith_feedback"]
 
@@ -75,15 +74,15 @@ def _model_steps(model: FOPDT, ts: float) -> np.ndarray:
 
 def _lag_block(model: FOPDT, index: int, ts: float, discrete: bool, out: str):
     """The delay-free model ``G_m``: input ``u``, output ``out`` (the simulator's ``x``, no feedthrough)."""
-    import control
+    import control as ct
 
     m = model[index] if model.batch_size > 1 else model
     k, t = float(m.gain[0]), float(m.time_constant[0])
     if discrete:
         phi = np.exp(-ts / t)  # the same ZOH coefficients as DiscreteFOPDT
-        return control.ss([[phi]], [[k * (1 - phi)]], [[1.0]], [[0.0]], ts, inputs=["u"], outputs=[out],
+        return ct.ss([[phi]], [[k * (1 - phi)]], [[1.0]], [[0.0]], ts, inputs=["u"], outputs=[out],
                           name="model")
-    return control.ss([[-1 / t]], [[k / t]], [[1.0]], [[0.0]], inputs=["u"], outputs=[out], name="model")
+    return ct.ss([[-1 / t]], [[k / t]], [[1.0]], [[0.0]], inputs=["u"], outputs=[out], name="model")
 
 
 class PADRC(_ADRCCore):
@@ -123,9 +122,7 @@ class PADRC(_ADRCCore):
     _sim_names = ("_sim_p", "_sim_m")
 
     def __init__(self, b0: Any, wc: Any, wo: Any, model: FOPDT, ts: float, u_min: Any = None, u_max: Any = None,
-                 *, rate_limit: Any = None, u0: Any = 0.0, y_min: Any = None, y_max: Any = None,
-                 **kwargs: Any) -> None:
-        check_no_kwargs("PADRC()", kwargs, ("b0", "wc", "wo", "model", "ts", *_COMMON_KWARGS))
+                 *, rate_limit: Any = None, u0: Any = 0.0, y_min: Any = None, y_max: Any = None) -> None:
         self._init_core(b0, wc, wo, ts, u_min, u_max, rate_limit, u0, y_min, y_max)
         self.model = _check_model(model)
         _model_steps(self.model, self.ts)
@@ -161,12 +158,12 @@ class PADRC(_ADRCCore):
         return u
 
     def _linear_blocks(self, index: int, discrete: bool) -> tuple[list, list[str], list[float]]:
-        import control
+        import control as ct
 
         dt = self.ts if discrete else 0
         # z1 = y_p' (model output), w1 = y_m1 = y_p'(t - l_m)
         blocks = [_lag_block(self.model, index, self.ts, discrete, "ypm"),
-                  control.summing_junction(["ypm", "y", "-w1"], "yfb", dt=dt, name="fb"),
-                  control.summing_junction(["u"], "ueso", dt=dt, name="ue")]
+                  ct.summing_junction(["ypm", "y", "-w1"], "yfb", dt=dt, name="fb"),
+                  ct.summing_junction(["u"], "ueso", dt=dt, name="ue")]
         m = self.model[index] if self.model.batch_size > 1 else self.model
         return blocks, ["ypm"], [float(m.delay[0])]

@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 
 from .._jit import inline, py_func
-from .._validation import as_param, check_no_kwargs
+from .._validation import as_param
 from .base import Controller, LinearForm
 
 __all__ = ["PI", "pi_law", "pi_track", "pi_bumpless"]
@@ -75,8 +75,7 @@ class PI(Controller):
         return [("kp", 0.01 / K, 10.0 / K), ("ki", 0.1 / (K * tau), 10.0 / (K * tau))]
 
     def __init__(self, kp: Any, ki: Any, ts: float, u_min: Any = None, u_max: Any = None, *,
-                 rate_limit: Any = None, u0: Any = 0.0, y_min: Any = None, y_max: Any = None, **kwargs: Any) -> None:
-        check_no_kwargs("PI()", kwargs, ("kp", "ki", "ts", "u_min", "u_max", "rate_limit", "u0", "y_min", "y_max"))
+                 rate_limit: Any = None, u0: Any = 0.0, y_min: Any = None, y_max: Any = None) -> None:
         super().__init__(ts, u_min=u_min, u_max=u_max, rate_limit=rate_limit, u0=u0, y_min=y_min, y_max=y_max)
         self.kp, self.ki = kp, ki
         self._validate_params()
@@ -120,9 +119,9 @@ class PI(Controller):
 
     def linear_form(self, index: int = 0) -> LinearForm:
         """Continuous ``kp + ki/s`` and the discrete forward-Euler PI, inputs ``(r, y)``."""
-        import control
+        import control as ct
 
         kp, ki, ts = self._p("kp", index), self._p("ki", index), self.ts
-        cont = control.ss([[0.0]], [[1.0, -1.0]], [[ki]], [[kp, -kp]])
-        disc = control.ss([[1.0]], [[ki * ts, -ki * ts]], [[1.0]], [[kp, -kp]], ts)
+        cont = ct.ss([[0.0]], [[1.0, -1.0]], [[ki]], [[kp, -kp]])
+        disc = ct.ss([[1.0]], [[ki * ts, -ki * ts]], [[1.0]], [[kp, -kp]], ts)
         return LinearForm(cont, disc)

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from .._jit import inline, py_func
-from .._validation import as_param, check_no_kwargs, check_scalar_positive, named_batch_size
+from .._validation import as_param, check_scalar_positive, named_batch_size
 from ..plant.fopdt import FOPDT
 from .base import Controller, LinearForm
 from .pi import PI, pi_bumpless
@@ -203,10 +203,7 @@ class FilteredSmithPI(SmithStateMixin, PI):
         return [("kp", 0.01 / K, 20.0 / K), ("ki", 0.1 / (K * (T + l)), 20.0 / (K * T)), ("tf", 0.02 * l, 3.0 * l)]
 
     def __init__(self, kp: Any, ki: Any, model: FOPDT, ts: float, tf: Any = None, u_min: Any = None,
-                 u_max: Any = None, *, rate_limit: Any = None, u0: Any = 0.0, y_min: Any = None, y_max: Any = None,
-                 **kwargs: Any) -> None:
-        check_no_kwargs("FilteredSmithPI()", kwargs,
-                        ("kp", "ki", "model", "ts", "tf", "u_min", "u_max", "rate_limit", "u0", "y_min", "y_max"))
+                 u_max: Any = None, *, rate_limit: Any = None, u0: Any = 0.0, y_min: Any = None, y_max: Any = None) -> None:
         self._smith = SmithModel(model, ts, type(self).__name__)
         self.model = model
         self.tf = 0.5 * model.delay if tf is None else tf
@@ -289,7 +286,7 @@ class FilteredSmithPI(SmithStateMixin, PI):
         ``1/(tf s + 1)`` (no state for ``tf = 0``). Discrete: forward-Euler
         PI, ZOH lag and the "current" filter, exactly what :meth:`step` runs.
         """
-        import control
+        import control as ct
 
         kp, ki, tf, ts = self._p("kp", index), self._p("ki", index), self._p("tf", index), self.ts
         km, tm, n = self._smith.parameters(index)
@@ -315,7 +312,7 @@ class FilteredSmithPI(SmithStateMixin, PI):
             b[2] = [0.0, 1.0 / tf, -1.0 / tf]
         c = np.vstack([cu, np.eye(nx)[1]])
         d = np.vstack([du, np.zeros(3)])
-        cont = control.ss(a, b, c, d)
+        cont = ct.ss(a, b, c, d)
         # ---- discrete: states [I, xm, xf_prev]; xf = phi xf_prev + (1 - phi)(y - w)
         phi = float(np.exp(-ts / tf)) if tf > 0 else 0.0
         phim = float(np.exp(-ts / tm))
@@ -332,5 +329,5 @@ class FilteredSmithPI(SmithStateMixin, PI):
         ad[2, 2], bd[2] = phi, [0.0, 1.0 - phi, -(1.0 - phi)]
         cd = np.vstack([cu, [0.0, 1.0, 0.0]])
         dd = np.vstack([du, np.zeros(3)])
-        disc = control.ss(ad, bd, cd, dd, ts)
+        disc = ct.ss(ad, bd, cd, dd, ts)
         return LinearForm(cont, disc, (n * ts,))

@@ -12,7 +12,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .._validation import as_param, as_scalar, check_no_kwargs
+from .._validation import as_param, as_scalar
 
 __all__ = [
     "Signal",
@@ -110,8 +110,7 @@ class Step(Signal):
     >>> d = pc.Step(80.0, -0.5)
     """
 
-    def __init__(self, time: float, size: Any = 1.0, **kwargs: Any) -> None:
-        check_no_kwargs("Step()", kwargs, ("time", "size"))
+    def __init__(self, time: float, size: Any = 1.0) -> None:
         self.time = as_scalar("time", time)
         self.size = as_param("size", size)
 
@@ -129,8 +128,7 @@ class Step(Signal):
 class Ramp(Signal):
     """A ramp of ``slope`` per second starting at ``time``, held after ``until`` (if given)."""
 
-    def __init__(self, time: float, slope: float, until: float | None = None, **kwargs: Any) -> None:
-        check_no_kwargs("Ramp()", kwargs, ("time", "slope", "until"))
+    def __init__(self, time: float, slope: float, until: float | None = None) -> None:
         self.time = as_scalar("time", time)
         self.slope = as_scalar("slope", slope)
         self.until = None if until is None else as_scalar("until", until, lo=self.time)
@@ -146,9 +144,7 @@ class Ramp(Signal):
 class Sine(Signal):
     """``amplitude * sin(2 pi (t - time) / period + phase)`` for ``t >= time``."""
 
-    def __init__(self, amplitude: float, period: float, phase: float = 0.0, time: float = 0.0,
-                 **kwargs: Any) -> None:
-        check_no_kwargs("Sine()", kwargs, ("amplitude", "period", "phase", "time"))
+    def __init__(self, amplitude: float, period: float, phase: float = 0.0, time: float = 0.0) -> None:
         self.amplitude = as_scalar("amplitude", amplitude)
         self.period = as_scalar("period", period, lo=0.0, lo_open=True)
         self.phase = as_scalar("phase", phase)
@@ -175,8 +171,7 @@ class WhiteNoise(Signal):
         Number of independent columns (1 gives one shared sequence).
     """
 
-    def __init__(self, std: float, seed: int = 0, batch_size: int = 1, **kwargs: Any) -> None:
-        check_no_kwargs("WhiteNoise()", kwargs, ("std", "seed", "batch_size"))
+    def __init__(self, std: float, seed: int = 0, batch_size: int = 1) -> None:
         self.std = as_scalar("std", std, lo=0.0)
         self.seed = _whole("seed", seed, 0)
         self.batch_size = _whole("batch_size", batch_size, 1)
@@ -201,9 +196,7 @@ class FilteredNoise(WhiteNoise):
     equals ``std``; it starts in its stationary distribution.
     """
 
-    def __init__(self, std: float, time_constant: float, seed: int = 0, batch_size: int = 1,
-                 **kwargs: Any) -> None:
-        check_no_kwargs("FilteredNoise()", kwargs, ("std", "time_constant", "seed", "batch_size"))
+    def __init__(self, std: float, time_constant: float, seed: int = 0, batch_size: int = 1) -> None:
         super().__init__(std, seed, batch_size)
         self.time_constant = as_scalar("time_constant", time_constant, lo=0.0, lo_open=True)
 

@@ -32,7 +32,7 @@ import numpy as np
 
 from .._jit import inline, py_func
 from .._state import StateError, decode_array
-from .._validation import as_param, check_no_kwargs, check_scalar_positive, named_batch_size
+from .._validation import as_param, check_scalar_positive, named_batch_size
 
 __all__ = ["FOPDT", "DiscreteFOPDT", "TransportDelay", "lag_step", "lag_step_frac"]
 
@@ -97,8 +97,7 @@ class FOPDT:
     0.4691
     """
 
-    def __init__(self, gain: Any, time_constant: Any, delay: Any, **kwargs: Any) -> None:
-        check_no_kwargs("FOPDT()", kwargs, ("gain", "time_constant", "delay"))
+    def __init__(self, gain: Any, time_constant: Any, delay: Any) -> None:
         self.gain = as_param("gain", gain)
         if np.any(self.gain == 0):
             raise ValueError("gain must be non-zero (a zero-gain process cannot be controlled)")
@@ -130,10 +129,10 @@ class FOPDT:
 
         The dead time is returned separately by :attr:`delay`; python-control has no exact delay.
         """
-        import control
+        import control as ct
 
         p = self[0]
-        return control.tf([float(p.gain[0])], [float(p.time_constant[0]), 1.0])
+        return ct.tf([float(p.gain[0])], [float(p.time_constant[0]), 1.0])
 
     def frequency_response(self, omega: np.ndarray) -> np.ndarray:
         """Exact complex response ``G(j omega)`` including the dead time, shape ``(B, len(omega))``."""

@@ -368,9 +368,10 @@ def _speed_runs(tuned: ControllerSpec, dt: float) -> tuple[dict[str, dict[str, A
 
 # ------------------------------------------------------------------ figures
 def _fig_cases(results: dict[str, dict[str, Any]], case: str, title: str, path: Path) -> None:
-    import matplotlib.pyplot as plt
-
+    from .._plotting import pyplot
     from .plots import plot_comparison
+
+    plt = pyplot()
 
     fig = plot_comparison({label: res[case] for label, res in results.items()}, title=title)
     fig.savefig(path, dpi=110)
@@ -378,7 +379,9 @@ def _fig_cases(results: dict[str, dict[str, Any]], case: str, title: str, path: 
 
 
 def _fig_monte_carlo(mc: pd.DataFrame, path: Path) -> None:
-    import matplotlib.pyplot as plt
+    from .._plotting import pyplot
+
+    plt = pyplot()
 
     labels = list(dict.fromkeys(mc["controller"]))
     fig, ax = plt.subplots(1, 3, figsize=(13, 4.2))
@@ -395,7 +398,9 @@ def _fig_monte_carlo(mc: pd.DataFrame, path: Path) -> None:
 
 
 def _fig_speed(runs: dict[str, dict[str, Any]], path: Path) -> None:
-    import matplotlib.pyplot as plt
+    from .._plotting import pyplot
+
+    plt = pyplot()
 
     fig, ax = plt.subplots(3, len(runs), figsize=(12, 7.5), sharex=True)
     for j, (name, res) in enumerate(runs.items()):
@@ -420,9 +425,10 @@ def _fig_speed(runs: dict[str, dict[str, Any]], path: Path) -> None:
 
 def _fig_bode_nyquist(spec: ControllerSpec, path: Path) -> None:
     """Nyquist of the printed M-PADRC loop on the nominal plant, exact delay."""
-    import matplotlib.pyplot as plt
-
+    from .._plotting import pyplot
     from ..analysis.loop import loop_response
+
+    plt = pyplot()
 
     w = np.logspace(-3, 2, 4000)
     resp = np.asarray(loop_response(PAPER_PLANT, spec.build(), omega=w).L).reshape(-1)
@@ -608,7 +614,9 @@ def _map_one(spec: ControllerSpec, n: int) -> tuple[np.ndarray, np.ndarray]:
 
 def _robustness_maps(specs: dict[str, ControllerSpec], path: Path, n: int, quick: bool) -> pd.DataFrame:
     """Stable region over (gain error, delay error) at the nominal time constant, per controller."""
-    import matplotlib.pyplot as plt
+    from .._plotting import pyplot
+
+    plt = pyplot()
 
     gains = np.linspace(0.5, 2.5, n)
     delays = np.linspace(0.5, 2.5, n)
@@ -657,8 +665,7 @@ def _params_toml(rep: Reproduction, dt: float, quick: bool) -> dict[str, Any]:
 
 
 def _write_report(tmp: Path, rep: Reproduction, quick: bool, dt: float, timings: dict[str, float]) -> None:
-    import tomli_w
-
+    from ..app.config import dump_toml
     from .write import write_report
 
     rep.metrics.to_csv(tmp / "metrics.csv", index=False)
@@ -669,8 +676,7 @@ def _write_report(tmp: Path, rep: Reproduction, quick: bool, dt: float, timings:
         rep.monte_carlo.to_parquet(tmp / "monte_carlo.parquet", index=False)
         rep.monte_carlo.to_csv(tmp / "monte_carlo.csv", index=False)
     pd.DataFrame(rep.claims).to_csv(tmp / "claims.csv", index=False)
-    with open(tmp / "parameters.toml", "wb") as fh:
-        tomli_w.dump(_params_toml(rep, dt, quick), fh)
+    (tmp / "parameters.toml").write_text(dump_toml(_params_toml(rep, dt, quick)), encoding="utf-8")
     env = {"python": sys.version.split()[0], "platform": platform.platform(), "papercd": __version__,
            "numpy": np.__version__, "cpus": os.cpu_count()}
     write_report(tmp, rep, quick=quick, dt=dt, timings=timings, env=env)

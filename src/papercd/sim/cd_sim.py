@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import check_multiple, check_no_kwargs, check_scalar_positive
+from .._validation import check_multiple, check_scalar_positive
 from ..plant.cd import CDDisturbance, CDProcess, MultiBeamCDProcess
 from ..plant.disturbances import as_signal
 from ..plant.scanner import MDCDSeparator, ScanningGauge
@@ -240,8 +240,7 @@ def _speed_samples(speed: Any, t: np.ndarray) -> tuple[Any, np.ndarray | None]:
 
 def simulate_cd(process: CDProcess, controller: Any, n_scans: int, *, gauge: ScanningGauge | None = None,
                 separator: MDCDSeparator | None = None, disturbance: CDDisturbance | None = None,
-                dt: float = 0.1, speed: Any = None, u0: Any = 0.0, control_start: int = 0,
-                **kwargs: Any) -> CDResult:
+                dt: float = 0.1, speed: Any = None, u0: Any = 0.0, control_start: int = 0) -> CDResult:
     """Simulate a CD process scanned by a gauge, open loop (``controller=None``) or closed loop.
 
     Parameters
@@ -277,8 +276,6 @@ def simulate_cd(process: CDProcess, controller: Any, n_scans: int, *, gauge: Sca
     -------
     CDResult
     """
-    check_no_kwargs("simulate_cd()", kwargs, ("gauge", "separator", "disturbance", "dt", "speed", "u0",
-                                              "control_start"))
     if not isinstance(process, (CDProcess, MultiBeamCDProcess)):
         raise TypeError(f"process must be a CDProcess or a MultiBeamCDProcess, got {type(process).__name__}")
     if isinstance(n_scans, bool) or int(n_scans) != n_scans or int(n_scans) < 1:

@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import check_multiple, check_no_kwargs, check_scalar_positive
+from .._validation import check_multiple, check_scalar_positive
 from ..control.base import Controller
 from ..plant.disturbances import Signal, as_signal
 from ..plant.fopdt import FOPDT
@@ -131,7 +131,6 @@ def simulate(
     backend: str = "auto",
     out: tuple[np.ndarray, np.ndarray] | None = None,
     observer: bool = False,
-    **kwargs: Any,
 ) -> SimResult:
     """Simulate a closed loop of a FOPDT process and a discrete controller.
 
@@ -206,8 +205,6 @@ def simulate(
     >>> abs(res.y[7990] - 1.0) < 0.01
     True
     """
-    check_no_kwargs("simulate()", kwargs, ("setpoint", "disturbance", "output_disturbance", "speed", "noise",
-                                           "t_start", "state", "u0", "backend", "out", "observer"))
     if backend not in ("auto", "numpy", "numba"):
         raise ValueError(f"backend must be 'auto', 'numpy' or 'numba', got {backend!r}")
     if not isinstance(plant, FOPDT):

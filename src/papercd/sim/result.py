@@ -146,7 +146,8 @@ class SimResult:
 
         return is_unstable(self._2d("y"), self._2d("u"), self._2d("r"))
 
-    def metrics(self, windows: Any = None, names: Any = None, **kwargs: Any):
+    def metrics(self, windows: Any = None, names: Any = None, *, band: float | None = None,
+                bound: float | None = None, ss_span: float | None = None, backend: str = "auto"):
         """Metrics per loop and window (a pandas DataFrame; definitions in :mod:`papercd.sim.metrics`).
 
         Parameters
@@ -159,14 +160,16 @@ class SimResult:
             :attr:`papercd.report.scenarios.Scenario.windows`).
         names : sequence of str, optional
             Window names.
-        **kwargs
-            Passed to :func:`papercd.sim.metrics.compute_metrics` (``band``, ``bound``, ``ss_span``,
-            ``backend``: ``"auto"``, ``"numpy"`` or the compiled ``"numba"`` path).
+        band, bound, ss_span : float, optional
+            As :func:`papercd.sim.metrics.compute_metrics` (``None``: its default).
+        backend : {"auto", "numpy", "numba"}
+            The numpy path or the compiled one (``"auto"``: as ``compute_metrics`` chooses).
         """
         from .metrics import compute_metrics
 
+        given = {k: v for k, v in (("band", band), ("bound", bound), ("ss_span", ss_span)) if v is not None}
         return compute_metrics(self.t, self._2d("r"), self._2d("y"), self._2d("u"), windows=windows,
-                               names=names, **kwargs)
+                               names=names, backend=backend, **given)
 
     def to_pandas(self):
         """Long-form table: one row per (loop, time) with ``t, loop, r, y, u, disturbance, speed``."""
@@ -219,17 +222,35 @@ class SimResult:
             data[name] = self._2d(name)[:, lo:hi].T.reshape(-1)
         return pd.DataFrame(data)
 
-    def plot(self, ax: Any = None, *, observer: bool = False, **kwargs: Any):
-        """Output and command against time (:func:`papercd.sim.plots.plot_response`).
+    def plot(self, ax: Any = None, *, label: str | None = None, show_setpoint: bool = True, observer: bool = False,
+             loop: int = 0):
+        """Output and command against time, one line per loop (:func:`papercd.sim.plots.plot_response`).
 
         With ``observer=True``: the ESO's estimates against the true output and
         the true total disturbance instead (:func:`papercd.sim.plots.plot_observer`;
         needs ``simulate(..., observer=True)``).
+
+        Parameters
+        ----------
+        ax : pair of matplotlib Axes, optional
+            Axes to draw on; new ones are made if omitted.
+        label : str, optional
+            Legend label.
+        show_setpoint : bool
+            Draw the setpoint dashed.
+        observer : bool
+            Draw the observer's estimates instead.
+        loop : int
+            With ``observer=True``: which loop of a batch.
+
+        Returns
+        -------
+        matplotlib.figure.Figure
         """
         if observer:
             from .plots import plot_observer
 
-            return plot_observer(self, ax=ax, **kwargs)
+            return plot_observer(self, ax=ax, loop=loop)
         from .plots import plot_response
 
-        return plot_response(self, ax=ax, **kwargs)
+        return plot_response(self, ax=ax, label=label, show_setpoint=show_setpoint)

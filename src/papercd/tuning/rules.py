@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import as_param, check_no_kwargs
+from .._validation import as_param
 from ..control.pi import PI
 from ..plant.fopdt import FOPDT
 
@@ -84,7 +84,8 @@ def simc_params(plant: FOPDT, tau_c: Any = None) -> dict[str, Any]:
             "tau_c": _out(np.broadcast_to(tc, kc.shape).astype(float))}
 
 
-def simc(plant: FOPDT, tau_c: Any = None, ts: float = 0.1, **limits: Any) -> PI:
+def simc(plant: FOPDT, tau_c: Any = None, ts: float = 0.1, *, u_min: Any = None, u_max: Any = None,
+         rate_limit: Any = None, u0: Any = 0.0) -> PI:
     """A :class:`~papercd.control.pi.PI` controller tuned by SIMC.
 
     Parameters
@@ -97,8 +98,8 @@ def simc(plant: FOPDT, tau_c: Any = None, ts: float = 0.1, **limits: Any) -> PI:
     ts : float
         Controller sample time in seconds, default 0.1 (small against the
         paper's ``T = 2.43 s`` and ``l = 8 s``).
-    **limits
-        ``u_min``, ``u_max``, ``rate_limit``, ``u0`` passed to the PI.
+    u_min, u_max, rate_limit, u0
+        Passed to the PI (see :class:`~papercd.control.base.Controller`).
 
     Returns
     -------
@@ -111,15 +112,12 @@ def simc(plant: FOPDT, tau_c: Any = None, ts: float = 0.1, **limits: Any) -> PI:
     >>> round(float(pi.kp[0]), 4)
     0.1332
     """
-    check_no_kwargs("simc()", {k: v for k, v in limits.items()
-                               if k not in ("u_min", "u_max", "rate_limit", "u0")},
-                    ("plant", "tau_c", "ts", "u_min", "u_max", "rate_limit", "u0"))
     plant = _check_plant(plant)
     if np.any(plant.gain < 0):
         raise ValueError("simc() needs a positive plant gain (PI's ki must be >= 0); "
                          "for a reverse-acting process control -y")
     p = simc_params(plant, tau_c)
-    return PI(p["kp"], p["ki"], ts, **limits)
+    return PI(p["kp"], p["ki"], ts, u_min=u_min, u_max=u_max, rate_limit=rate_limit, u0=u0)
 
 
 def dahlin(plant: FOPDT, lam: Any) -> dict[str, Any]:

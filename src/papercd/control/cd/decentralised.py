@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from ..._validation import as_param, check_no_kwargs
+from ..._validation import as_param
 from ..base import Controller
 from .base import cd_kind
 from .limits import ActuatorLimits, ConstraintProjector
@@ -58,9 +58,7 @@ class DecentralisedCD:
     """
 
     def __init__(self, zone_controller: Controller, mapper: ZoneMapper, limits: ActuatorLimits | None = None, *,
-                 target: Any = None, project_moves: bool = True, **kwargs: Any) -> None:
-        check_no_kwargs("DecentralisedCD()", kwargs, ("zone_controller", "mapper", "limits", "target",
-                                                      "project_moves"))
+                 target: Any = None, project_moves: bool = True) -> None:
         self.project_moves = bool(project_moves)
         if not isinstance(zone_controller, Controller):
             raise TypeError(f"zone_controller must be a papercd Controller, got {type(zone_controller).__name__}")

@@ -16,7 +16,6 @@ from typing import Any
 
 import numpy as np
 
-from ..._validation import check_no_kwargs
 from ...plant.cd import PADDING_MODES, ZoneMap
 from ...plant.scanner import zone_average_matrix
 
@@ -84,8 +83,7 @@ class ZoneMapper:
     """
 
     def __init__(self, G: Any, zone_map: ZoneMap, *, mode: str = "average", cutoff: float = 0.8,
-                 padding: str = "none", control_mean: bool = False, **kwargs: Any) -> None:
-        check_no_kwargs("ZoneMapper()", kwargs, ("G", "zone_map", "mode", "cutoff", "padding", "control_mean"))
+                 padding: str = "none", control_mean: bool = False) -> None:
         self.control_mean = bool(control_mean)
         g = np.asarray(G, dtype=float)
         if g.ndim != 2 or g.shape != (zone_map.n_bins, zone_map.n_zones):

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from ..._validation import as_param, check_no_kwargs, check_scalar_positive
+from ..._validation import as_param, check_scalar_positive
 from ...plant.fopdt import FOPDT
 from .base import cd_kind
 from .limits import ActuatorLimits, ConstraintProjector, _copy_warm, _solve_warm
@@ -69,9 +69,7 @@ class SteadyStateCDMPC:
 
     def __init__(self, G: Any, model: FOPDT, ts: float, limits: ActuatorLimits | None = None, *,
                  weight_u: float = 1e-3, weight_bend: float = 1e-2, move_filter: float = 0.5,
-                 filter_factor: float = 1.0, u_ref: Any = None, target: Any = None, **kwargs: Any) -> None:
-        check_no_kwargs("SteadyStateCDMPC()", kwargs, ("G", "model", "ts", "limits", "weight_u", "weight_bend",
-                                                       "move_filter", "filter_factor", "u_ref", "target"))
+                 filter_factor: float = 1.0, u_ref: Any = None, target: Any = None) -> None:
         self.G = np.asarray(G, dtype=float)
         if self.G.ndim != 2:
             raise ValueError(f"G must be a 2-D (bins x zones) matrix, got shape {self.G.shape}")

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from ..._validation import as_param, check_no_kwargs, check_scalar_positive
+from ..._validation import as_param, check_scalar_positive
 from ...plant.cd import ZoneMap
 from ...plant.fopdt import FOPDT
 from ..base import Controller
@@ -122,8 +122,8 @@ def _sensitivity_peak(y: np.ndarray, n_fft: int = 1024) -> np.ndarray:
 
 def tune_zone_mpadrc(model_gain: float, time_constant: float, model_delay: float, ts: float, *,
                      plant_delays: Any, gain_ratios: Any, filter_factor: float = 1.0, ms_max: float = 1.6,
-                     feedback: str = "filtered", n_scans: int = 150, grid: dict[str, Any] | None = None,
-                     **kwargs: Any) -> dict[str, Any]:
+                     feedback: str = "filtered", n_scans: int = 150,
+                     grid: dict[str, Any] | None = None) -> dict[str, Any]:
     """Robust tuning of the per-zone M-PADRC for the scan-rate CD loop (a stated procedure).
 
     The paper's Table 1 is for a continuous loop sampled at 0.01 s; a CD
@@ -176,8 +176,6 @@ def tune_zone_mpadrc(model_gain: float, time_constant: float, model_delay: float
     """
     from ..mpadrc import MPADRC
 
-    check_no_kwargs("tune_zone_mpadrc()", kwargs, ("plant_delays", "gain_ratios", "filter_factor", "ms_max",
-                                                   "feedback", "n_scans", "grid"))
     ts = check_scalar_positive("ts", ts)
     km = float(model_gain)
     g = {"wc_ts": [0.03, 0.05, 0.07, 0.1, 0.15, 0.2, 0.3, 0.5, 0.7, 1.0, 1.5], "wo_wc": [1.0, 1.5, 2.0, 3.0, 5.0],
@@ -247,7 +245,7 @@ def _robust_gain_set(mapper: ZoneMapper) -> list[float]:
 
 def design_zone_mpadrc(dynamics: FOPDT, mapper: ZoneMapper, zone_map: ZoneMap, scan_time: float, *,
                        filter_factor: float = 1.0, scan_delay: str = "per_zone", ms_max: float = 1.6,
-                       feedback: str = "filtered", grid: dict[str, Any] | None = None, **kwargs: Any):
+                       feedback: str = "filtered", grid: dict[str, Any] | None = None):
     """Per-zone M-PADRC for a CD beam, tuned by :func:`tune_zone_mpadrc` (one batch, zone axis).
 
     1. Zone models: :func:`zone_model` with whole-scan delays
@@ -291,8 +289,6 @@ def design_zone_mpadrc(dynamics: FOPDT, mapper: ZoneMapper, zone_map: ZoneMap, s
     """
     from ..mpadrc import MPADRC
 
-    check_no_kwargs("design_zone_mpadrc()", kwargs, ("filter_factor", "scan_delay", "ms_max", "feedback",
-                                                     "grid"))
     s = check_scalar_positive("scan_time", scan_time)
     model = zone_model(dynamics, mapper, zone_map, s, filter_factor=filter_factor, scan_delay=scan_delay,
                        whole_scans=True)

@@ -1,0 +1,112 @@
+"""House rules read from the code: ``import control as ct``, one pyplot import point, ``**kwargs`` only to pass through."""
+
+from __future__ import annotations
+
+import ast
+import importlib
+import inspect
+import pkgutil
+from pathlib import Path
+
+import pytest
+
+import papercd as pc
+
+ROOT = Path(__file__).resolve().parents[1]
+SOURCES = sorted((ROOT / "src").rglob("*.py")) + sorted((ROOT / "tests").rglob("*.py")) \
+    + sorted((ROOT / "benchmarks").rglob("*.py"))
+
+
+def _imports(path: Path):
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                yield node.lineno, a.name, a.asname
+        elif isinstance(node, ast.ImportFrom) and not node.level:
+            for a in node.names:
+                yield node.lineno, f"{node.module}.{a.name}", a.asname
+
+
+def test_python_control_is_imported_as_ct():
+    bad = [f"{p.relative_to(ROOT)}:{line}" for p in SOURCES for line, name, asname in _imports(p)
+           if name == "control" and asname != "ct"]
+    assert len(SOURCES) > 60
+    assert not bad, "import control as ct: " + ", ".join(bad)
+
+
+def test_pyplot_has_one_import_point():
+    src = [p for p in SOURCES if p.is_relative_to(ROOT / "src")]
+    where = {str(p.relative_to(ROOT / "src")) for p in src for _, name, _ in _imports(p)
+             if name in ("matplotlib.pyplot", "matplotlib.pylab")}
+    assert where == {"papercd/_plotting.py"}
+
+
+# --------------------------------------------------------------------------- **kwargs
+#: the public callables that take **name, and why: each passes names on to something that checks them
+PASS_THROUGH = {
+    "papercd.control.registry.make_controller": "the kind's constructor arguments",
+    "papercd.control.base.Controller.set_params": "the controller's parameter names",
+    "papercd.control.cd.base.design_cd": "the CD kind's options",
+    "papercd.tuning.robust.tune": "constructor arguments held fixed",
+    "papercd.plant.cd.CDProcess.replace": "the process's fields",
+}
+
+
+def _public_callables():
+    for m in pkgutil.walk_packages(pc.__path__, "papercd."):
+        if any(part.startswith("_") for part in m.name.split(".")) or m.name.endswith("cli"):
+            continue
+        module = importlib.import_module(m.name)
+        for name in getattr(module, "__all__", []):
+            obj = getattr(module, name, None)
+            if getattr(obj, "__module__", "") != module.__name__:
+                continue
+            if inspect.isfunction(obj):
+                yield f"{module.__name__}.{name}", obj
+            elif inspect.isclass(obj) and not getattr(obj, "_is_protocol", False):
+                for attr, member in vars(obj).items():
+                    if attr.startswith("_") and attr != "__init__":
+                        continue
+                    fn = member.__func__ if isinstance(member, (classmethod, staticmethod)) else member
+                    if inspect.isfunction(fn):
+                        yield f"{module.__name__}.{name}.{attr}".replace(".__init__", ""), fn
+
+
+def test_kwargs_only_where_names_are_passed_on():
+    found = {qual for qual, fn in _public_callables()
+             if any(p.kind is p.VAR_KEYWORD for p in inspect.signature(fn).parameters.values())}
+    assert found == set(PASS_THROUGH), sorted(found ^ set(PASS_THROUGH))
+
+
+def _unknown_keyword_calls():
+    plant = pc.FOPDT(1.14, 2.43, 8.0)
+    from papercd.app.cd import build_cd
+    from papercd.control.cd import design_cd
+    from papercd.control.registry import make_controller
+
+    proc = build_cd({"machine": {"n_zones": 8, "n_bins": 40}}).process
+    return {
+        "papercd.control.registry.make_controller": lambda: make_controller("pi", kp=1.0, ki=0.1, ts=0.1, kq=1),
+        "papercd.control.base.Controller.set_params": lambda: pc.PI(1.0, 0.1, ts=0.1).set_params(kq=1.0),
+        "papercd.control.cd.base.design_cd": lambda: design_cd("qp", proc, None, 20.0, filter_factor=0.6, kq=1),
+        "papercd.tuning.robust.tune": lambda: pc.tune("pi", plant, budget=8, kq=1.0),
+        "papercd.plant.cd.CDProcess.replace": lambda: proc.replace(kq=1),
+    }
+
+
+@pytest.mark.parametrize("qual", sorted(PASS_THROUGH))
+def test_pass_through_rejects_an_unknown_keyword_naming_it(qual):
+    with pytest.raises(TypeError, match="kq"):
+        _unknown_keyword_calls()[qual]()
+
+
+@pytest.mark.parametrize("make", [
+    lambda: pc.PI(1.0, 0.1, ts=0.1, kd=1.0),
+    lambda: pc.FOPDT(1.0, 1.0, 1.0, lag=2.0),
+    lambda: pc.Step(1.0, size=1.0, height=2.0),
+    lambda: pc.simulate(pc.FOPDT(1.0, 1.0, 1.0), pc.PI(1.0, 0.1, ts=0.1), 1.0, 0.1, setpiont=1.0),
+    lambda: pc.ZoneMapper(None, None, modes="average"),
+], ids=["PI", "FOPDT", "Step", "simulate", "ZoneMapper"])
+def test_unknown_keywords_are_type_errors(make):
+    with pytest.raises(TypeError, match="unexpected keyword argument"):
+        make()
