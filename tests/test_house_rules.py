@@ -49,6 +49,12 @@ PASS_THROUGH = {
     "papercd.control.cd.base.design_cd": "the CD kind's options",
     "papercd.tuning.robust.tune": "constructor arguments held fixed",
     "papercd.plant.cd.CDProcess.replace": "the process's fields",
+    "papercd.runtime.browse.browse_sync": "browse()'s options",
+}
+#: the public callables whose **name is free-form data by design (every name is a field of a record)
+FREE_FORM = {
+    "papercd.runtime.loop.AuditLog.write": "the event's fields",
+    "papercd.runtime.loop.ControlLoop.raise_fault": "the fault's details",
 }
 
 
@@ -75,7 +81,7 @@ def _public_callables():
 def test_kwargs_only_where_names_are_passed_on():
     found = {qual for qual, fn in _public_callables()
              if any(p.kind is p.VAR_KEYWORD for p in inspect.signature(fn).parameters.values())}
-    assert found == set(PASS_THROUGH), sorted(found ^ set(PASS_THROUGH))
+    assert found == set(PASS_THROUGH) | set(FREE_FORM), sorted(found ^ (set(PASS_THROUGH) | set(FREE_FORM)))
 
 
 def _unknown_keyword_calls():
@@ -91,6 +97,8 @@ def _unknown_keyword_calls():
         "papercd.control.cd.base.design_cd": lambda: design_cd("qp", proc, None, 20.0, filter_factor=0.6, kq=1),
         "papercd.tuning.robust.tune": lambda: pc.tune("pi", plant, budget=8, kq=1.0),
         "papercd.plant.cd.CDProcess.replace": lambda: proc.replace(kq=1),
+        "papercd.runtime.browse.browse_sync": lambda: importlib.import_module("papercd.runtime.browse").browse_sync(
+            "opc.tcp://127.0.0.1:1", kq=1),
     }
 
 
@@ -106,7 +114,8 @@ def test_pass_through_rejects_an_unknown_keyword_naming_it(qual):
     lambda: pc.Step(1.0, size=1.0, height=2.0),
     lambda: pc.simulate(pc.FOPDT(1.0, 1.0, 1.0), pc.PI(1.0, 0.1, ts=0.1), 1.0, 0.1, setpiont=1.0),
     lambda: pc.ZoneMapper(None, None, modes="average"),
-], ids=["PI", "FOPDT", "Step", "simulate", "ZoneMapper"])
+    lambda: importlib.import_module("papercd.sim.stepper").Stepper(pc.FOPDT(1.0, 1.0, 1.0), 0.1, nosie=0.1),
+], ids=["PI", "FOPDT", "Step", "simulate", "ZoneMapper", "Stepper"])
 def test_unknown_keywords_are_type_errors(make):
     with pytest.raises(TypeError, match="unexpected keyword argument"):
         make()

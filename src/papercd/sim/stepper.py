@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import check_multiple, check_no_kwargs, check_scalar_positive
+from .._validation import check_multiple, check_scalar_positive
 from ..plant.cd import CDDisturbance, CDProcess
 from ..plant.disturbances import as_signal
 from ..plant.fopdt import FOPDT
@@ -101,9 +101,7 @@ class Stepper:
 
     def __init__(self, plant: FOPDT, dt: float, *, disturbance: Any = None, output_disturbance: Any = None,
                  noise: Any = None, speed: Any = None, min_speed: float | None = None, u0: Any = 0.0,
-                 batch_size: int | None = None, **kwargs: Any) -> None:
-        check_no_kwargs("Stepper()", kwargs, ("disturbance", "output_disturbance", "noise", "speed", "min_speed",
-                                              "u0", "batch_size"))
+                 batch_size: int | None = None) -> None:
         if not isinstance(plant, FOPDT):
             raise TypeError(f"plant must be a papercd FOPDT, got {type(plant).__name__}")
         self.dt = check_scalar_positive("dt", dt)
@@ -246,8 +244,7 @@ class CDStepper:
 
     def __init__(self, process: CDProcess, *, gauge: ScanningGauge | None = None,
                  disturbance: CDDisturbance | None = None, dt: float = 0.1, speed: Any = None,
-                 min_speed: float | None = None, u0: Any = 0.0, **kwargs: Any) -> None:
-        check_no_kwargs("CDStepper()", kwargs, ("gauge", "disturbance", "dt", "speed", "min_speed", "u0"))
+                 min_speed: float | None = None, u0: Any = 0.0) -> None:
         if not isinstance(process, CDProcess):
             raise TypeError(f"process must be a CDProcess, got {type(process).__name__}")
         self.process = process
