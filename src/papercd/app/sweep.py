@@ -300,24 +300,6 @@ def _chunk_config(base: dict[str, Any], values: dict[str, np.ndarray]) -> tuple[
     return cfg, speed
 
 
-# Record arrays per worker thread (a Dask worker may run several chunks at once in threads),
-# by shape: each batch's records are reduced to metrics before the thread's next batch runs,
-# so they are reused instead of allocated and first touched again (256 MB per 1000 runs of
-# the 160 s scenario; see simulate's ``out``).
-_RECORD_CACHE = threading.local()
-
-
-def _records(sim: dict[str, Any], batch: int) -> tuple[np.ndarray, np.ndarray]:
-    from ..sim.engine import time_grid
-
-    shape = (time_grid(sim["t_end"], sim["dt"], sim.get("t_start", 0.0)).size, batch)
-    cached = getattr(_RECORD_CACHE, "records", None)
-    # one shape at a time: a sweep has at most two (full batches and the last one)
-    if cached is None or cached[0].shape != shape:
-        cached = _RECORD_CACHE.records = (np.empty(shape), np.empty(shape))
-    return cached
-
-
 def _simulate_chunk(base: dict[str, Any], run_ids: np.ndarray, values: dict[str, np.ndarray]) -> Any:
     """Simulate one chunk (a batch per ``_SIM_BATCH`` runs) and return its table (pandas)."""
     import pandas as pd
@@ -349,7 +331,9 @@ def _simulate_chunk(base: dict[str, Any], run_ids: np.ndarray, values: dict[str,
             else:
                 # a constant speed is the delay l / v, exactly as the engine applies it
                 plant = FOPDT(plant.gain, plant.time_constant, plant.delay / speed)
-        res = simulate(plant, controller, out=_records(sim, len(run_ids[sl])), **sim)
+        # Each batch is reduced to its metrics and dropped before the next one runs, so the next
+        # batch's records reuse its pages through simulate's record cache (sim/_records.py).
+        res = simulate(plant, controller, **sim)
         cols: dict[str, Any] = {"run_id": run_ids[sl].astype(np.int64)}
         cols.update({p: np.asarray(v, dtype=float) for p, v in part.items()})
         cols.update(wide_metrics(res, **mk))
@@ -674,9 +658,9 @@ def _one_line(exc: BaseException) -> str:
 #: workers. The metrics use BLAS reductions whose rounding depends on the thread count, so
 #: this is what makes a dataset bitwise the same whichever way it was computed.
 _WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-#: glibc malloc of the workers this module starts: no mmap, no trimming. A chunk allocates and
-#: frees records of hundreds of MB; mmapped, each is zero-filled page by page anew (about a
-#: fifth of a chunk's time, benchmarks/bench_sweep.py); from the heap it is reused as is.
+#: glibc malloc of the workers this module starts: no mmap, no trimming. A chunk's metrics
+#: allocate and free temporaries of the records' size; mmapped, each is zero-filled page by page
+#: anew, from the heap it is reused as is (docs/performance-diary.md, "Buffer reuse").
 _MALLOC_ENV = {"MALLOC_MMAP_MAX_": "0", "MALLOC_TRIM_THRESHOLD_": str(1 << 40)}
 
 _PR_SET_PDEATHSIG = 1  # <linux/prctl.h>

@@ -48,7 +48,6 @@ numpy path's (same keys and values), so ``state=`` works across backends.
 
 from __future__ import annotations
 
-import threading
 from typing import Any, Callable
 
 import numpy as np
@@ -65,6 +64,7 @@ from ..control.padrc import smith_feedback
 from ..control.pi import pi_bumpless, pi_law, pi_track
 from ..control.smith_pi import smith_filter
 from ..plant.fopdt import lag_step, lag_step_frac
+from ._records import empty_record
 
 __all__ = ["available", "KERNELS", "register_kernel", "unsupported_reason", "run_prefix", "require_numba"]
 
@@ -314,21 +314,15 @@ def _blocked(rows: int, batch: int, values: tuple, dtype: Any = float) -> np.nda
     return np.ascontiguousarray(out.reshape(nblk, BLK, rows).transpose(0, 2, 1)).reshape(-1)
 
 
-_SCRATCH = threading.local()
-
-
 def _scratch(slot: str, n: int) -> np.ndarray:
-    """A float scratch array of ``n`` elements, this thread's own for ``slot``, reused across runs.
+    """A float scratch array of ``n`` elements for one run (``slot`` names the ring it holds).
 
-    At batch 1000 a delay line is 6.4 MB, and a fresh array costs its first touch (page
-    faults) as well as the copy. The kernels' working rings are scratch: the runners copy
-    them back into the simulator's and controller's own rings (:func:`_ring_rows`).
+    The kernels' working rings are scratch: the runners copy them back into the simulator's
+    and controller's own rings (:func:`_ring_rows`). A large one comes from the record cache
+    (:mod:`papercd.sim._records`), which hands back the pages of the last run's ring once it
+    is dropped, so a loop of runs does not first-touch fresh pages every time.
     """
-    pool = _SCRATCH.__dict__.setdefault("pool", {})
-    a = pool.get(slot)
-    if a is None or a.size < n:
-        a = pool[slot] = np.empty(n)
-    return a[:n]
+    return empty_record((n,))
 
 
 def _ring_blocks(ring: np.ndarray, slot: str) -> np.ndarray:

@@ -291,9 +291,6 @@ class _Problem:
                 self.model_kwargs[arg] = plant if arg == "model" else float(plant.delay[0])
         self.n_steps = int(round(t_end / ts)) + 1
         self.loop_steps = 0
-        # the last batch's record arrays: a generation's records are reduced to figures at
-        # once, so the next batch of the same size writes into them (simulate's ``out``)
-        self._records: tuple[np.ndarray, np.ndarray] | None = None
         self.margin_checks = 0
 
     @property
@@ -318,18 +315,16 @@ class _Problem:
     def simulate(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Simulate candidates ``x`` on every plant as one batch: ``(J, iae, tv, sim_ok)``, ``(P,)``/``(P, n)``."""
         from ..plant.disturbances import Step
-        from ..sim.engine import simulate, time_grid
+        from ..sim.engine import simulate
 
         p, n = x.shape[0], self.n
         params = {k: np.repeat(v, n) for k, v in self.decode(x).items()}
         ctrl = self.build(params)
         tiled = FOPDT(np.tile(self.plants.gain, p), np.tile(self.plants.time_constant, p),
                       np.tile(self.plants.delay, p))
-        shape = (time_grid(self.t_end, self.ts).size, p * n)
-        if self._records is None or self._records[0].shape != shape:
-            self._records = (np.empty(shape), np.empty(shape))
-        res = simulate(tiled, ctrl, t_end=self.t_end, dt=self.ts, disturbance=Step(self.t_load, _LOAD),
-                       out=self._records)
+        # a generation's records are reduced to figures at once and dropped: the next one's reuse
+        # their pages through simulate's record cache (sim/_records.py)
+        res = simulate(tiled, ctrl, t_end=self.t_end, dt=self.ts, disturbance=Step(self.t_load, _LOAD))
         self.loop_steps += p * n * res.t.size
         return self._figures(res, p)
 
