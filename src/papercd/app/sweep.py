@@ -332,7 +332,8 @@ def _simulate_chunk(base: dict[str, Any], run_ids: np.ndarray, values: dict[str,
                 # a constant speed is the delay l / v, exactly as the engine applies it
                 plant = FOPDT(plant.gain, plant.time_constant, plant.delay / speed)
         # Each batch is reduced to its metrics and dropped before the next one runs, so the next
-        # batch's records reuse its pages through simulate's record cache (sim/_records.py).
+        # batch's records reuse its pages through simulate's record cache (sim/_records.py): fresh
+        # pages took 1.46x the CPU of a chunk, a pool of the sweep's own 1.04x (bench_buffers.py).
         res = simulate(plant, controller, **sim)
         cols: dict[str, Any] = {"run_id": run_ids[sl].astype(np.int64)}
         cols.update({p: np.asarray(v, dtype=float) for p, v in part.items()})
@@ -660,7 +661,8 @@ def _one_line(exc: BaseException) -> str:
 _WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 #: glibc malloc of the workers this module starts: no mmap, no trimming. A chunk's metrics
 #: allocate and free temporaries of the records' size; mmapped, each is zero-filled page by page
-#: anew, from the heap it is reused as is (docs/performance-diary.md, "Buffer reuse").
+#: anew, from the heap it is reused as is: with glibc's defaults a chunk took 1.06-1.17x the CPU
+#: and 2379-2864 page faults against none (benchmarks/bench_buffers.py, malloc block).
 _MALLOC_ENV = {"MALLOC_MMAP_MAX_": "0", "MALLOC_TRIM_THRESHOLD_": str(1 << 40)}
 
 _PR_SET_PDEATHSIG = 1  # <linux/prctl.h>

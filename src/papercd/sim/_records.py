@@ -4,11 +4,17 @@ Why: a fresh ``(16001, 1000)`` float64 record is 128 MB that the operating
 system maps and zeroes on first write. numpy cannot keep such blocks: glibc
 serves anything over 32 MiB with its own ``mmap`` and unmaps it on ``free``,
 so a loop that calls ``simulate()`` and drops each result pays the first touch
-on every call. At batch 1000 that is 1-2 ns per loop-step on a quiet host and
-up to 20 on a busy one (page faults, zeroing, huge-page compaction; measured in
-``docs/performance-diary.md``), against a kernel of 6-7 ns. This is what a caching
-allocator does; numpy offers no hook for one short of a C extension (NEP 49
-memory handlers are installed from C), so it is written here.
+on every call. Measured by ``benchmarks/bench_buffers.py`` (CPU time against
+this cache, same run; loaded 2-core host): a ``simulate()`` loop at batch 1000
+takes 1.12-1.22x with fresh pages (1730-2241 page faults a call against
+546-1057), a sweep chunk of 2000 runs 1.46x, the kernels' 51 MB delay-line
+scratch at batch 8000 1.09-1.22x, the tuner (whose time is mostly
+spent elsewhere) 1.02x; a pool owned by the consumer (the sweep's and the tuner's
+former records, a per-thread scratch pool) gained nothing over it
+(1.00-1.04x), so this is the one mechanism. Below 4 MiB the heap reuses freed
+blocks itself. This is what a caching allocator does; numpy
+offers no hook for one short of a C extension (NEP 49 memory handlers are
+installed from C), so it is written here.
 
 How it stays safe: each cached record is an ``ndarray`` made on an anonymous
 private mapping, and every view of it (slices, reshapes, ``.T``) keeps that

@@ -320,7 +320,8 @@ def _scratch(slot: str, n: int) -> np.ndarray:
     The kernels' working rings are scratch: the runners copy them back into the simulator's
     and controller's own rings (:func:`_ring_rows`). A large one comes from the record cache
     (:mod:`papercd.sim._records`), which hands back the pages of the last run's ring once it
-    is dropped, so a loop of runs does not first-touch fresh pages every time.
+    is dropped: at batch 8000 (51 MB a line) fresh ``np.empty`` took 1.09-1.22x the CPU and a
+    per-thread pool 1.02x (``benchmarks/bench_buffers.py``, scratch block).
     """
     return empty_record((n,))
 
@@ -328,7 +329,7 @@ def _scratch(slot: str, n: int) -> np.ndarray:
 def _ring_blocks(ring: np.ndarray, slot: str) -> np.ndarray:
     """A ``DiscreteFOPDT`` ring ``(size, B)`` in the kernels' blocked layout (see :func:`_gather`).
 
-    The result is this thread's scratch array ``slot`` (valid until the next run).
+    The result is a scratch array for this run (:func:`_scratch`).
     """
     size, batch = ring.shape
     nblk = -(-batch // BLK)

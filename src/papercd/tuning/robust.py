@@ -323,7 +323,8 @@ class _Problem:
         tiled = FOPDT(np.tile(self.plants.gain, p), np.tile(self.plants.time_constant, p),
                       np.tile(self.plants.delay, p))
         # a generation's records are reduced to figures at once and dropped: the next one's reuse
-        # their pages through simulate's record cache (sim/_records.py)
+        # their pages through simulate's record cache (sim/_records.py); for the whole tuner that is
+        # small (fresh pages 1.02x, an own pool 1.01x: benchmarks/bench_buffers.py, tune block)
         res = simulate(tiled, ctrl, t_end=self.t_end, dt=self.ts, disturbance=Step(self.t_load, _LOAD))
         self.loop_steps += p * n * res.t.size
         return self._figures(res, p)
