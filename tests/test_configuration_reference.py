@@ -11,10 +11,10 @@ from papercd.app.docs import configuration_reference, main
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "configuration.md"
-# The OPC UA twin/runtime files (twin_*, run_*) have their own models (papercd.runtime.config), checked
-# by tests/test_config_strict.py and described in docs/runtime.md; this reference does not cover them yet.
-# The operator view's files (view_*) are covered: their keys are under "View configuration".
-EXAMPLES = sorted(p for p in (ROOT / "examples").glob("*.toml") if not p.name.startswith(("twin_", "run_")))
+EXAMPLES = sorted((ROOT / "examples").glob("*.toml"))
+# the tables a twin or runtime file shares with a simulation (loop) or CD configuration
+LOOP_TABLES = ("plant", "disturbance", "output_disturbance", "noise", "controller")
+CD_TABLES = ("machine", "response", "dynamics", "misalignment", "scanner", "disturbance", "control", "limits")
 
 
 def _sections(text: str) -> dict[str, set[str]]:
@@ -90,12 +90,53 @@ def _expected(path: str, data: dict, kind: str) -> list[tuple[str, str]]:
     return pairs
 
 
+def _own(part: str, path: str, data: dict) -> list[tuple[str, str]]:
+    """(section heading, key) pairs of a twin's or runtime's own tables (``part``: "twin" or "runtime")."""
+    pairs = []
+    for key, value in data.items():
+        where = f"{path}.{key}" if path else key
+        if path == "nodes" and isinstance(value, dict):  # a node as a table
+            pairs.append((f"{part}: `[nodes]`", key))
+            pairs += [(f"{part}: `[nodes.NAME]`", k) for k in value]
+        elif isinstance(value, dict):
+            pairs += _own(part, where, value)
+        elif isinstance(value, list) and value and isinstance(value[0], dict):
+            pairs.append((f"{part}: `[{path}]`" if path else f"{part}: Top level", key))
+            for item in value:
+                pairs += [(f"{part}: `[[{where}]]`", k) for k in item]
+        else:
+            pairs.append((f"{part}: `[{path}]`" if path else f"{part}: Top level", key))
+    return pairs
+
+
+def _expected_runtime(data: dict) -> list[tuple[str, str]]:
+    """A twin or runtime file: its own tables under its part, the shared ones where simulate / cd list them."""
+    part = "twin" if "twin" in data else "runtime"
+    kind = data[part]["kind"]
+    shared = CD_TABLES if kind == "cd" else LOOP_TABLES
+    pairs = _own(part, "", {k: v for k, v in data.items() if k not in shared})
+    return pairs + _expected("", {k: v for k, v in data.items() if k in shared}, "cd" if kind == "cd" else "simulation")
+
+
+def test_the_runtime_mapping_reaches_every_kind_of_table():
+    # the checker itself: own tables, arrays of tables, nodes as tables, shared loop and CD tables
+    twin = _expected_runtime(tomllib.loads((ROOT / "examples" / "twin_loop.toml").read_text()))
+    run = _expected_runtime(tomllib.loads((ROOT / "examples" / "run_cd_64.toml").read_text()))
+    assert {("twin: `[twin]`", "dt"), ("twin: `[[security.users]]`", "password_env"),
+            ("simulation: `[plant]`", "delay"), ('simulation: `type = "step"`', "size")} <= set(twin)
+    assert {("runtime: `[nodes.NAME]`", "scale"), ("runtime: `[[control_server.security.users]]`", "name"),
+            ("cd: `[limits]`", "max_move"), ("runtime: `[runtime]`", "auto_recover")} <= set(run)
+
+
 @pytest.mark.parametrize("example", EXAMPLES, ids=[p.name for p in EXAMPLES])
 def test_every_key_of_a_shipped_example_is_in_the_reference(example):
     sections = _sections(DOC.read_text())
     data = tomllib.loads(example.read_text())
-    kind = "view" if "view" in data else "cd" if "machine" in data or "scanner" in data else "simulation"
-    pairs = _expected("", data, kind)
+    if "twin" in data or "runtime" in data:
+        pairs = _expected_runtime(data)
+    else:
+        kind = "view" if "view" in data else "cd" if "machine" in data or "scanner" in data else "simulation"
+        pairs = _expected("", data, kind)
     assert pairs
     missing = []
     for head, key in pairs:

@@ -8,10 +8,12 @@ Run from the repository's root::
 
 The configuration reference is written from the pydantic models of every
 configuration (:mod:`papercd.app.config`, :mod:`papercd.app.cd`,
-:mod:`papercd.app.sweep`): each key's type and allowed range from its value
-type, its default from the model, its unit and meaning from the field's
-docstring (a string literal under the field that starts with ``[unit]``), and the controller
-parameters from each controller class's signature and numpydoc
+:mod:`papercd.app.sweep`, :mod:`papercd.runtime.config`): each key's type and
+allowed range from its value type (or pydantic's ``Field`` bounds), its default
+from the model, its unit and meaning from the field's docstring (a string
+literal under the field that starts with ``[unit]``), a field-specific input
+check's accepted form from its docstring when that starts with ``TOML:``, and
+the controller parameters from each controller class's signature and numpydoc
 ``Parameters`` section. It is committed, and a test checks that it is up to
 date. The API reference is rendered by pdoc (a maintained generator that
 reads numpydoc sections; in the ``dev`` extra) from the docstrings, and is not
@@ -49,6 +51,23 @@ def _bounds(v: dict[str, Any]) -> str:
     return text or "any finite"
 
 
+def _field_bounds(metadata: list[Any]) -> str | None:
+    """The allowed range that pydantic ``Field`` constraints (``gt``, ``ge``, ``lt``, ``le``) give."""
+    import annotated_types as at
+
+    from ._schema import _allowed
+
+    b = {k: getattr(m, k) for m in metadata if isinstance(m, (at.Gt, at.Ge, at.Lt, at.Le))
+         for k in ("gt", "ge", "lt", "le") if hasattr(m, k)}
+    return _allowed(b.get("gt"), b.get("ge"), b.get("lt"), b.get("le"))
+
+
+def _min_length(metadata: list[Any]) -> int:
+    import annotated_types as at
+
+    return max([m.min_length for m in metadata if isinstance(m, at.MinLen)] or [0])
+
+
 def _describe(annotation: Any, metadata: list[Any] | None = None) -> tuple[str, str]:
     """``(type, allowed)`` of a field, in TOML's words."""
     import types
@@ -64,8 +83,11 @@ def _describe(annotation: Any, metadata: list[Any] | None = None) -> tuple[str, 
     checks = [m for m in metadata if isinstance(m, BeforeValidator)]
     if checks and all(getattr(m.func, "__qualname__", "").split(".")[0] not in ("number", "param", "integer", "choice")
                       for m in checks):
-        # a field-specific check (e.g. a number or a table): its rule is in the description
-        typ, _ = _describe(annotation)
+        # a field-specific check (e.g. a number or a table): its rule is in the description, the form it
+        # accepts in its docstring when that says "TOML: ..."
+        forms = [(m.func.__doc__ or "").strip() for m in checks]
+        forms = [f[5:].strip() for f in forms if f.startswith("TOML:")]
+        typ = forms[0] if forms else _describe(annotation)[0]
         return typ, "see description"
     for m in checks:
         if isinstance(m, BeforeValidator):
@@ -94,6 +116,8 @@ def _describe(annotation: Any, metadata: list[Any] | None = None) -> tuple[str, 
     if origin in (list, tuple):
         args = [a for a in typing.get_args(annotation) if a is not Ellipsis]
         inner, allowed = _describe(args[0]) if args else ("value", "")
+        if _min_length(metadata):
+            allowed = "; ".join(a for a in (allowed, f"at least {_min_length(metadata)}") if a)
         if origin is tuple and len(args) == 2:
             return f"pair of {inner}s", allowed
         if inner.startswith("pair of"):
@@ -102,13 +126,13 @@ def _describe(annotation: Any, metadata: list[Any] | None = None) -> tuple[str, 
     if annotation is bool:
         return "boolean", "`true`, `false`"
     if annotation is str:
-        return "string", "any"
+        return "string", "non-empty" if _min_length(metadata) else "any"
     if isinstance(annotation, type) and issubclass(annotation, BaseModel):
         return "table", ""
     if annotation is float:
-        return "number", "any finite"
+        return "number", _field_bounds(metadata) or "any finite"
     if annotation is int:
-        return "integer", "any"
+        return "integer", _field_bounds(metadata) or "any"
     return getattr(annotation, "__name__", str(annotation)), ""
 
 
@@ -185,6 +209,9 @@ def _table_rows(model: type, skip: tuple[str, ...] = ()) -> tuple[list[str], lis
         if sub is not None and typ in ("table",):
             nested.append((name, sub))
             continue
+        item = typing.get_args(ann)[0] if typing.get_origin(ann) is list and not field.metadata else None
+        if isinstance(item, type) and issubclass(item, BaseModel):
+            nested.append((f"[{name}]", item))  # an array of tables, `[[key]]`
         rows.append(f"| `{name}` | {_cell(typ)} | {_cell(unit)} | {_cell(_default(field))} | {_cell(allowed)} | "
                     f"{_cell(text)} |")
     return rows, nested
@@ -204,7 +231,10 @@ def _section(title: str, model: type, intro: str = "", skip: tuple[str, ...] = (
     out += _HEADER + rows + [""] if rows else []
     prefix = title.strip("`[]")
     for key, sub in nested:
-        out += _section(f"`[{prefix}.{key}]`", sub, level=level)
+        if key.startswith("["):  # an array of tables
+            out += _section(f"`[[{prefix + '.' if prefix else ''}{key.strip('[]')}]]`", sub, level=level)
+        else:
+            out += _section(f"`[{prefix}.{key}]`", sub, level=level)
     return out
 
 
@@ -273,8 +303,8 @@ def configuration_reference() -> str:
     -------
     str
         Markdown: every key of every configuration (``papercd simulate``,
-        ``analyze``, ``tune``, ``sweep``, ``cd``, ``view``) with its type, unit, default,
-        allowed values and meaning.
+        ``analyze``, ``tune``, ``sweep``, ``cd``, ``twin``, ``run``, ``view``) with
+        its type, unit, default, allowed values and meaning.
     """
     from .cd import CDConfig
     import typing
@@ -286,9 +316,10 @@ def configuration_reference() -> str:
     out = ["# Configuration reference", "",
            "<!-- Generated by `python -m papercd.app.docs config` from the configuration models; do not edit. -->",
            "",
-           "Every command reads one TOML file. Three kinds of file: a **simulation** configuration "
+           "Every command reads one TOML file. Five kinds of file: a **simulation** configuration "
            "(`papercd simulate`, `analyze`, `tune`, and the base of a sweep), a **sweep** (a simulation "
-           "configuration plus a `[sweep]` table) and a **CD** configuration (`papercd cd`). Every table "
+           "configuration plus a `[sweep]` table), a **CD** configuration (`papercd cd`), and the OPC UA "
+           "**twin** (`papercd twin`) and **runtime** (`papercd run`) configurations. Every table "
            "rejects unknown keys and values of the wrong type (`\"1.14\"` or `true` where a number belongs, "
            "`inf`, `nan`) with one line naming the key and what is allowed. \"One per loop\": a list runs a "
            "batch of loops, one value each (all lists of one file have one length). The shipped examples "
@@ -336,8 +367,74 @@ def configuration_reference() -> str:
             out += _section(f"`[[{key}]]`", typing.get_args(field.annotation)[0])
         elif field.annotation is not str:
             out += _section(f"`[{key}]`", field.annotation)
+    out += _runtime_parts()
     out += _view_reference()
     return "\n".join(out).rstrip() + "\n"
+
+
+def _own_tables(model: type, shared: tuple[str, ...], after: dict[str, list[str]] | None = None) -> list[str]:
+    """Sections of a twin or runtime configuration's own tables (not the ``shared`` ones of simulate / cd),
+    each followed by the lines ``after[key]``."""
+    import typing
+
+    out = []
+    for key, field in model.model_fields.items():
+        if key in shared:
+            continue
+        ann = [a for a in (typing.get_args(field.annotation) or (field.annotation,)) if a is not type(None)][0]
+        if typing.get_origin(field.annotation) is list:
+            out += _section(f"`[[{key}]]`", ann)
+        elif isinstance(ann, type) and hasattr(ann, "model_fields"):
+            out += _section(f"`[{key}]`", ann)
+        out += (after or {}).get(key, [])
+    return out
+
+
+def _top_level(*models: type) -> list[str]:
+    """The plain top-level keys of one or more root models (the first one's intro), as one section."""
+    from pydantic import BaseModel
+
+    plain = {}
+    for m in models:
+        for key, field in m.model_fields.items():
+            ann = field.annotation
+            inner = getattr(ann, "__args__", (ann,))
+            if not any(isinstance(a, type) and issubclass(a, BaseModel) for a in inner) and \
+                    "list" not in str(ann):
+                plain.setdefault(key, m)
+    out = ["### Top level", ""] + _HEADER
+    for key, m in plain.items():
+        rows, _ = _table_rows(m, skip=tuple(k for k in m.model_fields if k != key))
+        out += rows
+    return out + [""]
+
+
+def _runtime_parts() -> list[str]:
+    from ..runtime.config import CDRunConfig, CDTwinConfig, LoopRunConfig, LoopTwinConfig, NodeRef
+
+    loop_tables = ("plant", "disturbance", "output_disturbance", "noise", "controller")
+    cd_tables = ("machine", "response", "dynamics", "misalignment", "scanner", "disturbance", "control", "limits")
+    out = ["## Twin configuration", "",
+           "`papercd twin CONFIG.toml`: the process behind an OPC UA server. `[twin]` is required; its `kind` "
+           "says which process tables follow. A loop twin (`kind = \"loop\"`) takes `[plant]` (required), "
+           "`[[disturbance]]`, `[[output_disturbance]]` and `[noise]` as in the simulation configuration; a CD "
+           "twin (`kind = \"cd\"`) takes `[machine]`, `[response]`, `[dynamics]`, `[misalignment]`, "
+           "`[scanner]` and `[disturbance]` as in the CD configuration (`scanner.scan_time` a whole multiple "
+           "of `twin.dt`).", ""]
+    out += _top_level(LoopTwinConfig, CDTwinConfig)
+    out += _own_tables(CDTwinConfig, cd_tables)
+    out += ["## Runtime configuration", "",
+            "`papercd run CONFIG.toml`: a controller that reads the process and writes its actuators over OPC "
+            "UA. `[runtime]`, `[server]` and `[nodes]` are required. A loop runtime (`kind = \"loop\"`) takes "
+            "`[controller]` (required; its `ts` is the control interval) and `[plant]` as in the simulation "
+            "configuration; a CD runtime (`kind = \"cd\"`) takes `[machine]`, `[response]`, `[dynamics]`, "
+            "`[scanner]`, `[control]` (any `kind` but `\"none\"`) and `[limits]` as in the CD configuration: "
+            "the controller's model of the machine and its tuning.", ""]
+    out += _top_level(LoopRunConfig, CDRunConfig)
+    node = _section("`[nodes.NAME]`", NodeRef, intro="A node of `[nodes]` given as a table instead of a node id "
+                    "string (`actuator = { id = \"ns=2;s=Actuator.Setpoint\", scale = 1.0, offset = 0.0 }`).")
+    out += _own_tables(CDRunConfig, cd_tables + loop_tables, after={"nodes": node})
+    return out
 
 
 def _view_reference() -> list[str]:

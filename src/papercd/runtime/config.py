@@ -68,8 +68,11 @@ class UserTable(_Section):
     """``[[security.users]]``: a user who may write, with the password from an env variable or a file."""
 
     name: str = Field(min_length=1)
+    """User name an OPC UA client logs in with."""
     password_env: str | None = Field(None, min_length=1)
+    """Environment variable holding the password (give this or `password_file`)."""
     password_file: str | None = Field(None, min_length=1)
+    """File holding the password (its first line; give this or `password_env`)."""
 
     @model_validator(mode="after")
     def _one_source(self) -> "UserTable":
@@ -83,26 +86,43 @@ class ServerSecurity(_Section):
     """``[security]``: endpoint security, certificates and users of a server."""
 
     policies: list[_Policy] = Field(default_factory=lambda: ["Basic256Sha256_SignAndEncrypt"], min_length=1)
+    """Security policies the endpoint offers."""
     anonymous_read: bool = False
+    """Whether anonymous sessions may browse, read and subscribe (never write or call methods)."""
     users: list[UserTable] = Field(default_factory=list)
+    """Users who may write and call methods (the `[[...users]]` tables below); a server that accepts writes
+    needs one."""
     certificate_dir: str = "pki"
+    """Directory of the server's key and self-signed certificate (generated on first run)."""
 
 
 class TwinTable(_Section):
     """``[twin]``: what the twin runs and how fast."""
 
     kind: Literal["loop", "cd"]
+    """A single FOPDT loop or the CD array with its scanning gauge."""
     endpoint: str
+    """Where the server listens, `opc.tcp://HOST:PORT/path` (loopback unless `allow_remote`)."""
     allow_remote: bool = False
-    dt: float = Field(gt=0, description="simulation step, s")
-    time_factor: float = Field(1.0, gt=0, description="process seconds per wall second")
+    """Whether the endpoint may be on another interface than loopback."""
+    dt: float = Field(gt=0)
+    """[s] Simulation step."""
+    time_factor: float = Field(1.0, gt=0)
+    """[process s per wall s] Speed of the process time (1 = real time)."""
     sync: Literal["free", "lockstep"] = "free"
-    sync_timeout: float = Field(5.0, gt=0, description="wall seconds a lockstep twin waits for a command")
-    sample_time: float | None = Field(None, gt=0, description="loop: publishing interval (s), default dt")
-    heartbeat_period: float = Field(0.5, gt=0, description="wall seconds")
-    min_speed: float | None = Field(0.5, gt=0, le=1, description="slowest relative speed a speed change may "
-                                    "reach; none: constant speed (the engines' exact fixed dead time)")
+    """`"free"`: a command acts from the step after it arrives (a plant); `"lockstep"`: after each sample
+    the twin waits for the command answering it (the loop computes exactly what a simulation does)."""
+    sync_timeout: float = Field(5.0, gt=0)
+    """[wall s] How long a lockstep twin waits for a command."""
+    sample_time: float | None = Field(None, gt=0)
+    """[s] Loop twin: publishing interval, a whole multiple of `dt`; none: `dt` (a CD twin publishes per scan)."""
+    heartbeat_period: float = Field(0.5, gt=0)
+    """[wall s] Period of `Twin.Heartbeat`."""
+    min_speed: float | None = Field(0.5, gt=0, le=1)
+    """[relative to nominal] Slowest speed a speed change may reach; none: constant speed (the engines' exact
+    fixed dead time)."""
     u0: float = 0.0
+    """[input unit] Actuator setpoint before the first command."""
 
     @model_validator(mode="after")
     def _check(self) -> "TwinTable":
@@ -118,8 +138,11 @@ class ActuatorTable(_Section):
     """``[actuator]``: the limits the process itself enforces on written setpoints (a valve's travel)."""
 
     u_min: float | None = None
+    """[input unit] Lower end of the actuator's travel; none: no limit."""
     u_max: float | None = None
-    max_rate: float | None = Field(None, gt=0, description="largest change per second")
+    """[input unit] Upper end of the actuator's travel (> `u_min`); none: no limit."""
+    max_rate: float | None = Field(None, gt=0)
+    """[input unit / s] Stroke speed: the largest change per second; none: no limit."""
 
     @model_validator(mode="after")
     def _check(self) -> "ActuatorTable":
@@ -133,10 +156,16 @@ class FaultTable(_Section):
 
     kind: Literal["gauge_dropout", "frozen_scan", "repeat_scan", "nan_bins", "speed_change", "actuator_stuck",
                   "heartbeat_stop"]
-    start: float = Field(ge=0, description="process time, s")
-    duration: float | None = Field(None, gt=0, description="s; none: until cleared")
-    value: float | None = Field(None, description="speed_change: the new relative speed")
-    bins: list[int] | None = Field(None, description="nan_bins: which bins (default all)")
+    """What goes wrong: no measurement quality, no new scans, old values with a new number, NaN bins, a
+    machine speed change, an actuator that ignores its setpoint, the twin's heartbeat stopped."""
+    start: float = Field(ge=0)
+    """[s] Process time at which the fault starts."""
+    duration: float | None = Field(None, gt=0)
+    """[s] How long it lasts; none: until cleared (`Twin.ClearFaults`)."""
+    value: float | None = None
+    """[relative to nominal] `speed_change`: the new machine speed (> 0)."""
+    bins: list[int] | None = None
+    """`nan_bins`: which bins (0-based); none: all."""
 
     @model_validator(mode="after")
     def _check(self) -> "FaultTable":
@@ -147,6 +176,7 @@ class FaultTable(_Section):
 
 class _TwinBase(_Section):
     description: str = ""
+    """Free text."""
     twin: TwinTable
     security: ServerSecurity = Field(default_factory=ServerSecurity)
     actuator: ActuatorTable = Field(default_factory=ActuatorTable)
@@ -158,9 +188,12 @@ class LoopTwinConfig(_TwinBase):
 
     plant: PlantTable
     disturbance: Annotated[list[SignalTable], BeforeValidator(_signal_list_in)] = Field(default_factory=list)
+    """[input unit] Input load disturbances `[[disturbance]]` (signal tables, summed, before the dead time)."""
     output_disturbance: Annotated[list[SignalTable], BeforeValidator(_signal_list_in)] = Field(default_factory=list)
+    """[output unit] Output disturbances `[[output_disturbance]]` (signal tables, added to the measurement)."""
     noise: NoiseTable | None = None
     speed: float = Field(1.0, gt=0)
+    """[relative to nominal] Loop twin: the machine speed at the start (a `speed_change` fault changes it)."""
 
 
 class CDTwinConfig(_TwinBase):
@@ -189,8 +222,11 @@ class NodeRef(_Section):
     """A node id with the linear scaling ``raw = scale * engineering + offset``."""
 
     id: str = Field(min_length=1)
+    """OPC UA node id, e.g. `"ns=2;s=Measurement.Value"`."""
     scale: float = 1.0
+    """[raw unit per engineering unit] `raw = scale * engineering + offset` (non-zero)."""
     offset: float = 0.0
+    """[raw unit] See `scale`."""
 
     @field_validator("scale")
     @classmethod
@@ -201,6 +237,7 @@ class NodeRef(_Section):
 
 
 def _node_in(v: Any) -> Any:
+    """TOML: string (node id) or table"""
     return {"id": v} if isinstance(v, str) else v
 
 
@@ -211,27 +248,44 @@ class NodesTable(_Section):
     """``[nodes]``: where the runtime reads and writes on the process's server."""
 
     measurement: Node
+    """The measurement (a value, or a CD profile)."""
     sequence: Node
+    """The sample (scan) number, written last by the server: a new number means a new sample."""
     actuator: Node
+    """Where the command is written (a value, or the CD setpoints)."""
     time: Node | None = None
+    """The process time of the sample."""
     speed: Node | None = None
+    """The relative machine speed (checked against `runtime.speed_range`)."""
     heartbeat: Node | None = None
+    """The server's heartbeat counter (checked against `runtime.heartbeat_timeout`)."""
     command_sequence: Node | None = None
+    """Where the number of the sample a command answers is written."""
     actuator_readback: Node | None = None
+    """What the actuator does (checked against the command: a stuck actuator)."""
     runtime_heartbeat: Node | None = None
+    """Where the runtime writes its own heartbeat."""
 
 
 class ClientTable(_Section):
     """``[server]``: the process's OPC UA server the runtime connects to."""
 
     endpoint: str
+    """The server's endpoint, `opc.tcp://HOST:PORT/path` (loopback unless `allow_remote`)."""
     allow_remote: bool = False
+    """Whether the endpoint may be on another host than this one."""
     security: _Policy = "Basic256Sha256_SignAndEncrypt"
+    """Security policy of the connection."""
     user: str | None = Field(None, min_length=1)
+    """User to log in as (required: every write needs a user)."""
     password_env: str | None = Field(None, min_length=1)
+    """Environment variable holding the password (give this or `password_file`)."""
     password_file: str | None = Field(None, min_length=1)
+    """File holding the password (give this or `password_env`)."""
     certificate_dir: str = "pki"
-    timeout: float = Field(4.0, gt=0, description="request timeout, wall s")
+    """Directory of the client's key and self-signed certificate (generated on first run)."""
+    timeout: float = Field(4.0, gt=0)
+    """[wall s] Request timeout."""
 
     @model_validator(mode="after")
     def _check(self) -> "ClientTable":
@@ -247,7 +301,9 @@ class ControlServerTable(_Section):
     """``[control_server]``: the runtime's own OPC UA server (operator commands, live values)."""
 
     endpoint: str
+    """Where the runtime's server listens, `opc.tcp://HOST:PORT/path` (loopback unless `allow_remote`)."""
     allow_remote: bool = False
+    """Whether the endpoint may be on another interface than loopback."""
     security: ServerSecurity = Field(default_factory=ServerSecurity)
 
     @model_validator(mode="after")
@@ -260,33 +316,54 @@ class RuntimeTable(_Section):
     """``[runtime]``: the loop's timing, fault detection, files."""
 
     kind: Literal["loop", "cd"]
-    time_factor: float = Field(1.0, gt=0, description="process seconds per wall second (as the twin's)")
+    """A single loop or a CD array (the configuration's other tables follow)."""
+    time_factor: float = Field(1.0, gt=0)
+    """[process s per wall s] The twin's: the watchdogs count in its time."""
     start_mode: Literal["auto", "manual"] = "auto"
+    """Mode at the first start (a restart from a checkpoint continues in the saved mode)."""
     u0: float = 0.0
-    setpoint_rate: float | None = Field(None, gt=0, description="loop: largest setpoint change per second "
-                                        "(a new setpoint is ramped to, none: stepped)")
-    stale_intervals: float = Field(3.0, gt=1, description="control intervals without a new sample: stale")
-    stale_min_wall: float = Field(0.2, ge=0, description="but never sooner than this many wall seconds")
-    repeat_limit: int = Field(0, ge=0, description="identical consecutive samples that make a fault (0: off)")
-    heartbeat_timeout: float | None = Field(5.0, gt=0, description="wall s without a server heartbeat")
-    runtime_heartbeat_period: float = Field(0.5, gt=0, description="wall s")
-    max_nan_fraction: float = Field(0.0, ge=0, lt=1, description="NaN bins tolerated (the rest holds)")
+    """[input unit] Output before the first command (loop)."""
+    setpoint_rate: float | None = Field(None, gt=0)
+    """[output unit / s] Loop: the largest setpoint change per second (a new setpoint is ramped to); none:
+    stepped."""
+    stale_intervals: float = Field(3.0, gt=1)
+    """[control intervals] Without a new sample for this long the measurement is stale: hold."""
+    stale_min_wall: float = Field(0.2, ge=0)
+    """[wall s] But never stale sooner than this."""
+    repeat_limit: int = Field(0, ge=0)
+    """Identical consecutive samples that make a fault (a frozen gauge); 0: off."""
+    heartbeat_timeout: float | None = Field(5.0, gt=0)
+    """[wall s] Without a change of the server's heartbeat for this long: hold; none: not checked."""
+    runtime_heartbeat_period: float = Field(0.5, gt=0)
+    """[wall s] Period of the runtime's own heartbeat (`nodes.runtime_heartbeat`)."""
+    max_nan_fraction: float = Field(0.0, ge=0, lt=1)
+    """Fraction of NaN bins tolerated in a CD profile (the controller holds those bins); beyond it: hold."""
     speed_range: list[float] = Field(default_factory=lambda: [0.5, 1.5])
-    actuator_tolerance: float = Field(1e-6, ge=0, description="readback - command beyond it: stuck")
+    """[relative to nominal] `[low, high]`, 0 < low < high: outside, the speed is out of specification."""
+    actuator_tolerance: float = Field(1e-6, ge=0)
+    """[input unit] Readback farther than this from the command counts towards a stuck actuator."""
     stuck_intervals: int = Field(2, ge=1)
+    """[control intervals] Consecutive readbacks off the command that make a stuck actuator: hold."""
     auto_recover: bool = True
-    reconnect_delay: float = Field(0.5, gt=0, description="wall s between reconnection attempts")
-    poll_interval: float | None = Field(None, gt=0, description="wall s between reads (default interval/50)")
+    """Whether a cleared fault returns to the previous mode by itself (false: hold until released)."""
+    reconnect_delay: float = Field(0.5, gt=0)
+    """[wall s] Between reconnection attempts."""
+    poll_interval: float | None = Field(None, gt=0)
+    """[wall s] Between reads while waiting for a sample; none: a fiftieth of the control interval."""
     checkpoint: str | None = None
+    """Checkpoint file (JSON, exact): a restarted runtime continues from it; none: no checkpoint."""
     audit_log: str | None = None
+    """Audit log file (JSON lines); none: no audit log."""
     history: str | None = None
-    history_flush: int = Field(20, ge=1, description="intervals between history writes")
-    durability: Literal["immediate", "deferred", "none"] = Field(
-        "deferred", description="when the checkpoint and history reach the disk: 'immediate' fsyncs the checkpoint "
-        "before the command is written; 'deferred' renames it into place before (a killed process loses nothing) "
-        "and fsyncs it in a worker thread right after (a power loss may lose the last interval); 'none' never "
-        "fsyncs")
-    max_intervals: int | None = Field(None, ge=1, description="stop after this many control intervals")
+    """History, one row per interval: a `.csv` file or a `.parquet` directory; none: no history."""
+    history_flush: int = Field(20, ge=1)
+    """[control intervals] Between history writes."""
+    durability: Literal["immediate", "deferred", "none"] = "deferred"
+    """When the checkpoint and history reach the disk: `"immediate"` fsyncs the checkpoint before the command
+    is written; `"deferred"` renames it into place before (a killed process loses nothing) and fsyncs it in a
+    worker thread right after (a power loss may lose the last interval); `"none"` never fsyncs."""
+    max_intervals: int | None = Field(None, ge=1)
+    """Stop after this many control intervals; none: run until stopped."""
 
     @model_validator(mode="after")
     def _check(self) -> "RuntimeTable":
@@ -302,6 +379,7 @@ class RuntimeTable(_Section):
 
 class _RunBase(_Section):
     description: str = ""
+    """Free text."""
     runtime: RuntimeTable
     server: ClientTable
     nodes: NodesTable
@@ -313,7 +391,10 @@ class LoopRunConfig(_RunBase):
 
     controller: ControllerTable
     plant: PlantTable | None = None
+    """The process model the controller is built with (a predictive controller's internal model); none: a
+    controller that takes none."""
     setpoint: float = 1.0
+    """[output unit] Loop runtime: the setpoint at the first start (changeable while running)."""
 
     @model_validator(mode="after")
     def _ts(self) -> "LoopRunConfig":
