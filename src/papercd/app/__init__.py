@@ -8,7 +8,11 @@ results; this package connects it to files. One module per command:
   (``papercd simulate``, ``analyze``, ``tune``, ``sweep``), its one-line errors
   and the objects it builds;
 * :mod:`papercd.app.simulate`, :mod:`~papercd.app.analyze`, :mod:`~papercd.app.tune`,
-  :mod:`~papercd.app.cd`, :mod:`~papercd.app.sweep`: what each command writes.
+  :mod:`~papercd.app.cd`, :mod:`~papercd.app.sweep`, :mod:`~papercd.app.identify`,
+  :mod:`~papercd.app.identify_cd`: what each command writes;
+* :mod:`papercd.app.runtime_config`: the models of the OPC UA twin and runtime files
+  (``papercd twin``, ``run``; the runtime itself is :mod:`papercd.runtime`);
+* :mod:`papercd.app.docs`: the configuration reference, generated from all of these models.
 
 ``papercd reproduce`` lives in :mod:`papercd.report`.
 """

@@ -8,7 +8,7 @@ Run from the repository's root::
 
 The configuration reference is written from the pydantic models of every
 configuration (:mod:`papercd.app.config`, :mod:`papercd.app.cd`,
-:mod:`papercd.app.sweep`, :mod:`papercd.runtime.config`): each key's type and
+:mod:`papercd.app.sweep`, :mod:`papercd.app.runtime_config`): each key's type and
 allowed range from its value type (or pydantic's ``Field`` bounds), its default
 from the model, its unit and meaning from the field's docstring (a string
 literal under the field that starts with ``[unit]``), a field-specific input
@@ -410,7 +410,7 @@ def _top_level(*models: type) -> list[str]:
 
 
 def _runtime_parts() -> list[str]:
-    from ..runtime.config import CDRunConfig, CDTwinConfig, LoopRunConfig, LoopTwinConfig, NodeRef
+    from .runtime_config import CDRunConfig, CDTwinConfig, LoopRunConfig, LoopTwinConfig, NodeRef
 
     loop_tables = ("plant", "disturbance", "output_disturbance", "noise", "controller")
     cd_tables = ("machine", "response", "dynamics", "misalignment", "scanner", "disturbance", "control", "limits")
