@@ -255,12 +255,14 @@ def run_identify(data: str | Path, out: str | Path, *, columns_file: str | Path 
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import pandas as pd
 
+    from .._plotting import pyplot
     from ..ident import identify
     from ..ident.plots import plot_delay_profile
     from .config import dump_toml
+
+    plt = pyplot()
 
     cols = {"time": "time", "u": "u", "y": "y"}
     opts: dict[str, Any] = {}

@@ -173,10 +173,11 @@ def run_identify_cd(bumps: str | Path, out: str | Path) -> str:
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    from .._plotting import pyplot
     from ..ident import identify_cd
     from .config import dump_toml
+
+    plt = pyplot()
 
     spec = load_bumps(bumps)
     n_bins, n_zones = spec["scans"][0].shape[1], spec["u"][0].shape[1]

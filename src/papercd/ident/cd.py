@@ -447,7 +447,7 @@ def _initial(tests: list[_Test], zones: np.ndarray, guess: np.ndarray, spacing: 
 
 def identify_cd(scans: Any, u: Any, *, scan_time: float = 20.0, bidirectional: bool = False,
                 nominal_map: ZoneMap | None = None, zone_width_mm: float | None = None,
-                bin_width_mm: float | None = None, md_trend: bool = True, **kwargs: Any) -> CDIdentResult:
+                bin_width_mm: float | None = None, md_trend: bool = True) -> CDIdentResult:
     """Identify the CD process from one or two bump tests.
 
     Parameters
@@ -482,10 +482,8 @@ def identify_cd(scans: Any, u: Any, *, scan_time: float = 20.0, bidirectional: b
     from scipy.optimize import least_squares
     from scipy.stats import t as t_dist
 
-    from .._validation import check_no_kwargs, check_scalar_positive
+    from .._validation import check_scalar_positive
 
-    check_no_kwargs("identify_cd()", kwargs, ("scan_time", "bidirectional", "nominal_map", "zone_width_mm",
-                                              "bin_width_mm", "md_trend"))
     s = check_scalar_positive("scan_time", scan_time)
     scan_list = scans if isinstance(scans, (list, tuple)) else [scans]
     u_list = u if isinstance(u, (list, tuple)) else [u]

@@ -23,7 +23,9 @@ def plot_identification(result: Any, fig: Any = None):
     -------
     matplotlib.figure.Figure
     """
-    import matplotlib.pyplot as plt
+    from .._plotting import pyplot
+
+    plt = pyplot()
 
     fig = fig or plt.figure(figsize=(10, 8))
     gs = fig.add_gridspec(3, 2, height_ratios=[2.2, 1.2, 1.2])
@@ -73,7 +75,9 @@ def plot_delay_profile(result: Any, fig: Any = None, n: int = 25):
     -------
     matplotlib.figure.Figure
     """
-    import matplotlib.pyplot as plt
+    from .._plotting import pyplot
+
+    plt = pyplot()
 
     fig = fig or plt.figure(figsize=(6, 4))
     ax = fig.add_subplot(1, 1, 1)
@@ -104,7 +108,9 @@ def plot_cd_bumps(result: Any, fig: Any = None):
     -------
     matplotlib.figure.Figure
     """
-    import matplotlib.pyplot as plt
+    from .._plotting import pyplot
+
+    plt = pyplot()
 
     zones = result.zones
     n = zones.size
@@ -148,7 +154,9 @@ def plot_cd_mapping(result: Any, fig: Any = None):
     -------
     matplotlib.figure.Figure
     """
-    import matplotlib.pyplot as plt
+    from .._plotting import pyplot
+
+    plt = pyplot()
 
     fig = fig or plt.figure(figsize=(9, 6))
     ax = fig.add_subplot(2, 1, 1)

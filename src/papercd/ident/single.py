@@ -556,7 +556,7 @@ def _response_time(kind: str, params: dict[str, float], h: float) -> float:
 
 
 def identify(t: Any, u: Any, y: Any, kind: str = "fopdt", *, drift: bool = False, max_delay: float | None = None,
-             profile: bool = True, max_nan_fraction: float = 0.5, **kwargs: Any) -> IdentResult:
+             profile: bool = True, max_nan_fraction: float = 0.5) -> IdentResult:
     """Identify a single-loop process from a bump test (or any exciting input).
 
     Parameters
@@ -600,9 +600,6 @@ def identify(t: Any, u: Any, y: Any, kind: str = "fopdt", *, drift: bool = False
     >>> round(res.delay, 1), round(res.gain, 2)
     (8.3, 1.14)
     """
-    from .._validation import check_no_kwargs
-
-    check_no_kwargs("identify()", kwargs, ("kind", "drift", "max_delay", "profile", "max_nan_fraction"))
     if kind not in (*KINDS, "auto"):
         raise ValueError(f"kind must be one of {', '.join(KINDS)} or 'auto', got {kind!r}")
     rec = prepare_record(t, u, y, max_nan_fraction=max_nan_fraction)
