@@ -17,7 +17,8 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "src" / "papercd"
 LIBRARY = ("plant", "control", "analysis", "tuning", "sim", "ident")
-PRIVATE_HELPERS = ("_validation", "_jit", "_plotting")
+# the private helpers beside the packages (_validation, _jit, _plotting, _memory, ...) belong to the library
+PRIVATE_HELPERS = tuple(sorted(p.stem for p in PACKAGE.glob("_*.py") if p.stem != "__init__"))
 APPLICATION = ("app", "cli", "report", "runtime", "view", "export", "config")
 
 
@@ -65,6 +66,16 @@ def library_files() -> list[Path]:
     files = [p for layer in LIBRARY if (PACKAGE / layer).is_dir() for p in sorted((PACKAGE / layer).rglob("*.py"))]
     files += [PACKAGE / f"{h}.py" for h in PRIVATE_HELPERS if (PACKAGE / f"{h}.py").exists()]
     return files
+
+
+def test_every_package_is_in_a_layer():
+    # a package added later is checked too: it must be declared library or application here
+    found = {p.name for p in PACKAGE.iterdir() if (p / "__init__.py").exists()}
+    found |= {p.stem for p in PACKAGE.glob("*.py") if not p.stem.startswith("_")}
+    assert set(LIBRARY) <= found, set(LIBRARY) - found
+    assert {"app", "cli", "report", "runtime", "export"} <= found
+    assert found <= set(LIBRARY) | set(APPLICATION), f"not in a layer: {sorted(found - set(LIBRARY) - set(APPLICATION))}"
+    assert {"_validation", "_jit", "_plotting", "_memory"} <= set(PRIVATE_HELPERS)
 
 
 def test_the_walk_sees_every_kind_of_import(tmp_path):
@@ -131,7 +142,7 @@ def test_the_layers_form_no_import_cycle():
 
 def test_importing_the_library_loads_no_application_module():
     code = ("import sys, papercd, papercd.plant, papercd.control, papercd.control.registry, papercd.analysis, "
-            "papercd.tuning, papercd.sim, papercd.sim.cd_sim, papercd.sim.batch\n"
+            "papercd.tuning, papercd.sim, papercd.sim.cd_sim, papercd.sim.batch, papercd.ident\n"
             "print(' '.join(m for m in sys.modules if m.split('.')[:2][-1] in "
             f"{APPLICATION!r} and m.startswith('papercd.')))")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
