@@ -4,15 +4,10 @@ Why: a fresh ``(16001, 1000)`` float64 record is 128 MB that the operating
 system maps and zeroes on first write. numpy cannot keep such blocks: glibc
 serves anything over 32 MiB with its own ``mmap`` and unmaps it on ``free``,
 so a loop that calls ``simulate()`` and drops each result pays the first touch
-on every call. Measured by ``benchmarks/bench_buffers.py`` (CPU time against
-this cache, same run; loaded 2-core host): a ``simulate()`` loop at batch 1000
-takes 1.12-1.22x with fresh pages (1730-2241 page faults a call against
-546-1057), a sweep chunk of 2000 runs 1.46x, the kernels' 51 MB delay-line
-scratch at batch 8000 1.09-1.22x, the tuner (whose time is mostly
-spent elsewhere) 1.02x; a pool owned by the consumer (the sweep's and the tuner's
-former records, a per-thread scratch pool) gained nothing over it
-(1.00-1.04x), so this is the one mechanism. Below 4 MiB the heap reuses freed
-blocks itself. This is what a caching allocator does; numpy
+on every call. What that costs, and that a pool owned by each consumer gains
+nothing over this one cache, is measured by ``benchmarks/bench_buffers.py``
+(``docs/performance-diary.md``, "Buffer reuse"). Below 4 MiB the heap reuses
+freed blocks itself. This is what a caching allocator does; numpy
 offers no hook for one short of a C extension (NEP 49 memory handlers are
 installed from C), so it is written here.
 
@@ -57,6 +52,12 @@ class RecordCacheInfo(NamedTuple):
     misses: int
 
 
+# Why it pays (benchmarks/bench_buffers.py, CPU time against this cache in the same run, loaded
+# 2-core host): a simulate() loop at batch 1000 took 1.12-1.22x with fresh pages (1730-2241 page
+# faults a call against 546-1057), a sweep chunk of 2000 runs 1.46x, the kernels' 51 MB delay-line
+# scratch at batch 8000 1.09-1.22x, the tuner 1.02x (its time is mostly spent elsewhere); a pool
+# owned by the consumer (the sweep's and the tuner's former records, a per-thread scratch pool)
+# took 1.00-1.04x, so this is the one mechanism.
 class _RecordCache:
     def __init__(self, max_bytes: int) -> None:
         self.max_bytes = max_bytes

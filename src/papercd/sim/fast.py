@@ -320,9 +320,10 @@ def _scratch(slot: str, n: int) -> np.ndarray:
     The kernels' working rings are scratch: the runners copy them back into the simulator's
     and controller's own rings (:func:`_ring_rows`). A large one comes from the record cache
     (:mod:`papercd.sim._records`), which hands back the pages of the last run's ring once it
-    is dropped: at batch 8000 (51 MB a line) fresh ``np.empty`` took 1.09-1.22x the CPU and a
-    per-thread pool 1.02x (``benchmarks/bench_buffers.py``, scratch block).
+    is dropped.
     """
+    # benchmarks/bench_buffers.py (scratch block): at batch 8000 (51 MB a line) fresh np.empty took
+    # 1.09-1.22x the CPU of this, a per-thread pool 1.02x; at batch 1000 (6.4 MB) all three alike
     return empty_record((n,))
 
 
