@@ -50,11 +50,13 @@ PASS_THROUGH = {
     "papercd.tuning.robust.tune": "constructor arguments held fixed",
     "papercd.plant.cd.CDProcess.replace": "the process's fields",
     "papercd.runtime.browse.browse_sync": "browse()'s options",
+    "papercd.view.sources.RuntimeSource": "its base class's constructor arguments",
 }
 #: the public callables whose **name is free-form data by design (every name is a field of a record)
 FREE_FORM = {
     "papercd.runtime.loop.AuditLog.write": "the event's fields",
     "papercd.runtime.loop.ControlLoop.raise_fault": "the fault's details",
+    "papercd.view.store.state_header": "further keys of the page's state record",
 }
 
 
@@ -99,6 +101,9 @@ def _unknown_keyword_calls():
         "papercd.plant.cd.CDProcess.replace": lambda: proc.replace(kq=1),
         "papercd.runtime.browse.browse_sync": lambda: importlib.import_module("papercd.runtime.browse").browse_sync(
             "opc.tcp://127.0.0.1:1", kq=1),
+        # the base's signature refuses the name before anything is read from the (absent) config
+        "papercd.view.sources.RuntimeSource": lambda: importlib.import_module("papercd.view.sources").RuntimeSource(
+            None, None, kq=1),
     }
 
 
