@@ -319,9 +319,9 @@ class IdentResult:
     def to_toml(self) -> str:
         """The model as TOML: ``[plant]`` (``gain``, ``time_constant``, ``delay``, the keys of a simulate or
         tune configuration) and ``[identification]`` (structure, intervals, fit statistics, tests)."""
-        import tomli_w
+        from .._toml import dump_toml
 
-        return tomli_w.dumps(self.to_dict())
+        return dump_toml(self.to_dict())
 
     def plot(self, fig: Any = None):
         """Data and model output, residuals, and the residual correlations (a matplotlib Figure)."""
