@@ -25,12 +25,10 @@ class ConfigError(ValueError):
 def _config_error(path: Path, exc: Exception) -> ConfigError:
     if type(exc).__name__ == "ConfigError":  # already one line naming the field
         return ConfigError(str(exc).replace("config error: ", f"config error: {path}: ", 1))
-    if isinstance(exc, ValidationError):
-        errs = exc.errors()
-        e = errs[0]
-        loc = ".".join(str(x) for x in e["loc"]) or "(file)"
-        more = f" (and {len(errs) - 1} more)" if len(errs) > 1 else ""
-        return ConfigError(f"config error: {path}: {loc}: {e['msg']}{more}")
+    if isinstance(exc, ValidationError):  # the configuration's one translator (papercd.app._schema)
+        from ..app._schema import translate
+
+        return ConfigError(str(translate(exc)).replace("config error: ", f"config error: {path}: ", 1))
     return ConfigError(f"config error: {path}: {exc}")
 
 
