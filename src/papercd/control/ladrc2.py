@@ -20,9 +20,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from .._validation import check_no_kwargs
 from ._esocore import _ESOCore
-from .ladrc import _COMMON_KWARGS
 
 __all__ = ["LADRC2"]
 
@@ -77,8 +75,7 @@ class LADRC2(_ESOCore):
 
     def __init__(self, b0: Any, wc: Any, wo: Any, ts: float, u_min: Any = None, u_max: Any = None, *,
                  discretization: str = "current", rate_limit: Any = None, u0: Any = 0.0, y_min: Any = None,
-                 y_max: Any = None, **kwargs: Any) -> None:
-        check_no_kwargs("LADRC2()", kwargs, ("b0", "wc", "wo", "ts", "discretization", *_COMMON_KWARGS))
+                 y_max: Any = None) -> None:
         self._init_core(2, b0, wc, wo, ts, discretization, u_min, u_max, rate_limit, u0, y_min=y_min, y_max=y_max)
         self._validate_params()
         self._finish_init()

@@ -27,11 +27,9 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import check_no_kwargs
 from ..plant.fopdt import FOPDT
 from ._eso import continuous_gains
 from ._esocore import _ESOCore
-from .ladrc import _COMMON_KWARGS
 from .padrc import _check_model, _lag_block, _model_steps
 
 __all__ = ["NLADRC", "PNLADRC", "DEFAULT_ALPHA", "DEFAULT_ALPHA_LAW"]
@@ -40,8 +38,6 @@ __all__ = ["NLADRC", "PNLADRC", "DEFAULT_ALPHA", "DEFAULT_ALPHA_LAW"]
 DEFAULT_ALPHA = {1: (1.0, 0.5), 2: (1.0, 0.5, 0.25)}
 #: exponents of the state error feedback: ``1/2`` (order 1) and ``3/4, 3/2`` (order 2, Han's ``0 < a1 < 1 < a2``)
 DEFAULT_ALPHA_LAW = {1: (0.5,), 2: (0.75, 1.5)}
-
-_NL_KWARGS = ("order", "alpha", "delta", "alpha_law", "delta_law", "td", "r0", "h0", "discretization")
 
 
 class NLADRC(_ESOCore):
@@ -119,9 +115,7 @@ class NLADRC(_ESOCore):
     def __init__(self, b0: Any, wc: Any, wo: Any, ts: float, u_min: Any = None, u_max: Any = None, *,
                  order: int = 1, alpha: Any = None, delta: Any = 0.1, alpha_law: Any = None, delta_law: Any = None,
                  td: bool = False, r0: Any = None, h0: Any = None, discretization: str = "euler",
-                 rate_limit: Any = None, u0: Any = 0.0, y_min: Any = None, y_max: Any = None,
-                 **kwargs: Any) -> None:
-        check_no_kwargs("NLADRC()", kwargs, ("b0", "wc", "wo", "ts", *_NL_KWARGS, *_COMMON_KWARGS))
+                 rate_limit: Any = None, u0: Any = 0.0, y_min: Any = None, y_max: Any = None) -> None:
         self._init_nl(b0, wc, wo, ts, u_min, u_max, order, alpha, delta, alpha_law, delta_law, td, r0, h0,
                       discretization, rate_limit, u0, y_min, y_max)
         self._validate_params()
@@ -188,8 +182,7 @@ class PNLADRC(NLADRC):
                  *, order: int = 1, alpha: Any = None, delta: Any = 0.1, alpha_law: Any = None,
                  delta_law: Any = None, td: bool = False, r0: Any = None, h0: Any = None,
                  discretization: str = "euler", rate_limit: Any = None, u0: Any = 0.0, y_min: Any = None,
-                 y_max: Any = None, **kwargs: Any) -> None:
-        check_no_kwargs("PNLADRC()", kwargs, ("b0", "wc", "wo", "model", "ts", *_NL_KWARGS, *_COMMON_KWARGS))
+                 y_max: Any = None) -> None:
         self._init_nl(b0, wc, wo, ts, u_min, u_max, order, alpha, delta, alpha_law, delta_law, td, r0, h0,
                       discretization, rate_limit, u0, y_min, y_max)
         self.model = _check_model(model)

@@ -48,7 +48,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ..._validation import as_param, check_no_kwargs, check_scalar_positive
+from ..._validation import as_param, check_scalar_positive
 from ...plant.fopdt import FOPDT
 from .base import cd_kind
 from .limits import ActuatorLimits, ConstraintProjector, _copy_warm, _osqp_rho
@@ -144,12 +144,9 @@ class CDMPC:
     def __init__(self, G: Any, model: FOPDT, ts: float, limits: Any = None, *, beam_sizes: Any = None,
                  horizon: int = 4, control_horizon: int = 1, weight_move: Any = 0.02, weight_u: Any = 1e-3,
                  weight_bend: Any = 1e-2, filter_factor: float = 1.0, u_ref: Any = None, target: Any = None,
-                 formulation: str = "condensed", eps: float = 1e-5, max_iter: int = 4000, **kwargs: Any) -> None:
+                 formulation: str = "condensed", eps: float = 1e-5, max_iter: int = 4000) -> None:
         from scipy import sparse
 
-        check_no_kwargs("CDMPC()", kwargs, ("G", "model", "ts", "limits", "beam_sizes", "horizon", "control_horizon",
-                                            "weight_move", "weight_u", "weight_bend", "filter_factor", "u_ref",
-                                            "target", "formulation", "eps", "max_iter"))
         g = np.asarray(G.toarray() if sparse.issparse(G) else G, dtype=float)
         if g.ndim != 2 or not np.all(np.isfinite(g)):
             raise ValueError(f"G must be a finite 2-D (bins x zones) matrix, got shape {g.shape}")
