@@ -49,6 +49,7 @@ PASS_THROUGH = {
     "papercd.control.cd.base.design_cd": "the CD kind's options",
     "papercd.tuning.robust.tune": "constructor arguments held fixed",
     "papercd.plant.cd.CDProcess.replace": "the process's fields",
+    "papercd.plant.cd.MultiBeamCDProcess.replace": "every beam's CDProcess.replace",
     "papercd.runtime.browse.browse_sync": "browse()'s options",
     "papercd.view.sources.RuntimeSource": "its base class's constructor arguments",
 }
@@ -99,6 +100,7 @@ def _unknown_keyword_calls():
         "papercd.control.cd.base.design_cd": lambda: design_cd("qp", proc, None, 20.0, filter_factor=0.6, kq=1),
         "papercd.tuning.robust.tune": lambda: pc.tune("pi", plant, budget=8, kq=1.0),
         "papercd.plant.cd.CDProcess.replace": lambda: proc.replace(kq=1),
+        "papercd.plant.cd.MultiBeamCDProcess.replace": lambda: pc.plant.cd.MultiBeamCDProcess([proc, proc]).replace(kq=1),
         "papercd.runtime.browse.browse_sync": lambda: importlib.import_module("papercd.runtime.browse").browse_sync(
             "opc.tcp://127.0.0.1:1", kq=1),
         # the base's signature refuses the name before anything is read from the (absent) config

@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from .._validation import as_scalar, check_no_kwargs
+from .._validation import as_scalar
 from ..control.base import Controller
 from ..plant.fopdt import FOPDT
 
@@ -132,8 +132,8 @@ def _search(make: Any, lo: float, hi: float, scan: int, points: int, rounds: int
 
 def simulated_margins(plant: FOPDT, controller: Controller, *, amplitude: float = 1.0, load: float = 0.0,
                       gain_max: float = 20.0, delay_max: float | None = None, t_end: float | None = None,
-                      dt: float | None = None, scan: int = 100, points: int = 12, rounds: int = 3,
-                      **kwargs: Any) -> SimulatedMargins:
+                      dt: float | None = None, scan: int = 100, points: int = 12, rounds: int = 3
+                      ) -> SimulatedMargins:
     """Gain and delay margins of a loop, decided by simulating it (module docstring).
 
     Parameters
@@ -168,8 +168,6 @@ def simulated_margins(plant: FOPDT, controller: Controller, *, amplitude: float 
     -------
     SimulatedMargins
     """
-    check_no_kwargs("simulated_margins()", kwargs, ("amplitude", "load", "gain_max", "delay_max", "t_end", "dt",
-                                                    "scan", "points", "rounds"))
     if not isinstance(plant, FOPDT) or plant.batch_size != 1:
         raise ValueError("plant must be a single papercd FOPDT (the nominal process)")
     if not isinstance(controller, Controller) or controller.batch_size != 1:

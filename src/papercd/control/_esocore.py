@@ -294,7 +294,7 @@ class _ESOCore(Controller):
         The linearisation at the origin: inside the linear zones of ``fal``
         (``|e| <= delta``) it is exact, since ``nfal(e) = e`` there.
         """
-        import control
+        import control as ct
 
         b0, wc, wo, ts = self._p("b0", index), self._p("wc", index), self._p("wo", index), self.ts
         n = self.order + 1
@@ -311,12 +311,12 @@ class _ESOCore(Controller):
             k = np.array([-wc * wc / b0, -2.0 * wc / b0, -1.0 / b0])
             kr = np.array([wc * wc / b0, 2.0 * wc / b0])
         names = dict(inputs=["ref1", "ref2", "yfb", "ueso"], outputs=["u"], name="eso")
-        cont = control.ss(a - np.outer(lc, c), np.column_stack([np.zeros((n, 2)), lc, bvec]), k[None, :],
+        cont = ct.ss(a - np.outer(lc, c), np.column_stack([np.zeros((n, 2)), lc, bvec]), k[None, :],
                           np.concatenate([kr, [0.0, 0.0]])[None, :], **names)
         l = np.array([float(np.ravel(g)[index if np.size(g) > 1 else 0]) for g in self._l])
         if self._dcode == EULER:
             ad = np.eye(n) + ts * a - np.outer(l, c)
-            disc = control.ss(ad, np.column_stack([np.zeros((n, 2)), l, ts * bvec]), k[None, :],
+            disc = ct.ss(ad, np.column_stack([np.zeros((n, 2)), l, ts * bvec]), k[None, :],
                               np.concatenate([kr, [0.0, 0.0]])[None, :], ts, **names)
             return cont, disc
         if self.order == 1:
@@ -328,20 +328,20 @@ class _ESOCore(Controller):
         m = np.eye(n) - np.outer(l, c)
         bmat = np.column_stack([np.zeros((n, 2)), ad @ l, bd])
         if self._dcode == CURRENT:
-            disc = control.ss(ad @ m, bmat, (k @ m)[None, :], np.concatenate([kr, [float(k @ l), 0.0]])[None, :],
+            disc = ct.ss(ad @ m, bmat, (k @ m)[None, :], np.concatenate([kr, [float(k @ l), 0.0]])[None, :],
                               ts, **names)
         else:
-            disc = control.ss(ad @ m, bmat, k[None, :], np.concatenate([kr, [0.0, 0.0]])[None, :], ts, **names)
+            disc = ct.ss(ad @ m, bmat, k[None, :], np.concatenate([kr, [0.0, 0.0]])[None, :], ts, **names)
         return cont, disc
 
     def _td_block(self, index: int, discrete: bool):
         """The setpoint path: the TD linearised in its linear zone (``fhan = -(x1 + 2 h0 x2) / h0^2``), or ``r`` itself."""
-        import control
+        import control as ct
 
         names = dict(inputs=["r"], outputs=["ref1", "ref2"], name="td")
         if not self.td:
             d = np.array([[1.0], [0.0]])
-            return control.ss(np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((2, 0)), d, self.ts if discrete else 0,
+            return ct.ss(np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((2, 0)), d, self.ts if discrete else 0,
                               **names)
         h0 = float(np.ravel(self._h0)[index if np.size(self._h0) > 1 else 0])
         ts = self.ts
@@ -349,18 +349,18 @@ class _ESOCore(Controller):
             # state: (v1, v2) of the last sample; outputs: this sample's updated (v1, v2)
             a = np.array([[1.0, ts], [-ts / h0 ** 2, 1.0 - 2.0 * ts / h0]])
             b = np.array([[0.0], [ts / h0 ** 2]])
-            return control.ss(a, b, a, b, ts, **names)
+            return ct.ss(a, b, a, b, ts, **names)
         a = np.array([[0.0, 1.0], [-1.0 / h0 ** 2, -2.0 / h0]])
         b = np.array([[0.0], [1.0 / h0 ** 2]])
-        return control.ss(a, b, np.eye(2), np.zeros((2, 1)), **names)
+        return ct.ss(a, b, np.eye(2), np.zeros((2, 1)), **names)
 
     def _linear_blocks(self, index: int, discrete: bool) -> tuple[list, list[str], list[float]]:
         """Subsystems besides the ESO and the TD, the names of the delay ports' ``z`` outputs, and their delays."""
-        import control
+        import control as ct
 
         dt = self.ts if discrete else 0
-        return [control.summing_junction(["y"], "yfb", dt=dt, name="fb"),
-                control.summing_junction(["u"], "ueso", dt=dt, name="ue")], [], []
+        return [ct.summing_junction(["y"], "yfb", dt=dt, name="fb"),
+                ct.summing_junction(["u"], "ueso", dt=dt, name="ue")], [], []
 
     def linear_form(self, index: int = 0) -> LinearForm:
         """Linear structure of loop ``index``: inputs ``[r, y, w...]``, outputs ``[u, z...]``.
@@ -373,7 +373,7 @@ class _ESOCore(Controller):
         """
         import warnings
 
-        import control
+        import control as ct
 
         eso_c, eso_d = self._eso_blocks(index)
         forms = []
@@ -383,9 +383,9 @@ class _ESOCore(Controller):
             wnames = [f"w{i + 1}" for i in range(len(znames))]
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # python-control warns about signals used only as outputs
-                p = control.interconnect([eso, self._td_block(index, discrete), *blocks],
+                p = ct.interconnect([eso, self._td_block(index, discrete), *blocks],
                                          inputs=["r", "y", *wnames], outputs=["u", *znames])
-            forms.append(control.ss(p.A, p.B, p.C, p.D, self.ts if discrete else 0,
+            forms.append(ct.ss(p.A, p.B, p.C, p.D, self.ts if discrete else 0,
                                     inputs=["r", "y", *wnames],
                                     outputs=["u", *[f"z{i + 1}" for i in range(len(znames))]]))
         return LinearForm(forms[0], forms[1], tuple(float(t) for t in delays))

@@ -211,11 +211,11 @@ class PNLADRC(NLADRC):
         return u
 
     def _linear_blocks(self, index: int, discrete: bool) -> tuple[list, list[str], list[float]]:
-        import control
+        import control as ct
 
         dt = self.ts if discrete else 0
         blocks = [_lag_block(self.model, index, self.ts, discrete, "ypm"),
-                  control.summing_junction(["ypm", "y", "-w1"], "yfb", dt=dt, name="fb"),
-                  control.summing_junction(["u"], "ueso", dt=dt, name="ue")]
+                  ct.summing_junction(["ypm", "y", "-w1"], "yfb", dt=dt, name="fb"),
+                  ct.summing_junction(["u"], "ueso", dt=dt, name="ue")]
         m = self.model[index] if self.model.batch_size > 1 else self.model
         return blocks, ["ypm"], [float(m.delay[0])]
