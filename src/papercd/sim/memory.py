@@ -234,14 +234,12 @@ def estimate_memory(plant: Any, controller: Any, n_steps: int | float, batch: in
         parts.append(("compiled step table", 5 * 8 * n, f"5 x {_count(n)} steps", ("t_end", "dt")))
         if not varying:
             # the fixed-delay kernels (sim/fast.py) work on copies of the plant's and the controller's
-            # delay lines in a blocked layout of 64 lanes (a batch padded to a multiple of 64); the
-            # copies are freed before the final state is copied, so at the peak they replace that copy
+            # delay lines in a blocked layout of 64 lanes (a batch padded to a multiple of 64), beside
+            # the live ones (the state is handed back without a second copy, load_state(copy=False))
             lanes = -(-b // 64) * 64
-            extra = (8 * (rows + 4) + per_loop) * (lanes - b)
-            if extra > 0:
-                parts.append(("plant delay line, compiled copy", extra,
-                              f"{_count(rows)} steps (plant.delay / {per}) x {lanes - b} padding lanes (the batch "
-                              "padded to 64), with the controller's state", ("plant.delay", "dt", "batch")))
+            parts.append(("plant delay line, compiled copy", (8 * (rows + 4) + per_loop) * lanes,
+                          f"{_count(rows)} steps (plant.delay / {per}) x {lanes} lanes (the batch padded to 64), "
+                          "with the controller's state", ("plant.delay", "dt", "batch")))
     if observer:
         parts.append(("observer record", 8 * n * b * observer, f"{observer} x {_count(n)} steps x {_loops(b)}",
                       ("t_end", "dt", "batch", "observer")))
