@@ -26,7 +26,9 @@ from runtime_support import (CD_DISTURBANCE, CD_PROCESS, OPERATOR_ENV, OPERATOR_
                              free_port, run_config, twin_config)
 
 ROOT = Path(__file__).resolve().parents[1]
-SRC = ROOT / "src"
+# the package this process tests (an installed one in CI), not necessarily the checkout's src/: the commands
+# run what the suite tests, and its compiled kernels are in that package's cache (tests/conftest.py)
+SRC = Path(pc.__file__).resolve().parents[1]
 
 
 def _env(**extra) -> dict:

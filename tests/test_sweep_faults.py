@@ -17,6 +17,7 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
+import papercd
 from papercd.app.config import ConfigError, dump_toml
 from papercd.app.sweep import load_sweep, run_sweep
 from papercd.cli import app
@@ -225,8 +226,10 @@ def _sweep_cmd(config: Path, out: Path, workers: int = 2) -> list[str]:
 
 
 def _env() -> dict[str, str]:
-    src = str(Path(__file__).resolve().parents[1] / "src")
-    return {**os.environ, "PYTHONPATH": src + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    # the package this process tests (an installed one in CI), whose kernels the suite compiled into its cache
+    # before the tests started (tests/conftest.py): `src/` of the checkout would be another copy, compiled anew
+    here = str(Path(papercd.__file__).resolve().parents[1])
+    return {**os.environ, "PYTHONPATH": here + os.pathsep + os.environ.get("PYTHONPATH", "")}
 
 
 def _children(pid: int) -> list[int]:
