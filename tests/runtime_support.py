@@ -22,6 +22,12 @@ CD_PROCESS = {"machine": {"n_zones": 16, "n_bins": 64, "zone_width_mm": 70.0, "e
               "dynamics": dict(PLANT),
               "scanner": {"scan_time": 20.0, "noise_std": 0.1, "seed": 1, "separation": "trend",
                           "filter_factor": 0.6}}
+# The CD loop's M-PADRC with an explicit tuning: the equality tests compare the runtime with simulate_cd and
+# do not depend on the setting, while the robust tuning grid costs about 1 s of CPU per controller built (the
+# runtime builds one, the reference another); `papercd run` with the tuning is the README test's
+# (tests/test_runtime_cli.py). The setting is the one the tuning picks for 10 of the 16 zones of CD_PROCESS
+# (wc ts 0.7, wo / wc 3, pm 2, Tf / ts 2); over 60 scans it takes 2-sigma from 0.88 to 0.27 (tuned: 0.26).
+CD_CONTROL = {"kind": "mpadrc", "start_scan": 3, "wc_ts": 0.7, "wo_wc": 3.0, "pm": 2.0, "tf_ts": 2.0, "b0_factor": 1.0}
 CD_DISTURBANCE = {"seed": 3, "smooth_std": 0.5, "streaks": 1, "streak_amplitude": 0.2, "drift_std": 0.2,
                   "md_amplitude": 0.3, "md_noise_std": 0.1}
 
@@ -70,7 +76,7 @@ def run_config(endpoint: str, kind: str = "loop", *, factor: float = 1e9, securi
         cfg.update(controller={"kind": "pi", "ts": 0.1, "kp": 0.133, "ki": 0.0547}, setpoint=1.0)
     else:
         cfg.update({k: v for k, v in CD_PROCESS.items()},
-                   control={"kind": "mpadrc", "start_scan": 3},
+                   control=dict(CD_CONTROL),
                    limits={"u_min": -20, "u_max": 20, "max_move": 2.0, "max_diff1": 4.0, "max_diff2": 4.0})
     if control_server is not None:
         cfg["control_server"] = {"endpoint": control_server, "security": {

@@ -24,8 +24,8 @@ from papercd.runtime import Runtime, Twin, load_history
 from papercd.runtime.security import SecretError
 from papercd.app.cd import build_cd
 from papercd.sim.cd_sim import simulate_cd
-from runtime_support import (CD_DISTURBANCE, CD_PROCESS, OPERATOR_ENV, OPERATOR_PASSWORD, PASSWORD, PASSWORD_ENV,
-                             CuttableProxy, free_port, run_config, twin_config)
+from runtime_support import (CD_CONTROL, CD_DISTURBANCE, CD_PROCESS, OPERATOR_ENV, OPERATOR_PASSWORD, PASSWORD,
+                             PASSWORD_ENV, CuttableProxy, free_port, run_config, twin_config)
 
 
 @pytest.fixture(autouse=True)
@@ -84,7 +84,7 @@ def test_cd_over_opcua_equals_simulate_cd(tmp_path):
     n = 20
     twin, rt = asyncio.run(_closed_loop(twin_config(ep, "cd"), run_config(ep, "cd", tmp=tmp_path,
                                                                           runtime={"repeat_limit": 1}), n, tmp_path))
-    setup = build_cd({**CD_PROCESS, "disturbance": CD_DISTURBANCE, "control": {"kind": "mpadrc", "start_scan": 3},
+    setup = build_cd({**CD_PROCESS, "disturbance": CD_DISTURBANCE, "control": CD_CONTROL,
                       "limits": {"u_min": -20, "u_max": 20, "max_move": 2.0, "max_diff1": 4.0, "max_diff2": 4.0},
                       "run": {"dt": 0.1, "n_scans": n}})
     ref = simulate_cd(setup.process, setup.controller, n, gauge=setup.gauge, separator=setup.separator,

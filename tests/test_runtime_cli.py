@@ -9,7 +9,6 @@ import re
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -179,22 +178,22 @@ def test_commands_report_bad_input_in_one_line(tmp_path, monkeypatch):
 
 
 def test_browse_command_lists_a_twin(tmp_path, monkeypatch):
+    # the twin runs in this process (`papercd twin` as a command is the README test's): the command under test
+    # is `papercd browse`, a process of its own against a real server on a loopback port
     monkeypatch.setenv(PASSWORD_ENV, PASSWORD)
     ep = f"opc.tcp://127.0.0.1:{free_port()}/papercd/twin"
-    twin = _start(["twin", str(_write(tmp_path / "twin.toml", twin_config(ep, factor=10.0, sync="free"))),
-                   "--duration", "120"], tmp_path, tmp_path / "twin.log")
-    try:
-        for _ in range(1200):  # until the twin says it serves (at most 120 s)
-            if "serving" in (tmp_path / "twin.log").read_text():
-                break
-            assert twin.poll() is None, (tmp_path / "twin.log").read_text()
-            time.sleep(0.1)
-        res = subprocess.run([sys.executable, "-m", "papercd.cli", "browse", ep], cwd=tmp_path, env=_env(),
-                             capture_output=True, text=True, timeout=60)
-        assert res.returncode == 0, res.stderr
-    finally:
-        twin.send_signal(signal.SIGINT)
-        twin.wait(timeout=20)
+
+    async def main():
+        twin = Twin(twin_config(ep, factor=10.0, sync="free"), base_dir=tmp_path)
+        await twin.start()
+        try:
+            return await asyncio.to_thread(subprocess.run, [sys.executable, "-m", "papercd.cli", "browse", ep],
+                                           cwd=tmp_path, env=_env(), capture_output=True, text=True, timeout=60)
+        finally:
+            await twin.stop()
+
+    res = asyncio.run(main())
+    assert res.returncode == 0, res.stderr
     lines = res.stdout.splitlines()
     assert re.search(r"ns=2;s=Measurement\.Value\s+Measurement\.Value\s+Variable\s+Double", res.stdout)
     assert any("ns=2;s=Actuator.Setpoint" in x and "writable" in x for x in lines)
