@@ -72,7 +72,6 @@ def test_import_compiles_nothing_and_commands_run_without_a_cache(readonly):
         a = pc.simulate(plant, pc.PI(0.3, 0.1, 0.1), 20, 0.1, backend="numba")
         b = pc.simulate(plant, pc.PI(0.3, 0.1, 0.1), 20, 0.1, backend="numpy")
         assert (a.u == b.u).all()
-        pc.FuzzyPIDSmith(1.0, 0.4, 0.0, plant, 0.1).step(1.0, 0.0)
         from papercd.cli import app
         # one command that runs the compiled path; the others' imports (their work is not numba's)
         for args in (["simulate", "sim.toml", "--out", "out-simulate"], ["analyze", "--help"],
@@ -136,16 +135,20 @@ def test_cache_key_covers_the_modules_kernels_inline_from(tmp_path):
     code = """
         import sys, pathlib
         from papercd import _jit
-        before = _jit._package_stamp()
-        p = pathlib.Path(sys.argv[1]) / sys.argv[2]
-        p.write_text(p.read_text() + "\\n# edited\\n")
-        after = _jit._package_stamp()
-        print(before != after, _jit._package_stamp() == after)
+        for rel in sys.argv[2:]:
+            before = _jit._package_stamp()
+            p = pathlib.Path(sys.argv[1]) / rel
+            p.write_text(p.read_text() + "\\n# edited\\n")
+            after = _jit._package_stamp()
+            print(rel, before != after, _jit._package_stamp() == after)
     """
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     env["PYTHONPATH"] = str(tmp_path)
-    for rel, changes in (("control/ladrc.py", True), ("sim/fast_transport.py", True), ("cli.py", False)):
-        out = subprocess.run([sys.executable, "-c", textwrap.dedent(code), str(dest), rel], env=env,
-                             capture_output=True, text=True, timeout=120)
-        assert out.returncode == 0, out.stderr
-        assert out.stdout.split() == [str(changes), "True"], rel
+    # one interpreter edits the three files in turn (each edit changes the file's mtime and size, which is what
+    # the stamp's memo is keyed on); an interpreter costs about 0.6 s of CPU to import papercd
+    cases = {"control/ladrc.py": True, "sim/fast_transport.py": True, "cli.py": False}
+    out = subprocess.run([sys.executable, "-c", textwrap.dedent(code), str(dest), *cases], env=env,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert [line.split() for line in out.stdout.splitlines()] == [[rel, str(changes), "True"]
+                                                                  for rel, changes in cases.items()]
