@@ -1,5 +1,8 @@
 """CD controllers: manual/auto without a bump, and state() / load_state() that continue bit for bit."""
 
+import copy
+import functools
+
 import numpy as np
 import pytest
 
@@ -19,10 +22,21 @@ def _proc():
     return CDProcess(n_zones=12, n_bins=48)
 
 
-def _decentralised(proc):
+@functools.lru_cache(maxsize=2)
+def _zone_design(n_zones, n_bins):
+    """The per-zone M-PADRC of a CDProcess(n_zones, n_bins) as designed, before any step (its robust tuning
+    costs ~0.6 s of CPU)."""
+    proc = CDProcess(n_zones=n_zones, n_bins=n_bins)
     mapper = ZoneMapper(proc.G_model, proc.model_map, mode="average", cutoff=0.8)
     zc, _ = design_zone_mpadrc(proc.dynamics, mapper, proc.model_map, 20.0, filter_factor=0.6)
-    return DecentralisedCD(zc, mapper, LIMITS)
+    return zc
+
+
+def _decentralised(proc):
+    mapper = ZoneMapper(proc.G_model, proc.model_map, mode="average", cutoff=0.8)
+    # a copy of the fresh design is what designing again gives (the tuning is deterministic); the CD controller
+    # around it, with its own OSQP projection, is new every time
+    return DecentralisedCD(copy.deepcopy(_zone_design(proc.n_zones, proc.n_bins)), mapper, LIMITS)
 
 
 def _qp(proc):

@@ -96,11 +96,13 @@ def test_stepper_state_round_trip_continues_exactly():
         b.advance(np.sin(k / 50))
 
 
-def _cd_setup(n_zones=16, n_bins=64):
+def _cd_setup(n_zones=16, n_bins=64, control=True):
     proc = CDProcess(n_zones=n_zones, n_bins=n_bins, edge_shrinkage_ratio=2.0)
     dist = CDDisturbance(smooth_std=0.5, streaks=1, streak_amplitude=0.2, drift_std=0.2, md=Sine(0.3, 300.0)
                          + FilteredNoise(0.1, 60.0, seed=4), seed=3)
     gauge = ScanningGauge(n_bins, 20.0, noise_std=0.1, seed=1)
+    if not control:  # the open-loop tests: no controller to design (its robust tuning is ~0.7 s of CPU)
+        return proc, dist, gauge, None
     mapper = ZoneMapper(proc.G_model, proc.model_map, mode="average", cutoff=0.8)
     zc, _ = design_zone_mpadrc(proc.dynamics, mapper, proc.model_map, 20.0, filter_factor=0.6)
     ctrl = DecentralisedCD(zc, mapper, ActuatorLimits(-20, 20, 2.0, 4.0, 4.0))
@@ -128,7 +130,7 @@ def test_cd_stepper_equals_simulate_cd_closed_loop():
 
 
 def test_cd_stepper_transport_speed_equals_simulate_cd_with_a_speed_profile():
-    proc, dist, gauge, _ = _cd_setup(8, 32)
+    proc, dist, gauge, _ = _cd_setup(8, 32, control=False)
     speed = lambda t: np.where(t < 100.0, 1.0, 0.75)  # noqa: E731
     u = 0.3 * np.cos(np.arange(8))
     res = simulate_cd(proc, None, 12, gauge=gauge, disturbance=dist, dt=0.1, speed=speed, u0=u)
@@ -138,7 +140,7 @@ def test_cd_stepper_transport_speed_equals_simulate_cd_with_a_speed_profile():
 
 
 def test_cd_stepper_state_restores_the_gauge_noise_too():
-    proc, dist, gauge, _ = _cd_setup(8, 32)
+    proc, dist, gauge, _ = _cd_setup(8, 32, control=False)
     a = CDStepper(proc, gauge=gauge, disturbance=dist, dt=0.1)
     for _ in range(3):
         a.scan(np.ones(8))
