@@ -113,7 +113,7 @@ def test_resume_after_interruption(tmp_path, pool_sweep):
     (part / ".chunk-000003.12345.tmp").write_bytes(b"half a file from a killed worker")
     # a lost chunk file is recomputed too; nothing is duplicated
     (part / "chunk-000001.parquet").unlink()
-    run_sweep(cfg, part, workers=2, progress=False)
+    run_sweep(cfg, part, workers=1, progress=False)  # one pool worker (~1.5 s of CPU to start) is enough
     assert not list(part.glob(".chunk-*.tmp"))
     again = load_sweep(part)
     assert again["run_id"].is_unique

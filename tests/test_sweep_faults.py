@@ -56,7 +56,8 @@ def _one_line(text: str) -> str:
 def reference(tmp_path_factory):
     """The uninterrupted sweep (18 runs, chunks of 4: five chunks, the last of 2 runs)."""
     out = tmp_path_factory.mktemp("ref") / "s"
-    run_sweep(_config(), out, workers=2, progress=False)
+    # one pool worker: each costs ~1.5 s of CPU to start, and the datasets are the same for any number
+    run_sweep(_config(), out, workers=1, progress=False)
     return load_sweep(out), out
 
 
@@ -181,7 +182,7 @@ def test_resume_repairs_every_kind_of_damaged_chunk(tmp_path, reference):
     assert part["run_id"].tolist() == list(range(4))  # only chunk 0 is sound
     assert part.attrs["missing_runs"] == list(range(4, 18))
 
-    run_sweep(_config(), out, workers=2, progress=False)
+    run_sweep(_config(), out, workers=1, progress=False)
     assert _chunks(out) == good
     pd.testing.assert_frame_equal(load_sweep(out), ref, check_exact=True)
     assert sorted(p.name for p in (out / "_stray").iterdir()) == ["chunk-000000 (copy).parquet",
@@ -284,7 +285,8 @@ def _start_cli_sweep(config: Path, out: Path, n_chunks: int):
 def long_reference(tmp_path_factory):
     """A sweep of 50 chunks (long enough to be interrupted), computed without interruption."""
     out = tmp_path_factory.mktemp("long") / "s"
-    run_sweep(_config(runs=200, chunk=4), out, workers=2, progress=False)
+    # on one worker: the interrupted sweeps below run on two, and the datasets must be equal bit for bit
+    run_sweep(_config(runs=200, chunk=4), out, workers=1, progress=False)
     return load_sweep(out)
 
 
@@ -321,5 +323,5 @@ def test_lock_ctrl_c_and_kill_9_then_the_rerun_gives_the_uninterrupted_dataset(t
     assert not _wait_gone(workers), "workers outlived their parent"
 
     # 4. the rerun completes it, equal to the uninterrupted sweep bit for bit
-    run_sweep(_config(runs=200, chunk=4), out, workers=2, progress=False)
+    run_sweep(_config(runs=200, chunk=4), out, workers=1, progress=False)
     pd.testing.assert_frame_equal(load_sweep(out), long_reference, check_exact=True)
