@@ -26,7 +26,10 @@ def limit():
 
 def _traced_peak(plant, controller, **kw) -> int:
     """Peak bytes numpy allocates during one run (tracemalloc sees numpy's allocations)."""
-    pc.simulate(plant, controller, **kw)  # compile and warm up outside the measurement
+    # compile and warm up outside the measurement: a 1 s run of the same loop (the same kernels and lazily built
+    # tables; the records are sized by the run itself) -- the peaks measured after it equal those after a full
+    # run to 1 % in every case below, at a quarter less CPU for the test
+    pc.simulate(plant, controller, **{**kw, "t_end": kw.get("t_start", 0.0) + 1.0})
     tracemalloc.start()
     try:
         res = pc.simulate(plant, controller, **kw)
