@@ -41,7 +41,7 @@ def _warm_numba_cache(group: int) -> None:
     compiling about the same 37 s of kernels. Compiled once here, before the
     workers start, every worker loads them from the cache (about 0.4 s each).
     The two halves take about the same time (ADRC, PI and fuzzy kernels; Smith,
-    varying-speed and metrics kernels). Nothing is asserted: the tests check
+    ESO-family, varying-speed and metrics kernels). Nothing is asserted: the tests check
     these loops.
     """
     from papercd.control.fuzzy_pid_smith import HAVE_NUMBA
@@ -60,6 +60,9 @@ def _warm_numba_cache(group: int) -> None:
             pc.simulate(plant, ctrl, 10.0, 0.1, backend="numba")
         return
     pc.simulate(plant, pc.FilteredSmithPI(1.0, 0.4, plant, 0.1), 10.0, 0.1, backend="numba")
+    # the ESO family's one kernel (sim/fast_eso.py, every variant; 5.5 s to compile) and the fal power loop
+    for backend in ("numba", "numpy"):
+        pc.simulate(plant, pc.NLADRC(0.94, 0.3, 1.0, 0.1, delta=0.1), 10.0, 0.1, observer=True, backend=backend)
     pc.simulate(plant, pc.PI(0.13, 0.05, 0.1), 10.0, 0.1, speed=lambda t: 1.0 + 0.01 * t, backend="numba")
     batch = pc.simulate(pc.FOPDT(np.linspace(1.0, 1.2, 4), 2.43, 8.0), pc.PI(0.13, 0.05, 0.1), 10.0, 0.1,
                         backend="numpy")
