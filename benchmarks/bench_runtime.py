@@ -46,7 +46,7 @@ import tomllib  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
-import tomli_w  # noqa: E402
+from papercd._toml import dump_toml  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
@@ -106,7 +106,7 @@ def _pct(a: list[float]) -> str:
 async def _latency(kind: str, security: str, cycles: int, tmp: Path, cd_dt: float, factor: float) -> dict:
     twin_cfg, run_cfg = _configs(kind, security, tmp, cd_dt, factor)
     tpath = tmp / f"twin-{kind}.toml"
-    tpath.write_text(tomli_w.dumps(twin_cfg))
+    tpath.write_text(dump_toml(twin_cfg))
     log = open(tmp / f"twin-{kind}.log", "wb")
     proc = subprocess.Popen([sys.executable, "-m", "papercd.cli", "twin", str(tpath)], cwd=tmp, stdout=log,
                             stderr=subprocess.STDOUT, env=dict(os.environ, PYTHONPATH=str(ROOT / "src")))

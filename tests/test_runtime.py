@@ -175,8 +175,11 @@ def fault_run(tmp_path_factory):
                 await asyncio.sleep(0.005)
                 if task.done():
                     task.result()
-            await proxy.cut()  # a lost network: connections dropped, new ones refused for 0.4 s
-            await asyncio.sleep(0.4)
+            # a lost network: connections dropped, new ones refused for 1 s, over three times the twin's
+            # lockstep timeout (0.3 s), so the twin runs on and samples are missed even when a loaded
+            # machine delays this event loop (0.4 s was not always enough at a load average of 17)
+            await proxy.cut()
+            await asyncio.sleep(1.0)
             await proxy.restore()
             await asyncio.wait_for(task, timeout=120)
         finally:

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import tomli_w
+from papercd._toml import dump_toml
 from typer.testing import CliRunner
 
 import papercd as pc
@@ -209,5 +209,5 @@ def _drop_none(x):
 
 def _write(path: Path, cfg: dict) -> Path:
     """TOML has no null: an unset key takes its default."""
-    path.write_text(tomli_w.dumps(_drop_none(cfg)))
+    path.write_text(dump_toml(_drop_none(cfg)))
     return path

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import tomli_w
+from papercd._toml import dump_toml
 from hypothesis import given, strategies as st
 from hypothesis.extra import numpy as hnp
 
@@ -266,7 +266,7 @@ def test_replay_of_a_runtime_history_gives_back_its_rows(tmp_path, fmt):
             loop.command("mode", "manual", user="ann")
     loop.history.flush()
     run_file = tmp_path / "run.toml"
-    run_file.write_text(tomli_w.dumps(_no_none(rc)))
+    run_file.write_text(dump_toml(_no_none(rc)))
     r = load_replay(hist, run_config=run_file, heatmap_scans=4, variance_window=3)
     assert r.kind == "cd" and list(r.seq) == list(range(12)) and r.limits["max_diff2"] == 4.0
     assert r.mode[5] == "auto" and r.mode[6] == "manual"
@@ -381,7 +381,7 @@ def _env(**extra) -> dict:
 def test_view_command_refuses_without_password_and_serves_a_replay(tmp_path):
     cfg = tmp_path / "view.toml"
     port = free_port()
-    cfg.write_text(tomli_w.dumps(_cfg() | {"view": {**_cfg()["view"], "port": port}}))
+    cfg.write_text(dump_toml(_cfg() | {"view": {**_cfg()["view"], "port": port}}))
     env = _env()
     env.pop(VIEW_ENV, None)
     bad = subprocess.run([sys.executable, "-m", "papercd.cli", "view", str(cfg)], env=env, capture_output=True,
