@@ -419,6 +419,13 @@ def test_non_finite_measurement_holds_last_valid(name):
 
 
 # ----------------------------------------------------------------- validation
+def _changed_delay(value):
+    # a model whose delay was changed after FOPDT checked it (FOPDT itself refuses such a delay)
+    m = pc.FOPDT(1, 1, 0.25)
+    m.delay = np.array([value])
+    return m
+
+
 BAD = [
     (lambda: pc.LADRC(0.0, 1, 1, TS), ValueError, "b0"),
     (lambda: pc.LADRC(1, -1, 1, TS), ValueError, "wc"),
@@ -428,15 +435,16 @@ BAD = [
     (lambda: pc.LADRC(1, 1, 1, TS, u_min=1, u_max=0), ValueError, "u_min"),
     (lambda: pc.LADRC(1, 1, 1, TS, rate_limit=0), ValueError, "rate_limit"),
     (lambda: pc.LADRC(1, 1, 1, TS, gain=2), TypeError, "gain"),
-    (lambda: pc.DelayedInputADRC(1, 1, 1, 0.25, 0.1), ValueError, r"delay=0.25.*ts=0.1"),
-    (lambda: pc.DelayedInputADRC(1, 1, 1, -0.1, 0.1), ValueError, "delay"),
-    (lambda: pc.PADRC(1, 1, 1, pc.FOPDT(1, 1, 0.25), 0.1), ValueError, r"model\.delay=0\.25.*ts=0\.1.*not repres"),
+    # fractional delays (0.25 s at ts = 0.1) are exact now; negative or non-finite ones name the range
+    (lambda: pc.DelayedInputADRC(1, 1, 1, np.nan, 0.1), ValueError, "delay must be finite"),
+    (lambda: pc.DelayedInputADRC(1, 1, 1, -0.1, 0.1), ValueError, r"delay must be in \[0, inf\)"),
+    (lambda: pc.PADRC(1, 1, 1, _changed_delay(-0.25), 0.1), ValueError, r"model\.delay=-0\.25 .*\[0, inf\)"),
     (lambda: pc.PADRC(1, 1, 1, (1, 1, 1), 0.1), TypeError, "model"),
     (lambda: pc.PADRC(1, 1, 1, pc.FOPDT(1, 1, 1), 0.1, pm=2), TypeError, "pm"),
     (lambda: pc.MPADRC(1, 1, 1, pc.FOPDT(1, 1, 1), 0.5, 1, 0.1), ValueError, r"pm must be in \[1, inf\)"),
     (lambda: pc.MPADRC(1, 1, 1, pc.FOPDT(1, 1, 1), 2, -1, 0.1), ValueError, r"tf must be in \[0, inf\)"),
     (lambda: pc.MPADRC(-1, 1, 1, pc.FOPDT(1, 1, 1), 2, 1, 0.1), ValueError, "b0"),
-    (lambda: pc.MPADRC(1, 1, 1, pc.FOPDT(1, 1, 0.25), 2, 1, 0.1), ValueError, r"model\.delay.*not repres"),
+    (lambda: pc.MPADRC(1, 1, 1, _changed_delay(np.inf), 2, 1, 0.1), ValueError, r"model\.delay=inf .*\[0, inf\)"),
     (lambda: pc.MPADRC(1, 1, 1, pc.FOPDT(1, 1, 1), 2, 1, 0.1, feedback="smith"), ValueError,
      "feedback must be one of 'filtered', 'weighted'"),
     (lambda: pc.MPADRC(1, 1, 1, pc.FOPDT(1, 1, 1), 2, 1, 0.1, Tm=3), TypeError, "Tm"),

@@ -479,6 +479,12 @@ def test_batch_equals_separate_loops():
         np.testing.assert_allclose(batch.u[:, i], one.u, rtol=0, atol=1e-12)
 
 
+def _negative_delay() -> pc.FOPDT:
+    m = _model()
+    m.delay = np.array([-1.0])
+    return m
+
+
 BAD = [
     (lambda: pc.FuzzyPIDSmith(-1.0, 0.5, 0.0, _model(), 0.1), ValueError, "kp"),
     (lambda: pc.FuzzyPIDSmith(1.0, -0.5, 0.0, _model(), 0.1), ValueError, "ki"),
@@ -486,7 +492,9 @@ BAD = [
     (lambda: pc.FuzzyPIDSmith(1.0, 0.5, 0.0, _model(), 0.1, ke=0.0), ValueError, "ke"),
     (lambda: pc.FuzzyPIDSmith(1.0, 0.5, 0.0, _model(), 0.1, sp=-1), ValueError, "sp"),
     (lambda: pc.FuzzyPIDSmith(1.0, 0.5, 0.0, _model(), 0.1, tdf=0), ValueError, "tdf"),
-    (lambda: pc.FuzzyPIDSmith(1.0, 0.5, 0.0, _model(8.05), 0.1), ValueError, r"model\.delay.*ts=0\.1"),
+    # a fractional model delay (8.05 s at ts = 0.1) is exact now; a negative one (set after FOPDT checked it) is not
+    (lambda: pc.FuzzyPIDSmith(1.0, 0.5, 0.0, _negative_delay(), 0.1), ValueError,
+     r"model\.delay=-1\.0 must be a finite delay in \[0, inf\)"),
     (lambda: pc.FuzzyPIDSmith(1.0, 0.5, 0.0, (1, 2, 3), 0.1), TypeError, "model"),
     (lambda: pc.FuzzyPIDSmith(1.0, 0.5, 0.0, _model(), 0.1, fuzzy="skfuzzy"), ValueError, "fuzzy"),
     (lambda: pc.FuzzyPIDSmith(1.0, 0.5, 0.0, _model(), 0.1, kc=2), TypeError, "kc"),

@@ -275,7 +275,9 @@ def test_feedback_signal_response_validation():
     c = pc.MPADRC(B0, WC, WO, MODEL, PM, TF, 0.1)
     with pytest.raises(ValueError, match="dt"):
         c.feedback_signal_response(10.0, dt=0.0)
-    with pytest.raises(ValueError, match="model.delay"):
-        c.feedback_signal_response(10.0, dt=0.3)
+    # a step the model delay is not a whole multiple of (8 s = 26.7 samples of 0.3 s) is exact now:
+    # the signal starts at rest and settles at the model's gain
+    t, yfb = c.feedback_signal_response(60.0, dt=0.3)
+    assert t.size == 201 and yfb[0] == 0.0 and abs(yfb[-1] - float(MODEL.gain[0])) < 1e-6
     with pytest.raises(ValueError, match="t_end"):
         c.feedback_signal_response(10.05)

@@ -186,8 +186,16 @@ BAD = [
     (lambda: pc.NLADRC(1, 1, 1, TS, td="yes"), TypeError, "td must be True or False"),
     (lambda: pc.NLADRC(1, 1, 1, TS, discretization="zoh"), ValueError, "discretization must be one of"),
     (lambda: pc.NLADRC(1, 1, 1, TS, beta=(1, 2)), TypeError, "beta"),
-    (lambda: pc.PNLADRC(1, 1, 1, pc.FOPDT(1, 1, 0.25), TS), ValueError, r"model\.delay=0\.25"),
+    (lambda: pc.PNLADRC(1, 1, 1, _bad_delay(np.nan), TS), ValueError, r"model\.delay=nan must be a finite delay in "
+                                                                        r"\[0, inf\)"),
 ]
+
+
+def _bad_delay(value):
+    # a model whose delay was changed after FOPDT checked it (a fractional delay, 0.25 s at TS, is exact now)
+    m = pc.FOPDT(1, 1, 0.25)
+    m.delay = np.array([value])
+    return m
 
 
 @pytest.mark.parametrize("make,exc,match", BAD)

@@ -198,11 +198,20 @@ def test_default_filter_and_registry():
                       pc.FilteredSmithPI)
 
 
+def _bad_delay(value):
+    m = _model()
+    m.delay = np.array([value])
+    return m
+
+
 BAD = [
     (lambda: pc.FilteredSmithPI(-1.0, 0.4, _model(), 0.1), ValueError, "kp"),
     (lambda: pc.FilteredSmithPI(1.0, -0.4, _model(), 0.1), ValueError, "ki"),
     (lambda: pc.FilteredSmithPI(1.0, 0.4, _model(), 0.1, tf=-1.0), ValueError, "tf"),
-    (lambda: pc.FilteredSmithPI(1.0, 0.4, _model(delay=8.05), 0.1), ValueError, r"model\.delay.*ts=0\.1"),
+    # a fractional model delay (8.05 s at ts = 0.1) is exact now; a negative or non-finite one (a model
+    # changed after FOPDT checked it) is refused with the parameter and its range
+    (lambda: pc.FilteredSmithPI(1.0, 0.4, _bad_delay(-0.5), 0.1), ValueError, r"model\.delay=-0\.5 .*\[0, inf\)"),
+    (lambda: pc.FilteredSmithPI(1.0, 0.4, _bad_delay(np.inf), 0.1), ValueError, r"model\.delay=inf .*\[0, inf\)"),
     (lambda: pc.FilteredSmithPI(1.0, 0.4, "plant", 0.1), TypeError, "model"),
     (lambda: pc.FilteredSmithPI(1.0, 0.4, _model(), 0.1, Tf=2.0), TypeError, "Tf"),
     (lambda: pc.FilteredSmithPI(1.0, 0.4, _model(), -0.1), ValueError, "ts"),

@@ -109,7 +109,7 @@ class ControllerEval:
     form : LinearForm
         The controller's linear structure ``[u; z] = P [r; y; w]``, ``w_i = e^{-tau_i s} z_i``.
     discrete : bool
-        Use the discrete ``P`` (evaluated at ``z = exp(s ts)``, delays ``round(tau / ts)``
+        Use the discrete ``P`` (evaluated at ``z = exp(s ts)``, delays the whole samples of ``tau / ts``
         samples) instead of the continuous one.
 
     Raises
@@ -141,7 +141,8 @@ class ControllerEval:
         if np.any(tau < 0) or not np.all(np.isfinite(tau)):
             raise ValueError(f"internal delays must be finite and >= 0, got {tau.tolist()}")
         if discrete:
-            self.n_delay = np.round(tau / self.ts)
+            # the whole samples: the discrete z already carries a fraction (LinearForm.discrete_steps)
+            self.n_delay = np.array(form.discrete_steps(), dtype=float)
             tau = self.n_delay * self.ts
         self.tau = tau
         self.m = m

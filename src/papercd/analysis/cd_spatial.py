@@ -155,7 +155,7 @@ def _linear_form_ss(form: Any) -> tuple[np.ndarray, ...]:
     sys = form.discrete
     a0, b0, c0, d0 = (np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))
     ts = float(sys.dt)
-    delays = [int(round(t / ts)) for t in form.delays]
+    delays = list(form.discrete_steps())  # whole samples; a fraction is in the discrete z itself
     m = len(delays)
     nx = a0.shape[0]
     if m == 0:

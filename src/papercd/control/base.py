@@ -83,8 +83,10 @@ class LinearForm:
         Continuous-time ``P`` (the equivalent the discrete controller
         approximates for small ``ts``).
     discrete : control.StateSpace
-        Discrete-time ``P`` with sample time ``ts``; its delays are
-        ``round(delay / ts)`` samples.
+        Discrete-time ``P`` with sample time ``ts``; its delay ports are the
+        whole samples ``n`` of ``delay = (n + f) ts`` (:meth:`discrete_steps`):
+        a fraction ``f`` is carried exactly by ``z`` itself (the model lag behind
+        ``f ts``, the modified z-transform, or the fractionally delayed command).
     delays : tuple of float
         Dead time of each delay port in seconds.
     """
@@ -113,6 +115,13 @@ class LinearForm:
             cr[i], cy[i] = g[0], g[1]
         return cr, cy
 
+    def discrete_steps(self) -> tuple[int, ...]:
+        """Whole samples of each delay port of the discrete form: ``floor(delay / ts)`` (to ``1e-9`` samples)."""
+        from ..plant.fopdt import delay_split
+
+        n, _ = delay_split(np.asarray(self.delays, dtype=float).reshape(-1), float(self.discrete.dt))
+        return tuple(int(v) for v in n)
+
     def frequency_response(self, omega: Any, *, discrete: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Exact complex gains ``(C_r, C_y)`` with ``u = C_r r + C_y y``.
 
@@ -134,7 +143,7 @@ class LinearForm:
         if discrete:
             ts = float(self.discrete.dt)
             z = np.exp(1j * w * ts)
-            n = np.array([round(tau / ts) for tau in self.delays], dtype=float)
+            n = np.array(self.discrete_steps(), dtype=float)
             return self._eval(self.discrete, z, z[None, :] ** (-n[:, None]) if len(n) else np.zeros((0, w.size)))
         s = 1j * w
         tau = np.asarray(self.delays, dtype=float)

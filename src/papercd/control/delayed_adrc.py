@@ -12,11 +12,15 @@ from typing import Any
 
 import numpy as np
 
+from .._jit import py_func
 from .._memory import check_allocation
 from .._validation import as_param
-from .ladrc import _ADRCCore, _whole_steps
+from ._model import check_model_delay, delayed_input
+from .ladrc import _ADRCCore
 
 __all__ = ["DelayedInputADRC"]
+
+_delayed = py_func(delayed_input)
 
 
 class DelayedInputADRC(_ADRCCore):
@@ -28,8 +32,9 @@ class DelayedInputADRC(_ADRCCore):
         Input gain estimate, controller and observer bandwidths (rad/s), all
         ``> 0`` (as :class:`~papercd.control.ladrc.LADRC`).
     delay : float or array_like
-        Input delay of the ESO in seconds, ``>= 0``, a whole multiple of
-        ``ts`` (``0`` gives plain LADRC). Usually the process dead time.
+        Input delay of the ESO in seconds, any finite ``>= 0`` (``0`` gives
+        plain LADRC). Usually the process dead time; a fractional number
+        ``n + f`` of samples is exact (see Notes).
     ts : float
         Sample time in seconds, ``> 0``.
     u_min, u_max, rate_limit, u0, y_min, y_max
@@ -39,7 +44,11 @@ class DelayedInputADRC(_ADRCCore):
     Notes
     -----
     Discrete form: the LADRC update of :mod:`papercd.control.ladrc` with the
-    prediction ``xpred(k+1) = Ad xhat(k) + Bd u(k - n)``, ``n = delay / ts``.
+    prediction ``xpred(k+1) = Ad xhat(k) + Bd u_d(k)``: for ``delay = (n + f) ts``
+    the held command delayed by ``delay`` is ``u(k-n-1)`` over the first ``f ts``
+    of the step and ``u(k-n)`` over the rest, and the ESO integrates its input,
+    so ``u_d(k) = (1 - f) u(k-n) + f u(k-n-1)`` is exact (``u(k-n)`` for a
+    whole number of samples).
 
     Examples
     --------
@@ -58,7 +67,7 @@ class DelayedInputADRC(_ADRCCore):
                  rate_limit: Any = None, u0: Any = 0.0, y_min: Any = None, y_max: Any = None) -> None:
         self._init_core(b0, wc, wo, ts, u_min, u_max, rate_limit, u0, y_min, y_max)
         self.delay = as_param("delay", delay, lo=0.0)
-        self._n = _whole_steps("delay", self.delay, "ts", self.ts)
+        self._n, self._f = check_model_delay("delay", self.delay, self.ts)
         self._validate_params()
         self._finish_init()
 
@@ -73,15 +82,21 @@ class DelayedInputADRC(_ADRCCore):
                          f"(delay / ts + 1) = {rows:.4g} samples x {loops} x 8 B", ("delay", "ts"))
         n = np.broadcast_to(self._n, (batch_size,)).copy()
         self._nb = n
-        self._size = int(n.max()) + 1  # u(k) is written before u(k - n) is read
+        f = np.broadcast_to(self._f, (batch_size,)).copy()
+        self._fractional = bool(np.any(f > 0))
+        self._w_old, self._w_new = f, 1.0 - f
+        # u(k) is written before u(k - n) (and u(k - n - 1) for a fractional delay) is read
+        self._size = int(n.max()) + (2 if self._fractional else 1)
         self._ubuf = np.tile(self._u_last, (self._size, 1))
         self._k = 0
         self._uniform = bool(np.all(n == n[0]))
         self._cols = np.arange(batch_size)
 
     def coefficients(self) -> dict[str, Any]:
-        """:meth:`_ADRCCore.coefficients` and ``n``, the delay in samples per loop ``(B,)``."""
-        return {**super().coefficients(), "n": self._nb}
+        """:meth:`_ADRCCore.coefficients` and ``n``, the whole samples of the delay per loop ``(B,)``, and
+        for the fraction ``f``: ``w_new = 1 - f``, ``w_old = f`` ``(B,)`` and ``fractional`` (any ``f > 0``)."""
+        return {**super().coefficients(), "n": self._nb, "w_new": self._w_new, "w_old": self._w_old,
+                "fractional": self._fractional}
 
     def _reinit_models(self, bad: np.ndarray, y: np.ndarray, u: np.ndarray) -> None:
         # the delay line as if u had always been applied
@@ -93,15 +108,25 @@ class DelayedInputADRC(_ADRCCore):
         buf[k % size] = u
         self._k = k + 1
         if self._uniform:
-            return buf[(k - int(self._nb[0])) % size]
-        return buf[(k - self._nb) % size, self._cols]
+            n0 = int(self._nb[0])
+            new = buf[(k - n0) % size]
+            old = buf[(k - n0 - 1) % size] if self._fractional else None
+        else:
+            new = buf[(k - self._nb) % size, self._cols]
+            old = buf[(k - self._nb - 1) % size, self._cols] if self._fractional else None
+        return new if old is None else _delayed(new, old, self._w_new, self._w_old)
 
     def _linear_blocks(self, index: int, discrete: bool) -> tuple[list, list[str], list[float]]:
         import control as ct
 
         dt = self.ts if discrete else 0
-        # z1 = u, w1 = u(t - delay) drives the ESO prediction
+        # z1 = u, w1 = u(t - delay) drives the ESO prediction; discrete with a fraction f of a sample:
+        # z1 = (1 - f) u(k) + f u(k-1) (one state), which the port delays by the whole samples
+        delay = self._p("delay", index)
+        f = float(np.broadcast_to(self._f, (self.batch_size,))[index]) if discrete else 0.0
         blocks = [ct.summing_junction(["y"], "yfb", dt=dt, name="fb"),
-                  ct.summing_junction(["w1"], "ueso", dt=dt, name="ue"),
-                  ct.summing_junction(["u"], "zu", dt=dt, name="ucopy")]
-        return blocks, ["zu"], [self._p("delay", index)]
+                  ct.summing_junction(["w1"], "ueso", dt=dt, name="ue")]
+        if f == 0.0:
+            return blocks + [ct.summing_junction(["u"], "zu", dt=dt, name="ucopy")], ["zu"], [delay]
+        return blocks + [ct.ss([[0.0]], [[1.0]], [[f]], [[1.0 - f]], dt, inputs=["u"], outputs=["zu"],
+                               name="ufrac")], ["zu"], [delay]

@@ -30,11 +30,12 @@ from .._jit import inline as _inline
 from .._jit import njit as _njit
 from .._jit import py_func
 from .._validation import as_param
-from ..plant.fopdt import FOPDT, lag_step
+from ..plant.fopdt import FOPDT, lag_step, lag_step_frac
 from .base import Controller, LinearForm
 from .fuzzy import fuzzy_table, infer, infer_one
 from .padrc import smith_feedback
-from .smith_pi import SmithModel, SmithStateMixin, finish_init_with_model
+from ._model import PredictorModel, fractional_model_port
+from .smith_pi import SmithStateMixin, finish_init_with_model
 
 _smith_fb = py_func(smith_feedback)
 
@@ -154,12 +155,13 @@ def _control_kernel(r, y, ym, ym1, e_prev, d_prev, first, a, bcoef, ke, kec, kp0
 
 @_njit
 def _commit_kernel(u, e, d, kp, ki, kd, ts, x_p, phi_p, c_p, n_p, buf_p, k_p, x_m, phi_m, c_m, n_m, buf_m,
-                   k_m):  # pragma: no cover - compiled; checked against numpy in tests
+                   k_m, co_m, frac_m):  # pragma: no cover - compiled; checked against numpy in tests
     """:meth:`FuzzyPIDSmith._commit` fused: the tracking integrator and both model simulators.
 
-    The two model steps are :meth:`DiscreteFOPDT.advance` for a constant
-    speed and a whole-sample delay (what :class:`SmithModel` builds), done in
-    place on the simulators' own state arrays, operation for operation.
+    The two model steps are :meth:`DiscreteFOPDT.advance` at constant speed
+    (what :class:`~papercd.control._model.PredictorModel` builds; the delayed
+    model with the fractional delay's ``c_old u[k-n-1]`` term when ``frac_m``),
+    done in place on the simulators' own state arrays, operation for operation.
     """
     nb = u.shape[0]
     integral = np.empty(nb)
@@ -174,7 +176,11 @@ def _commit_kernel(u, e, d, kp, ki, kd, ts, x_p, phi_p, c_p, n_p, buf_p, k_p, x_
         buf_p[row_p, b] = ub
         x_p[b] = lag_step(x_p[b], phi_p[b], c_p[b], buf_p[(k_p - n_p[b]) % size_p, b])
         buf_m[row_m, b] = ub
-        x_m[b] = lag_step(x_m[b], phi_m[b], c_m[b], buf_m[(k_m - n_m[b]) % size_m, b])
+        new_m = buf_m[(k_m - n_m[b]) % size_m, b]
+        if frac_m:
+            x_m[b] = lag_step_frac(x_m[b], phi_m[b], c_m[b], new_m, co_m[b], buf_m[(k_m - n_m[b] - 1) % size_m, b])
+        else:
+            x_m[b] = lag_step(x_m[b], phi_m[b], c_m[b], new_m)
     return integral
 
 
@@ -206,7 +212,7 @@ class FuzzyPIDSmith(SmithStateMixin, Controller):
         ``2.08, 0.55, 0`` (:data:`TABLE1_GAINS`).
     model : FOPDT
         Internal model ``K_m / (T_m s + 1) e^{-l_m s}`` (may be batched);
-        ``model.delay`` must be a whole multiple of ``ts``.
+        ``model.delay`` is any ``l_m >= 0`` (fractional samples of ``ts`` are exact).
     ts : float
         Sample time in seconds.
     ke : float or array_like, optional
@@ -307,7 +313,7 @@ class FuzzyPIDSmith(SmithStateMixin, Controller):
         self.fuzzy = fuzzy
         self.backend = backend
         self._compiled = backend == "numba" or (backend == "auto" and HAVE_NUMBA)
-        self._smith = SmithModel(model, self.ts, type(self).__name__)
+        self._smith = PredictorModel(model, self.ts, type(self).__name__)
         self.model = model
         self.kp = as_param("kp", kp, lo=0.0)
         self.ki = as_param("ki", ki, lo=0.0)
@@ -402,7 +408,8 @@ class FuzzyPIDSmith(SmithStateMixin, Controller):
             # after reset/load_state, never shared with a saved state)
             self.integral = _commit_kernel(u, self._e, self._d, kp, ki, kd, self.ts,
                                            p.x, p._lag.phi, p._lag.c_new, p.n, p.buffer, p.k,
-                                           m.x, m._lag.phi, m._lag.c_new, m.n, m.buffer, m.k)
+                                           m.x, m._lag.phi, m._lag.c_new, m.n, m.buffer, m.k, m._lag.c_old,
+                                           m._fractional)
             p.k += 1
             m.k += 1
             return
@@ -464,7 +471,7 @@ class FuzzyPIDSmith(SmithStateMixin, Controller):
 
         kp, ki, kd, tdf = (self._p(name, index) for name in ("kp", "ki", "kd", "tdf"))
         ts = self.ts
-        km, tm, n = self._smith.parameters(index)
+        km, tm, lm = self._smith.parameters(index)
         # ---- continuous: states [I, xd, xm]; e = r - y + w - xm; D = (kd/tdf)(e - xd), xd' = (e - xd)/tdf
         ce = np.array([0.0, 0.0, -1.0])
         de = np.array([1.0, -1.0, 1.0])
@@ -498,4 +505,5 @@ class FuzzyPIDSmith(SmithStateMixin, Controller):
         ad[3], bd[3] = cm * cu, cm * du
         ad[3, 3] += phim
         disc = ct.ss(ad, bd, np.vstack([cu, [0.0, 0.0, 0.0, 1.0]]), np.vstack([du, np.zeros(3)]), ts)
-        return LinearForm(cont, disc, (n * ts,))
+        # a fractional model delay: z becomes the lag behind the fraction, the port delays the whole samples
+        return LinearForm(cont, fractional_model_port(disc, km, tm, lm), (self._smith.port_delay(index),))

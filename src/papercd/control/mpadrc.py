@@ -36,7 +36,7 @@ from .._validation import as_param, check_scalar_positive
 from ..plant.fopdt import FOPDT
 from .base import LinearForm
 from .ladrc import _ADRCCore
-from .padrc import _check_model, _lag_block, _model_steps, check_model_lines
+from ._model import PredictorModel, check_model, fractional_model_block, model_lag_block
 
 __all__ = ["MPADRC", "FEEDBACK_READINGS", "feedback_filtered", "feedback_weighted", "filters_start_filtered",
            "filters_start_weighted"]
@@ -118,9 +118,9 @@ class MPADRC(_ADRCCore):
     b0, wc, wo : float or array_like
         Input gain estimate, controller and observer bandwidths (rad/s), all ``> 0``.
     model : FOPDT
-        Internal model ``K_m / (T_m s + 1) e^{-l_m s}``, may be batched.
-        With ``feedback="filtered"`` at constant speed its delay must be a
-        whole multiple of ``ts``.
+        Internal model ``K_m / (T_m s + 1) e^{-l_m s}``, may be batched; its
+        delay is any ``l_m >= 0`` (a fractional number of samples of ``ts`` is
+        simulated exactly, so a scan-rate controller takes an 8 s delay at 20 s scans).
     pm : float or array_like
         Pade parameter ``p_m >= 1`` (``1``: plain ADRC; large: PADRC).
     tf : float or array_like
@@ -178,9 +178,8 @@ class MPADRC(_ADRCCore):
         # Instance attribute shadows the class default: the engine then calls set_speed() each sample.
         self.uses_speed = self.speed_scheduled
         self.min_speed = check_scalar_positive("min_speed", min_speed)
-        self.model = _check_model(model)
-        if self._filtered and not self.speed_scheduled:
-            _model_steps(self.model, self.ts)
+        self.model = check_model(model)
+        self._line = PredictorModel(self.model, self.ts, "MPADRC")
         self.pm, self.tf = pm, tf
         self._speed: Any = 1.0
         self._validate_params()
@@ -238,22 +237,15 @@ class MPADRC(_ADRCCore):
 
     # ------------------------------------------------------------ internal models
     def _reset_models(self, batch_size: int) -> None:
-        m = self.model
-        u0 = self._u_last
         self._speed = 1.0
         self._update_w()
-        self._sim_p = FOPDT(m.gain, m.time_constant, 0.0).discretize(self.ts, batch_size=batch_size, u0=u0)
-        if self._filtered:
-            check_model_lines("MPADRC()", m, self.ts, batch_size,
-                              min(1.0, self.min_speed) if self.speed_scheduled else None)
-        if not self._filtered:
-            self._sim_m = None  # the literal eq. (14) has no delayed model
-        elif self.speed_scheduled:
-            # Position-indexed delay line (TransportDelay inside DiscreteFOPDT), sized for min_speed.
-            self._sim_m = m.discretize(self.ts, batch_size=batch_size, u0=u0,
-                                       speed=np.array([1.0, min(1.0, self.min_speed)]))
-        else:
-            self._sim_m = m.discretize(self.ts, batch_size=batch_size, u0=u0)
+        if self._line.model is not self.model:  # the model was replaced: the line follows it
+            self._line = PredictorModel(check_model(self.model), self.ts, "MPADRC")
+        # the literal eq. (14) has no delayed model; speed scheduled: a position-indexed delay line
+        # (TransportDelay inside DiscreteFOPDT), sized for min_speed
+        self._sim_p, self._sim_m = self._line.reset(
+            batch_size, self._u_last, delayed=self._filtered,
+            min_speed=min(1.0, self.min_speed) if self.speed_scheduled else None)
         self._xw = np.zeros(batch_size)
         self._xd = np.zeros(batch_size)
 
@@ -299,12 +291,7 @@ class MPADRC(_ADRCCore):
             self._xw = np.where(bad, _start_w(y, self._sim_p.x, self._gw), self._xw)
 
     def _advance_models(self, u: np.ndarray) -> np.ndarray:
-        self._sim_p.advance(u)
-        if self._sim_m is not None:
-            if self.speed_scheduled:
-                self._sim_m.advance(u, speed=self._speed)
-            else:
-                self._sim_m.advance(u)
+        self._line.advance(u, self._speed if self.speed_scheduled else None)
         return u
 
     # ------------------------------------------------------------ analysis
@@ -322,14 +309,17 @@ class MPADRC(_ADRCCore):
             w = ct.ss([[phw]], [[cw]], [[phw]], [[cw]], self.ts, inputs=["dw"], outputs=["xw"], name="W")
         else:
             w = _filter_block(lm / (2 * pm), (pm - 1) / pm, self.ts, False, "dw", "xw", "W")
-        blocks = [_lag_block(self.model, index, self.ts, discrete, "ypm"), w,
+        blocks = [model_lag_block(self.model, index, self.ts, discrete, "ypm"), w,
                   ct.summing_junction(["u"], "ueso", dt=dt, name="ue")]
         if self._filtered:
             blocks += [ct.summing_junction(["ypm", "-w1"], "dw", dt=dt, name="sw"),
                        ct.summing_junction(["y", "-w1"], "dd", dt=dt, name="sd"),
                        _filter_block(tf, 1.0, self.ts, discrete, "dd", "xd", "F"),
                        ct.summing_junction(["w1", "xw", "xd"], "yfb", dt=dt, name="fb")]
-            return blocks, ["ypm"], [lm]
+            # discrete: z1 is the lag behind the fraction of l_m (the port delays the whole samples)
+            frac = fractional_model_block(float(m.gain[0]), float(m.time_constant[0]), lm, self.ts, "ym1f") \
+                if discrete else None
+            return (blocks, ["ypm"], [lm]) if frac is None else (blocks + [frac], ["ym1f"], [lm])
         blocks += [ct.summing_junction(["ypm", "-y"], "dw", dt=dt, name="sw"),
                    ct.summing_junction(["y", "xw"], "yfb", dt=dt, name="fb")]
         return blocks, [], []
@@ -358,8 +348,7 @@ class MPADRC(_ADRCCore):
         t_end : float
             Length of the response in seconds.
         dt : float, optional
-            Step (default ``ts``); with ``feedback="filtered"`` the model delay
-            must be a whole multiple of it.
+            Step (default ``ts``).
         plant : FOPDT, optional
             Process producing ``y_p`` (single plant).
         index : int
@@ -374,7 +363,7 @@ class MPADRC(_ADRCCore):
         m = self.model[index] if self.model.batch_size > 1 else self.model
         clone = MPADRC(self._p("b0", index), self._p("wc", index), self._p("wo", index), m, self._p("pm", index),
                        self._p("tf", index), dt, feedback=self.feedback)
-        proc = (m if plant is None else _check_model(plant)).discretize(dt)
+        proc = (m if plant is None else check_model(plant)).discretize(dt)
         n = int(round(float(t_end) / dt))
         if n < 1 or abs(n * dt - float(t_end)) > 1e-9 * max(1.0, float(t_end)):
             raise ValueError(f"t_end={t_end!r} must be a positive whole multiple of dt={dt!r}")

@@ -30,7 +30,7 @@ import numpy as np
 from ..plant.fopdt import FOPDT
 from ._eso import continuous_gains
 from ._esocore import _ESOCore
-from .padrc import _check_model, _lag_block, _model_steps
+from ._model import PredictorHooks
 
 __all__ = ["NLADRC", "PNLADRC", "DEFAULT_ALPHA", "DEFAULT_ALPHA_LAW"]
 
@@ -149,7 +149,7 @@ class NLADRC(_ESOCore):
         return tuple(float(v[0]) if v.size == 1 else v for v in out)
 
 
-class PNLADRC(NLADRC):
+class PNLADRC(PredictorHooks, NLADRC):
     """Predictive NLADRC: :class:`NLADRC` whose ESO sees the Smith-predictor signal ``y_p' + (y - y_m1)``.
 
     Parameters
@@ -158,7 +158,7 @@ class PNLADRC(NLADRC):
         As :class:`NLADRC`.
     model : FOPDT
         Internal model ``K_m / (T_m s + 1) e^{-l_m s}``, may be batched; its
-        delay must be a whole multiple of ``ts``.
+        delay is any ``l_m >= 0`` (a fractional number of samples is exact).
     order, alpha, delta, alpha_law, delta_law, td, r0, h0, discretization
         As :class:`NLADRC`.
     rate_limit, u0
@@ -175,8 +175,6 @@ class PNLADRC(NLADRC):
     """
 
     kind = "pnladrc"
-    model_args = ("model",)
-    _sim_names = ("_sim_p", "_sim_m")
 
     def __init__(self, b0: Any, wc: Any, wo: Any, model: FOPDT, ts: float, u_min: Any = None, u_max: Any = None,
                  *, order: int = 1, alpha: Any = None, delta: Any = 0.1, alpha_law: Any = None,
@@ -185,37 +183,6 @@ class PNLADRC(NLADRC):
                  y_max: Any = None) -> None:
         self._init_nl(b0, wc, wo, ts, u_min, u_max, order, alpha, delta, alpha_law, delta_law, td, r0, h0,
                       discretization, rate_limit, u0, y_min, y_max)
-        self.model = _check_model(model)
-        _model_steps(self.model, self.ts)
+        self._init_model(model)
         self._validate_params()
         self._finish_init()
-
-    def _batch_arrays(self) -> dict[str, Any]:
-        m = self.model
-        return {**super()._batch_arrays(), "model.gain": m.gain, "model.time_constant": m.time_constant,
-                "model.delay": m.delay}
-
-    def _reset_models(self, batch_size: int) -> None:
-        m = self.model
-        self._sim_p = FOPDT(m.gain, m.time_constant, 0.0).discretize(self.ts, batch_size=batch_size,
-                                                                     u0=self._u_last)
-        self._sim_m = m.discretize(self.ts, batch_size=batch_size, u0=self._u_last)
-
-    def _feedback(self, y: np.ndarray, update: bool) -> np.ndarray:
-        # the same order of additions as PADRC: a perfect model gives y_fb = y_p' to the bit
-        return self._sim_p.output() + (y - self._sim_m.output())
-
-    def _advance_models(self, u: np.ndarray) -> np.ndarray:
-        self._sim_p.advance(u)
-        self._sim_m.advance(u)
-        return u
-
-    def _linear_blocks(self, index: int, discrete: bool) -> tuple[list, list[str], list[float]]:
-        import control as ct
-
-        dt = self.ts if discrete else 0
-        blocks = [_lag_block(self.model, index, self.ts, discrete, "ypm"),
-                  ct.summing_junction(["ypm", "y", "-w1"], "yfb", dt=dt, name="fb"),
-                  ct.summing_junction(["u"], "ueso", dt=dt, name="ue")]
-        m = self.model[index] if self.model.batch_size > 1 else self.model
-        return blocks, ["ypm"], [float(m.delay[0])]

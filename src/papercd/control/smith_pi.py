@@ -12,8 +12,10 @@ model error (delay error above all) at the price of slower load rejection.
 The mismatch path has unit DC gain, so a model gain error leaves no offset.
 
 The internal model ``G_n e^{-l_n s}`` runs on papercd's exact plant code
-(:class:`~papercd.plant.fopdt.DiscreteFOPDT`): ``G_n u`` and the delayed
-path are two simulators driven by the applied, limited command.
+(:class:`~papercd.control._model.PredictorModel`, two
+:class:`~papercd.plant.fopdt.DiscreteFOPDT`): ``G_n u`` and the delayed
+path are two simulators driven by the applied, limited command, the delay
+any ``l_n >= 0`` (a fractional number of samples is exact).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import numpy as np
 from .._jit import inline, py_func
 from .._validation import as_param, check_scalar_positive, named_batch_size
 from ..plant.fopdt import FOPDT
+from ._model import PredictorModel, fractional_model_port
 from .base import Controller, LinearForm
 from .pi import PI, pi_bumpless
 
@@ -33,86 +36,8 @@ _pi_bumpless = py_func(pi_bumpless)
 __all__ = ["FilteredSmithPI", "SmithModel", "SmithStateMixin", "smith_filter"]
 
 
-class SmithModel:
-    """The internal model of a Smith predictor: ``G_m u`` and ``e^{-l_m s} G_m u``.
-
-    Two exact simulators from :meth:`FOPDT.discretize`, ``FOPDT(K_m, T_m, 0)``
-    and ``FOPDT(K_m, T_m, l_m)``, both sampled at the controller's ``ts`` and
-    advanced with the applied command.
-
-    Parameters
-    ----------
-    model : FOPDT
-        The process model (may be a batch).
-    ts : float
-        Controller sample time; ``model.delay`` must be a whole multiple of it
-        (a fractional delay would need a sub-sample model the controller does
-        not have).
-    """
-
-    def __init__(self, model: FOPDT, ts: float, owner: str = "SmithModel") -> None:
-        self.owner = owner  # the controller's class name, for error messages
-        if not isinstance(model, FOPDT):
-            raise TypeError(f"model must be a papercd FOPDT, got {type(model).__name__}")
-        ts = check_scalar_positive("ts", ts)
-        ratio = model.delay / ts
-        steps = np.round(ratio)
-        bad = np.abs(ratio - steps) > 1e-9 * np.maximum(1.0, ratio)
-        if np.any(bad):
-            raise ValueError(
-                f"model.delay={model.delay[bad].tolist()[:5]} must be a whole multiple of ts={ts!r} "
-                f"(delay / ts = {ratio[bad].tolist()[:5]})")
-        self.model = model
-        self.ts = ts
-        self.delay_steps = steps.astype(np.int64)
-        self._free_plant = FOPDT(model.gain, model.time_constant, 0.0)
-        # Snap the delay to the exact multiple so the delay line has no fractional part.
-        self._delayed_plant = FOPDT(model.gain, model.time_constant, steps * ts)
-        self.batch_size = model.batch_size
-
-    def reset(self, batch_size: int, u0: np.ndarray) -> None:
-        """Start both simulators at the steady state of input ``u0``."""
-        from .padrc import check_model_lines
-
-        check_model_lines(f"{self.owner}()", self.model, self.ts, batch_size)
-        self.free = self._free_plant.discretize(self.ts, batch_size=batch_size, u0=u0)
-        self.delayed = self._delayed_plant.discretize(self.ts, batch_size=batch_size, u0=u0)
-
-    def outputs(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(G_m u, e^{-l_m s} G_m u)`` at the current sample."""
-        return self.free.x, self.delayed.x
-
-    def advance(self, u: np.ndarray) -> None:
-        """Apply the command held over the coming sample."""
-        self.free.advance(u)
-        self.delayed.advance(u)
-
-    #: keys of the two simulators' states in a controller's state dict (as PADRC's)
-    state_keys = ("_sim_p", "_sim_m")
-
-    def state(self) -> dict[str, Any]:
-        """States of both simulators, under :attr:`state_keys`."""
-        return {"_sim_p": self.free.state(), "_sim_m": self.delayed.state()}
-
-    def load_state(self, state: dict[str, Any]) -> None:
-        """Restore :meth:`state` from a dict that holds its keys; returns nothing."""
-        missing = [k for k in self.state_keys if state.get(k) is None]
-        if missing:
-            raise ValueError(f"state has no internal-model entries {missing}")
-        self.free.load_state(state["_sim_p"])
-        self.delayed.load_state(state["_sim_m"])
-
-    def reinit(self, bad: np.ndarray, u: np.ndarray) -> None:
-        """Both simulators of the loops ``bad`` at the steady state of ``u`` (a controller's fault recovery)."""
-        self.free.reinit(bad, u)
-        self.delayed.reinit(bad, u)
-
-    def parameters(self, index: int) -> tuple[float, float, int]:
-        """``(K_m, T_m, delay in samples)`` of batch element ``index``."""
-        pick = lambda p: float(p[index] if p.size > 1 else p[0])  # noqa: E731
-        n = self.delay_steps
-        return (pick(self.model.gain), pick(self.model.time_constant),
-                int(n[index] if n.size > 1 else n[0]))
+#: the internal model of the Smith controllers: the one shared by every model-based controller
+SmithModel = PredictorModel
 
 
 def finish_init_with_model(ctrl: Controller, model: FOPDT) -> None:
@@ -135,7 +60,7 @@ class SmithStateMixin:
     """
 
     def _sim_entries(self) -> dict[str, Any]:
-        return {"_sim_p": self._smith.free, "_sim_m": self._smith.delayed}  # type: ignore[attr-defined]
+        return self._smith.sims()  # type: ignore[attr-defined]
 
 
 @inline
@@ -155,7 +80,7 @@ class FilteredSmithPI(SmithStateMixin, PI):
     :class:`~papercd.control.pi.PI` itself (forward-Euler integral, tracking
     anti-windup on the applied command); this class only forms ``yhat``.
 
-    Discretisation: the model paths are exact (ZOH lag, whole-sample delay);
+    Discretisation: the model paths are exact (ZOH lag, the delay line with the exact fractional delay);
     the filter is the step-invariant "current" form
     ``x_k = phi x_{k-1} + (1 - phi) (y_k - y_m1,k)``, ``phi = exp(-ts / tf)``,
     which for ``tf = 0`` passes the mismatch through exactly. The filter
@@ -169,8 +94,8 @@ class FilteredSmithPI(SmithStateMixin, PI):
     ki : float or array_like
         Integral gain in 1/s, ``>= 0``.
     model : FOPDT
-        Process model ``G_n e^{-l_n s}`` (batched or not); ``model.delay``
-        must be a whole multiple of ``ts``.
+        Process model ``G_n e^{-l_n s}`` (batched or not); ``model.delay`` is
+        any ``l_n >= 0`` (fractional samples of ``ts`` are exact).
     ts : float
         Sample time in seconds.
     tf : float or array_like, optional
@@ -284,12 +209,15 @@ class FilteredSmithPI(SmithStateMixin, PI):
         lag's state) and ``w(t) = z(t - l_n)``, so ``w`` is the delayed model
         output. Continuous: PI ``kp + ki/s``, lag ``K/(T s + 1)``, filter
         ``1/(tf s + 1)`` (no state for ``tf = 0``). Discrete: forward-Euler
-        PI, ZOH lag and the "current" filter, exactly what :meth:`step` runs.
+        PI, ZOH lag and the "current" filter, exactly what :meth:`step` runs;
+        for a delay ``(n + f) ts`` with ``f > 0``, ``z`` is the model lag behind
+        ``f ts`` (two more states, the modified z-transform) and the port delays
+        it by ``n`` samples.
         """
         import control as ct
 
         kp, ki, tf, ts = self._p("kp", index), self._p("ki", index), self._p("tf", index), self.ts
-        km, tm, n = self._smith.parameters(index)
+        km, tm, lm = self._smith.parameters(index)
         # ---- continuous: states [I, xm, (xf)]
         if tf > 0:
             # e = r - xm - xf
@@ -329,5 +257,6 @@ class FilteredSmithPI(SmithStateMixin, PI):
         ad[2, 2], bd[2] = phi, [0.0, 1.0 - phi, -(1.0 - phi)]
         cd = np.vstack([cu, [0.0, 1.0, 0.0]])
         dd = np.vstack([du, np.zeros(3)])
-        disc = ct.ss(ad, bd, cd, dd, ts)
-        return LinearForm(cont, disc, (n * ts,))
+        # a fractional model delay: z becomes the lag behind the fraction, the port delays the whole samples
+        disc = fractional_model_port(ct.ss(ad, bd, cd, dd, ts), km, tm, lm)
+        return LinearForm(cont, disc, (self._smith.port_delay(index),))

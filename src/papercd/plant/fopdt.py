@@ -34,7 +34,7 @@ from .._jit import inline, py_func
 from .._state import StateError, decode_array
 from .._validation import as_param, check_scalar_positive, named_batch_size
 
-__all__ = ["FOPDT", "DiscreteFOPDT", "TransportDelay", "lag_step", "lag_step_frac"]
+__all__ = ["FOPDT", "DiscreteFOPDT", "TransportDelay", "delay_split", "lag_coefficients", "lag_step", "lag_step_frac"]
 
 
 @inline
@@ -155,6 +155,40 @@ class FOPDT:
         return {"gain": c(self.gain), "time_constant": c(self.time_constant), "delay": c(self.delay)}
 
 
+def delay_split(delay: Any, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Split a dead time ``l = (n + f) dt`` into whole steps ``n >= 0`` and the fraction ``f`` in ``[0, 1)``.
+
+    A delay within ``1e-9`` steps of a whole number is that whole number
+    (``f = 0`` exactly), so ``8.0 / 0.1 = 79.99999999999999`` is 80 steps. The
+    one split every delay line of papercd uses (the process, the controllers'
+    internal models, the linear forms' delay ports).
+
+    Returns
+    -------
+    n : numpy.ndarray of int64
+    f : numpy.ndarray of float
+    """
+    steps = np.asarray(delay, dtype=float) / dt
+    n = np.floor(steps + 1e-9)
+    frac = np.clip(steps - n, 0.0, 1.0)
+    frac = np.where(frac < 1e-9, 0.0, frac)
+    return n.astype(np.int64), frac
+
+
+def lag_coefficients(gain: Any, tau: Any, dt: float, frac: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """ZOH-exact ``(phi, c_old, c_new)`` of ``K / (T s + 1)`` behind a delay with fraction ``frac`` of a step.
+
+    Over a step the delayed input is ``u[k-n-1]`` for the first ``f dt`` and
+    ``u[k-n]`` for the rest; integrating the lag over the two pieces gives
+    ``x[k+1] = phi x[k] + c_new u[k-n] + c_old u[k-n-1]`` with ``phi = e^{-dt/T}``,
+    ``c_new = K (1 - e^{-(1-f) dt/T})``, ``c_old = K (e^{-(1-f) dt/T} - phi)``
+    (the modified z-transform; ``c_old = 0`` for ``f = 0``).
+    """
+    lag = _lag_coefficients(np.asarray(gain, dtype=float), np.asarray(tau, dtype=float), dt,
+                            np.asarray(frac, dtype=float))
+    return lag.phi, lag.c_old, lag.c_new
+
+
 @dataclass
 class _Lag:
     """ZOH coefficients of the lag for a delay split ``l = (n + f) dt``."""
@@ -220,11 +254,7 @@ class DiscreteFOPDT:
             self.transport = TransportDelay(self.delay_nominal, dt, speed_arr, n_steps=n_steps, u0=u0)
             self._lag = _lag_coefficients(self.gain, self.tau, self.dt, np.zeros(b))
             return
-        steps = self.delay / self.dt
-        n = np.floor(steps + 1e-9)
-        frac = np.clip(steps - n, 0.0, 1.0)
-        frac[frac < 1e-9] = 0.0
-        self.n = n.astype(np.int64)
+        self.n, frac = delay_split(self.delay, self.dt)
         self.frac = frac
         self._lag = _lag_coefficients(self.gain, self.tau, self.dt, frac)
         self._fractional = bool(np.any(frac > 0))

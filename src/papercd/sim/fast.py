@@ -56,6 +56,7 @@ from .._jit import HAVE_NUMBA as _HAVE_NUMBA
 from .._jit import inline as _inline
 from .._jit import njit as _njit
 from .._jit import require_numba as _require_numba
+from ..control._model import delayed_input
 from ..control.base import measurement_ok
 from ..control.fuzzy_pid_smith import fuzzy_gains, pid_law, pid_rate, pid_track, table_args
 from ..control.ladrc import eso_bumpless, eso_correct, eso_law, eso_predict, eso_start
@@ -422,20 +423,22 @@ _LADRC, _DELAYED, _PADRC, _MPADRC_FILTERED, _MPADRC_WEIGHTED = 0, 1, 2, 3, 4
 # rows of S (states); RC counts recoveries, LR is the sample count at a loop's last recovery + 1
 # (no z rows: after a sample z2 equals xp2, the ESO prediction's rate, and z1 is not kept)
 # O1..O4: the observer's last sample (z1, z2, y_fb, u_eso), written only by a recording run
-_X, _XP, _XM, _XP1, _XP2, _U, _YL, _XW, _XD, _NC, _UH, _XO, _XMO, _RC, _LR, _O1, _O2, _O3, _O4 = range(19)
-_NS = 19
+# XUO: the delayed-input ADRC's u[k-n-1] for a fractional delay (carried as XO / XMO are)
+_X, _XP, _XM, _XP1, _XP2, _U, _YL, _XW, _XD, _NC, _UH, _XO, _XMO, _RC, _LR, _O1, _O2, _O3, _O4, _XUO = range(20)
+_NS = 20
 # rows of P (coefficients); KMP, KMM: the internal models' gains (their steady state K u)
+# WUN, WUO: the delayed-input ADRC's weights 1 - f and f of u[k-n] and u[k-n-1] (delayed_input)
 (_PHI, _CN, _CO, _PHIP, _CNP, _PHIM, _CNM, _COM, _B0, _L1, _L2, _KR, _K2, _B0TS, _GW, _PHW, _CW, _PHD, _CD,
- _DU, _LO, _HI, _YLO, _YHI, _WC, _KMP, _KMM) = range(27)
-_NP = 27
+ _DU, _LO, _HI, _YLO, _YHI, _WC, _KMP, _KMM, _WUN, _WUO) = range(29)
+_NP = 29
 # rows of I (delays in steps): plant, delayed model, delayed-input ring
 _ND, _NM, _NU = range(3)
 # rows of G (gathered delay-line reads)
-_G_NEW, _G_OLD, _G_MNEW, _G_MOLD, _G_U = range(5)
+_G_NEW, _G_OLD, _G_MNEW, _G_MOLD, _G_U, _G_UOLD = range(6)
 
 
 @_njit
-def _adrc_kernel(n_run, m, phase0, mode, first_tick, frac_p, frac_m, ts, S_all, P_all, I_all, U_all, buf, k0, bufM,
+def _adrc_kernel(n_run, m, phase0, mode, first_tick, frac_p, frac_m, frac_u, ts, S_all, P_all, I_all, U_all, buf, k0, bufM,
                  kM0, ubuf, ku0, obs, rec_obs, r, d_in, d_out, nz, yf, uf, B):
     # M-PADRC (filtered), the paper's controller, gets its own copy of the body with the mode
     # a constant: LLVM then drops the other variants' selects and branches (33.7 instructions
@@ -444,9 +447,11 @@ def _adrc_kernel(n_run, m, phase0, mode, first_tick, frac_p, frac_m, ts, S_all, 
     # benchmarks/callgrind_kernel.py [--generic]); benchmarks/bench_kernel_anatomy.py times
     # the two (its "generic body" row).
     if mode == _MPADRC_FILTERED:
-        return _adrc_body(n_run, m, phase0, _MPADRC_FILTERED, first_tick, frac_p, frac_m, ts, S_all, P_all, I_all,
+        return _adrc_body(n_run, m, phase0, _MPADRC_FILTERED, first_tick, frac_p, frac_m, False, ts, S_all, P_all,
+                          I_all,
                           U_all, buf, k0, bufM, kM0, ubuf, ku0, obs, rec_obs, r, d_in, d_out, nz, yf, uf, B)
-    return _adrc_body(n_run, m, phase0, mode, first_tick, frac_p, frac_m, ts, S_all, P_all, I_all, U_all, buf, k0,
+    return _adrc_body(n_run, m, phase0, mode, first_tick, frac_p, frac_m, frac_u, ts, S_all, P_all, I_all, U_all,
+                      buf, k0,
                       bufM, kM0, ubuf, ku0, obs, rec_obs, r, d_in, d_out, nz, yf, uf, B)
 
 
@@ -465,7 +470,7 @@ def _adrc_feedback(mode, yc, xpv, xmv, xw, xd, phw, cw, phd, cd):
 
 
 @_inline
-def _adrc_body(n_run, m, phase0, mode, first_tick, frac_p, frac_m, ts, S_all, P_all, I_all, U_all, buf, k0, bufM,
+def _adrc_body(n_run, m, phase0, mode, first_tick, frac_p, frac_m, frac_u, ts, S_all, P_all, I_all, U_all, buf, k0, bufM,
                kM0, ubuf, ku0, obs, rec_obs, r, d_in, d_out, nz, yf, uf, B):
     nblk = (B + BLK - 1) // BLK
     nbb = nblk * BLK
@@ -474,7 +479,7 @@ def _adrc_body(n_run, m, phase0, mode, first_tick, frac_p, frac_m, ts, S_all, P_
     weighted = mode == _MPADRC_WEIGHTED
     padrc = mode == _PADRC
     use_m = filtered or padrc
-    G = np.zeros(5 * BLK)
+    G = np.zeros(6 * BLK)
     W = np.zeros(4 * BLK)
     F = np.zeros(BLK, dtype=np.int64)  # per loop of a block: faulted at this sample
     # u[k-n-1] of step k is u[k-1-n] of step k-1 (the same for the delayed model, per
@@ -485,9 +490,11 @@ def _adrc_body(n_run, m, phase0, mode, first_tick, frac_p, frac_m, ts, S_all, P_
         sb, ib = bi * _NS * BLK, bi * 3 * BLK
         _gather(G, _G_OLD, buf, size, k0 % size, I_all, ib, _ND, 1, bi, nb, U_all[3 * bi])
         _gather(G, _G_MOLD, bufM, sizeM, kM0 % sizeM, I_all, ib, _NM, 1, bi, nb, U_all[3 * bi + 1])
+        _gather(G, _G_UOLD, ubuf, sizeU, ku0 % sizeU, I_all, ib, _NU, 1, bi, nb, U_all[3 * bi + 2])
         for j in range(nb):
             S_all[sb + _XO * BLK + j] = G[_G_OLD * BLK + j]
             S_all[sb + _XMO * BLK + j] = G[_G_MOLD * BLK + j]
+            S_all[sb + _XUO * BLK + j] = G[_G_UOLD * BLK + j]
     RW = _step_rows(n_run, m, phase0, k0, size, kM0, sizeM, ku0, sizeU)
     # time tiles of TT steps, blocks inside, steps of the tile inside that: a block's states
     # stay in L1 for TT steps, and the TT rows of the records the tile writes stay in L2
@@ -606,7 +613,10 @@ def _adrc_body(n_run, m, phase0, mode, first_tick, frac_p, frac_m, ts, S_all, P_
                         S_all[sb + _O1 * BLK + j] = z1v
                         S_all[sb + _O2 * BLK + j] = z2v
                         S_all[sb + _O3 * BLK + j] = yfb
-                        S_all[sb + _O4 * BLK + j] = ub if I_all[ib + _NU * BLK + j] == 0 else G[_G_U * BLK + j]
+                        uen = ub if I_all[ib + _NU * BLK + j] == 0 else G[_G_U * BLK + j]
+                        S_all[sb + _O4 * BLK + j] = delayed_input(uen, S_all[sb + _XUO * BLK + j],
+                                                                  P_all[pb + _WUN * BLK + j],
+                                                                  P_all[pb + _WUO * BLK + j]) if frac_u else uen
                     _adrc_obs_write(obs, k * B + b0, nb, sb, S_all)
                 nbad = 0
                 for j in range(nb):
@@ -638,6 +648,11 @@ def _adrc_body(n_run, m, phase0, mode, first_tick, frac_p, frac_m, ts, S_all, P_
                                         S_all[sb + _XMO * BLK + j]) if frac_m else lag_step(xmv, phm, cnm, newm)
                     S_all[sb + _XMO * BLK + j] = newm
                     ue = ub if I_all[ib + _NU * BLK + j] == 0 else G[_G_U * BLK + j]
+                    if frac_u:  # the delayed-input ADRC's fractional delay: (1 - f) u[k-n] + f u[k-n-1]
+                        uen = ue
+                        ue = delayed_input(uen, S_all[sb + _XUO * BLK + j], P_all[pb + _WUN * BLK + j],
+                                           P_all[pb + _WUO * BLK + j])
+                        S_all[sb + _XUO * BLK + j] = uen
                     xp1n = eso_predict(z1v, z2v, ue, ts, P_all[pb + _B0TS * BLK + j])
                     S_all[sb + _XP * BLK + j] = xpn
                     S_all[sb + _XM * BLK + j] = xmn
@@ -700,6 +715,7 @@ def _adrc_recover(mode, j, bi, sb, pb, count, S_all, P_all, rc, bufM, sizeM, ubu
     if mode == _DELAYED:
         for s in range(sizeU):
             ubuf[_u((bi * sizeU + s) * BLK + j)] = ub
+        S_all[sb + _XUO * BLK + j] = ub
     gw = P_all[pb + _GW * BLK + j]
     if mode == _MPADRC_FILTERED:
         xw, xd = filters_start_filtered(yc, xpn, xmn, gw)
@@ -776,8 +792,10 @@ def _adrc_run(ctrl: Any, common: dict[str, Any]) -> int:
         raise ValueError("internal delay-free model has a delay")  # cannot happen: built with delay 0
     if mode == _DELAYED:
         ubuf, nu, ku0 = st["_ubuf"], _int_rows(co["n"], b), int(st["_k"])
+        frac_u, wun, wuo = bool(co["fractional"]), co["w_new"], co["w_old"]
     else:
         ubuf, nu, ku0 = np.zeros((1, b)), np.zeros(b, dtype=np.int64), 0
+        frac_u, wun, wuo = False, np.ones(1), np.zeros(1)
     zero = np.zeros(1)
     nan = np.full(1, np.nan)  # the observer rows before this run's first sample (as the numpy engine's)
     mp = mode >= _MPADRC_FILTERED
@@ -785,19 +803,20 @@ def _adrc_run(ctrl: Any, common: dict[str, Any]) -> int:
     S = _blocked(_NS, b, ((_X, pl["x"]), (_XP, xP), (_XM, xM), (_XP1, st["_xp1"]), (_XP2, st["_xp2"]),
                  (_U, st["_u_last"]), (_YL, st["_y_last"]), (_XW, st["_xw"] if mp else zero),
                  (_XD, st["_xd"] if mp else zero), (_NC, zero), (_UH, common["u"]), (_XO, zero), (_XMO, zero),
-                 (_RC, zero), (_LR, zero), (_O1, nan), (_O2, nan), (_O3, nan), (_O4, nan)))
+                 (_RC, zero), (_LR, zero), (_O1, nan), (_O2, nan), (_O3, nan), (_O4, nan), (_XUO, zero)))
     P = _blocked(_NP, b, ((_PHI, pl["phi"]), (_CN, pl["c_new"]), (_CO, pl["c_old"]), (_PHIP, phiP), (_CNP, cnP),
                  (_PHIM, phiM), (_CNM, cnM), (_COM, coM), (_B0, co["b0"]), (_L1, co["l1"]), (_L2, co["l2"]),
                  (_KR, co["kr"]), (_K2, co["k2"]), (_B0TS, co["b0ts"]), (_GW, co["gw"] if mp else zero),
                  (_PHW, co["phw"] if mp else zero), (_CW, co["cw"] if mp else zero),
                  (_PHD, co["phd"] if mp else zero), (_CD, co["cd"] if mp else zero), (_DU, co["du"]),
                  (_LO, co["lo"]), (_HI, co["hi"]), (_YLO, co["y_min"]), (_YHI, co["y_max"]), (_WC, co["wc"]),
-                 (_KMP, kmP), (_KMM, kmM)))
+                 (_KMP, kmP), (_KMM, kmM), (_WUN, wun), (_WUO, wuo)))
     I = _blocked(3, b, ((_ND, pl["n"]), (_NM, nM), (_NU, nu)), dtype=np.int64)
     ring, ringM = _ring_blocks(pl["buffer"], "plant"), _ring_blocks(bufM, "model")
     ringU = _ring_blocks(ubuf, "u")
     obs = common.get("obs")
-    ticks = _adrc_kernel(n_run, m, phase0, mode, first_tick, pl["fractional"], fracM, float(ctrl.ts), S, P, I,
+    ticks = _adrc_kernel(n_run, m, phase0, mode, first_tick, pl["fractional"], fracM, frac_u, float(ctrl.ts), S, P,
+                         I,
                          _uniform_rows(I, 3, b), ring, pl["k"], ringM, kM0, ringU, ku0,
                          np.empty(1) if obs is None else obs.reshape(-1), obs is not None, *common["signals"],
                          *common["flat_rec"], b)

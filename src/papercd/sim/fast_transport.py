@@ -46,6 +46,7 @@ import numpy as np
 from .._jit import HAVE_NUMBA as _HAVE_NUMBA
 from .._jit import inline as _inline
 from .._jit import njit as _njit
+from ..control._model import delayed_input
 from ..control.base import measurement_ok
 from ..control.fuzzy_pid_smith import fuzzy_gains, pid_law, pid_rate, pid_track, table_args
 from ..control.ladrc import eso_bumpless, eso_correct, eso_law, eso_predict, eso_start
@@ -171,10 +172,10 @@ _PI, _LADRC, _DELAYED, _PADRC, _MP_FILTERED, _MP_WEIGHTED, _SMITH, _FUZZY = rang
 _U, _UH, _YL, _NC, _I, _E, _XP1, _XP2, _Z1, _Z2, _XW, _XD, _XF, _YH, _D, _GKP, _GKI, _GKD, _UR, _RC = range(20)
 _NS = 20
 # rows of P (per-loop coefficients); KP is FuzzyPIDSmith's initial gain kp; KMP, KMM the internal
-# models' gains (their steady state K u)
+# models' gains (their steady state K u); WUN, WUO the delayed-input ADRC's weights 1 - f, f
 (_DU, _LO, _HI, _KP, _CT, _B0, _L1, _L2, _KR, _K2, _B0TS, _GW, _PHD, _CD, _PHF, _OMF, _KI0, _KD0, _A, _BC, _KE,
- _KEC, _SP, _SI, _SD, _YLO, _YHI, _WC, _KMP, _KMM) = range(30)
-_NP = 30
+ _KEC, _SP, _SI, _SD, _YLO, _YHI, _WC, _KMP, _KMM, _WUN, _WUO) = range(32)
+_NP = 32
 
 
 @_inline
@@ -195,7 +196,7 @@ def _reinit_line(TI, x, buf, Xs, Xp, C, U, Uprev, length, km, ub, b):
 
 
 @_njit
-def _kernel(ka, kb, m, phase0, mode, first_tick, ts, S, P, PHW, CW, tab_rs, LP, LMp, LMm, ubuf, UK, nu,
+def _kernel(ka, kb, m, phase0, mode, first_tick, ts, S, P, PHW, CW, tab_rs, LP, LMp, LMm, ubuf, UK, nu, fu,
             coef, per_unit, n1, r, d_in, d_out, nz, V, y_rec, u_rec, B):
     # steps ka .. kb-1 of the engine loop; returns the samples taken
     rc = 0 if r.shape[1] == 1 else 1
@@ -327,7 +328,11 @@ def _kernel(ka, kb, m, phase0, mode, first_tick, ts, S, P, PHW, CW, tab_rs, LP, 
                     if mode == _DELAYED:
                         ubuf[su, b] = ub
                         j = su - nu[b]  # (ku - n) mod size; 0 <= n < size
-                        ue = ubuf[j + sizeU if j < 0 else j, b]
+                        j = j + sizeU if j < 0 else j
+                        ue = ubuf[j, b]
+                        if fu:  # a fractional delay: (1 - f) u[k-n] + f u[k-n-1] (n + 2 <= size)
+                            j = j - 1
+                            ue = delayed_input(ue, ubuf[j + sizeU if j < 0 else j, b], P[_WUN, b], P[_WUO, b])
                     else:
                         ue = ub
                     z2 = S[_Z2, b]
@@ -629,6 +634,7 @@ def run_prefix(sim: Any, controller: Any, *, r: np.ndarray | None, d_in: np.ndar
         P[i] = v
     LMp = LMm = _dummy_line(batch)
     ubuf, UK, nu = np.zeros((1, batch)), np.zeros(1, dtype=np.int64), np.zeros(batch, dtype=np.int64)
+    fu = False
     PHW = CW = np.zeros((1, 1))
     coef, per_unit, n1 = table_args(None)  # read-only, like a table's (one numba type)
     first_tick = -1
@@ -669,6 +675,8 @@ def run_prefix(sim: Any, controller: Any, *, r: np.ndarray | None, d_in: np.ndar
         if mode == _DELAYED:
             ubuf, UK, nu = _dense(st["_ubuf"]).copy(), np.array([st["_k"]], dtype=np.int64), _bc(co["n"], batch,
                                                                                                   np.int64)
+            fu = bool(co["fractional"])
+            P[_WUN], P[_WUO] = co["w_new"], co["w_old"]
         if mode in (_MP_FILTERED, _MP_WEIGHTED):
             S[_XW], S[_XD] = st["_xw"], st["_xd"]
             P[_GW], P[_PHD], P[_CD] = co["gw"], co["phd"], co["cd"]
@@ -681,7 +689,7 @@ def run_prefix(sim: Any, controller: Any, *, r: np.ndarray | None, d_in: np.ndar
     ur = u_rec if u_rec.flags.c_contiguous else np.empty_like(u_rec)
     ts = float(c.ts)
     if not scheduled:
-        ticks = _kernel(0, n_run, m, phase0, mode, first_tick, ts, S, P, PHW, CW, 0, LP, LMp, LMm, ubuf, UK, nu,
+        ticks = _kernel(0, n_run, m, phase0, mode, first_tick, ts, S, P, PHW, CW, 0, LP, LMp, LMm, ubuf, UK, nu, fu,
                         coef, per_unit, n1, *sig, V, yr, ur, batch)
     else:
         # W = g / (tau s + 1) with tau = (l_m / v) / (2 p_m): MPADRC._update_w's numpy expressions, per sample
@@ -700,7 +708,7 @@ def run_prefix(sim: Any, controller: Any, *, r: np.ndarray | None, d_in: np.ndar
                 PHW = np.array(np.broadcast_to(phw, (sel.shape[0], width)), order="C")
                 CW = np.array(np.broadcast_to(cw, (sel.shape[0], width)), order="C")
             ticks += _kernel(ka, kb, m, phase0, mode, first_tick, ts, S, P, PHW, CW, 1, LP, LMp, LMm, ubuf, UK,
-                             nu, coef, per_unit, n1, *sig, V, yr, ur, batch)
+                             nu, fu, coef, per_unit, n1, *sig, V, yr, ur, batch)
     if yr is not y_rec:
         y_rec[:n_run] = yr[:n_run]
         u_rec[:n_run] = ur[:n_run]
