@@ -23,11 +23,13 @@ def _bits(a: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.float64).view(np.int64)
 
 
-def _case(kind: str, rng: np.random.Generator):
+def _case(kind: str, rng: np.random.Generator, frac: bool = False):
     ts = float(rng.choice([0.5, 1.0]))
     m = int(rng.choice([1, 2]))
     dt = ts / m
     n_delay = int(rng.integers(0, 4))
+    if frac:  # a fractional model delay (n + f) ts, as an identified one is
+        n_delay = n_delay + float(rng.choice([0.3, 0.77]))
     model = pc.FOPDT(float(rng.choice([0.5, 1.0, 2.0])), float(rng.choice([0.5, 1.0, 3.0])), n_delay * ts)
     plant = pc.FOPDT(float(rng.choice([0.5, 1.0, 2.0])), float(rng.choice([0.5, 1.0, 3.0])),
                      float(rng.choice([0.0, n_delay * ts, 0.7 * ts])))
@@ -82,6 +84,25 @@ def test_backends_agree_bit_for_bit_on_random_cases(kind):
         b = pc.simulate(plant, c, t_end, dt, backend="numba", **kw)
         for name in ("y", "u"):
             assert np.array_equal(_bits(getattr(a, name)), _bits(getattr(b, name))), (kind, i, name, repr(c))
+
+
+FRACTIONAL_KINDS = ["DelayedInputADRC", "PADRC", "MPADRC-filtered", "FilteredSmithPI", "FuzzyPIDSmith", "PNLADRC"]
+
+
+@pytest.mark.parametrize("kind", FRACTIONAL_KINDS)
+def test_backends_agree_bit_for_bit_with_fractional_model_delays(kind):
+    # the internal model's delay line with the exact fractional delay (and the delayed-input ADRC's
+    # weighted ESO input), and a continuation across backends from the numpy run's final state
+    rng = np.random.default_rng(FRACTIONAL_KINDS.index(kind) + 117)
+    for i in range(6):
+        plant, c, t_end, dt, kw = _case(kind, rng, frac=True)
+        a = pc.simulate(plant, c, t_end, dt, backend="numpy", **kw)
+        b = pc.simulate(plant, c, t_end, dt, backend="numba", **kw)
+        for name in ("y", "u"):
+            assert np.array_equal(_bits(getattr(a, name)), _bits(getattr(b, name))), (kind, i, name, repr(c))
+        a2 = pc.simulate(plant, c, t_end, dt, backend="numpy", state=a.final_state)
+        b2 = pc.simulate(plant, c, t_end, dt, backend="numba", state=a.final_state)
+        assert np.array_equal(_bits(a2.u), _bits(b2.u)), (kind, i, "continued")
 
 
 def test_signed_zero_reproducer_of_the_issue():

@@ -270,12 +270,9 @@ def test_cd_beam_neighbour_limits_projection(tmp_path):
 
 
 def test_c_fractional_model_delay_uses_two_taps(tmp_path):
-    # The library's predictors require whole-sample model delays today; a fractional one is what the
-    # delay line's second tap is for. Give a PADRC a fractional model (bypassing the constructor's
-    # check) so that its own simulator, DiscreteFOPDT, runs the exact two-tap form, and compare.
-    c = pc.PADRC(b0=0.94, wc=0.5, wo=1.6, model=P, ts=0.1, u_min=-2.5, u_max=2.0)
-    c.model = pc.FOPDT(1.14, 2.43, 8.037)
-    c.reset()
+    # An identified model delay is no whole number of samples (8.037 s at ts = 0.1): the controller's
+    # own simulator, DiscreteFOPDT, runs the exact two-tap form, and the exported C must too.
+    c = pc.PADRC(b0=0.94, wc=0.5, wo=1.6, model=pc.FOPDT(1.14, 2.43, 8.037), ts=0.1, u_min=-2.5, u_max=2.0)
     assert c._sim_m._fractional
     v = make_vectors(c, 3000)
     write_vectors_csv(v, tmp_path / "v.csv")
@@ -284,6 +281,19 @@ def test_c_fractional_model_delay_uses_two_taps(tmp_path):
     assert "mm_cold" in text
     u = _build_and_run(tmp_path, {**generate_c(prog), **generate_check(prog)}, "padrc_frac", tmp_path / "v.csv")
     assert np.max(np.abs(u - v.u)) <= 1e-12
+
+
+@pytest.mark.parametrize("kind", ["mpadrc", "filtered_smith_pi", "delayed_input_adrc"])
+def test_c_and_st_fractional_model_delay_equal_python(tmp_path, kind):
+    # a fractional model delay (2.37 s = 23.7 samples) in the other predictors' C and ST: the second tap
+    # of the model's delay line, or the delayed-input ADRC's weighted ESO input
+    m = pc.FOPDT(1.14, 2.43, 2.37)
+    c = {"mpadrc": lambda: pc.MPADRC(0.94, 0.3, 1.0, m, 4.0, 2.0, 0.1, u_min=-3.0, u_max=3.0),
+         "filtered_smith_pi": lambda: pc.FilteredSmithPI(1.0, 0.41, m, 0.1, tf=1.0, u_min=-2.0, u_max=2.0),
+         "delayed_input_adrc": lambda: pc.DelayedInputADRC(0.94, 0.3, 1.0, 2.37, 0.1, u_min=-1.0, u_max=2.5)}[kind]
+    k = np.arange(200)
+    v, ran = _open_loop_vectors(c(), np.where(k < 5, 0.0, 1.0), 0.4 * np.sin(0.05 * k) * (k > 30))
+    _c_and_st_equal_python(tmp_path, c(), v, f"{kind}_frac", ran)
 
 
 def _open_loop_vectors(c, r, y):

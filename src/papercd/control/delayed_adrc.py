@@ -15,6 +15,7 @@ import numpy as np
 from .._jit import py_func
 from .._memory import check_allocation
 from .._validation import as_param
+from ..plant.fopdt import ring_taps
 from ._model import check_model_delay, delayed_input
 from .ladrc import _ADRCCore
 
@@ -103,17 +104,10 @@ class DelayedInputADRC(_ADRCCore):
         self._ubuf[:, bad] = u[bad]
 
     def _advance_models(self, u: np.ndarray) -> np.ndarray:
-        size, k = self._size, self._k
-        buf = self._ubuf
-        buf[k % size] = u
+        k = self._k
+        self._ubuf[k % self._size] = u
         self._k = k + 1
-        if self._uniform:
-            n0 = int(self._nb[0])
-            new = buf[(k - n0) % size]
-            old = buf[(k - n0 - 1) % size] if self._fractional else None
-        else:
-            new = buf[(k - self._nb) % size, self._cols]
-            old = buf[(k - self._nb - 1) % size, self._cols] if self._fractional else None
+        new, old = ring_taps(self._ubuf, k, self._nb, self._cols, self._uniform, self._fractional)
         return new if old is None else _delayed(new, old, self._w_new, self._w_old)
 
     def _linear_blocks(self, index: int, discrete: bool) -> tuple[list, list[str], list[float]]:

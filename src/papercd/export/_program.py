@@ -419,6 +419,12 @@ def _adrc(c: _Ctx, ctrl: Any, variant: str) -> dict:
         reset_once.append(assign(Var("ue_k"), Int(0)))
         k, sz = Var("ue_k"), Var("UE_SIZE")
         ue_stmts = [assign(c.ring("ue_buf", k), ua), assign(Var("ue"), c.ring("ue_buf", (k + sz - z("ue_n")).mod(sz)))]
+        if ctrl._fractional:
+            # a fractional delay (n + f) ts: ue = (1 - f) u[k-n] + f u[k-n-1], control._model.delayed_input
+            c.add("ue_wnew", "real", "const", init=_arr(ctrl._w_new, n), doc="weight 1 - f of u[k-n]")
+            c.add("ue_wold", "real", "const", init=_arr(ctrl._w_old, n), doc="weight f of u[k-n-1] (fractional delay)")
+            old = c.ring("ue_buf", (k + sz - z("ue_n") - Int(1)).mod(sz))
+            ue_stmts.append(assign(Var("ue"), z("ue_wnew") * Var("ue") + z("ue_wold") * old))
         after_commit.append(assign(k, (k + Int(1)).mod(sz)))
     elif variant in ("padrc", "filtered", "weighted"):
         mp = _Model(c, "mp", ctrl._sim_p, "model G_m")

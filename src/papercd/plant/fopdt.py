@@ -34,7 +34,8 @@ from .._jit import inline, py_func
 from .._state import StateError, decode_array
 from .._validation import as_param, check_scalar_positive, named_batch_size
 
-__all__ = ["FOPDT", "DiscreteFOPDT", "TransportDelay", "delay_split", "lag_coefficients", "lag_step", "lag_step_frac"]
+__all__ = ["FOPDT", "DiscreteFOPDT", "TransportDelay", "delay_split", "lag_coefficients", "lag_step", "lag_step_frac",
+           "ring_taps"]
 
 
 @inline
@@ -189,6 +190,17 @@ def lag_coefficients(gain: Any, tau: Any, dt: float, frac: Any) -> tuple[np.ndar
     return lag.phi, lag.c_old, lag.c_new
 
 
+def ring_taps(buf: np.ndarray, k: int, n: np.ndarray, cols: np.ndarray, uniform: bool,
+              fractional: bool) -> tuple[np.ndarray, np.ndarray | None]:
+    """The delay line's reads at step ``k`` (``u[k]`` written): ``(u[k-n], u[k-n-1])``, the second ``None`` unless
+    ``fractional``; ``uniform``: one delay ``n[0]`` for every loop (a row read, not a gather)."""
+    size = buf.shape[0]
+    if uniform:
+        n0 = int(n[0])
+        return buf[(k - n0) % size], (buf[(k - n0 - 1) % size] if fractional else None)
+    return buf[(k - n) % size, cols], (buf[(k - n - 1) % size, cols] if fractional else None)
+
+
 @dataclass
 class _Lag:
     """ZOH coefficients of the lag for a delay split ``l = (n + f) dt``."""
@@ -280,16 +292,9 @@ class DiscreteFOPDT:
                 raise ValueError("speed is required at every step for a time-varying-speed plant")
             self.x = lag.phi * self.x + lag.c_new * self.transport.push(u, speed)
             return
-        size, k = self._size, self.k
-        buf = self.buffer
-        buf[k % size] = u
-        if self._uniform:
-            n0 = int(self.n[0])
-            new = buf[(k - n0) % size]
-            old = buf[(k - n0 - 1) % size] if self._fractional else None
-        else:
-            new = buf[(k - self.n) % size, self._cols]
-            old = buf[(k - self.n - 1) % size, self._cols] if self._fractional else None
+        k = self.k
+        self.buffer[k % self._size] = u
+        new, old = ring_taps(self.buffer, k, self.n, self._cols, self._uniform, self._fractional)
         # the whole simulator has one form: with a fractional delay anywhere, every loop adds its
         # c_old term (0 for a whole delay), as the compiled kernels do
         self.x = _lag(self.x, lag.phi, lag.c_new, new) if old is None else \
