@@ -213,3 +213,18 @@ def test_tune_with_a_fractional_model_delay():
     res = pc.tune("padrc", plant, ts=0.05, budget=8, seed=1, t_end=60.0, t_load=30.0)
     assert np.isclose(float(res.controller.model.delay[0]), 9.277)
     assert res.controller._sim_m._fractional
+
+
+def test_configuration_takes_an_identified_delay_unrounded():
+    # a configuration whose [plant] is an identification's (9.277 s at dt = 0.05): the M-PADRC's internal
+    # model defaults to it and runs it exactly, no rounding to samples anywhere
+    from papercd.app.config import build_simulation
+
+    cfg = {"plant": {"gain": K, "time_constant": T, "delay": 9.277},
+           "controller": {"kind": "mpadrc", "b0": 0.47, "wc": 0.3, "wo": 1.2, "pm": 4.0, "tf": 3.0},
+           "simulation": {"t_end": 60.0, "dt": 0.05}}
+    built = build_simulation(cfg)
+    c = built["controller"]
+    assert float(c.model.delay[0]) == 9.277 and c._sim_m._fractional
+    res = pc.simulate(**built)
+    assert abs(float(np.ravel(res.y)[-1]) - 1.0) < 1e-2

@@ -19,7 +19,8 @@ the case ``c_old = 0``, run by :func:`~papercd.plant.fopdt.lag_step` as before.
 ADRC-family hooks (PADRC, PNLADRC) built on it; the ``*_block`` /
 ``*_port`` functions give the linear forms' model parts, continuous with the
 exact ``e^{-l_m s}`` and discrete with the fraction carried by an extra state,
-so the discrete delay port is the whole part ``n`` (:func:`port_steps`).
+so the discrete delay port is the whole part ``n``
+(:meth:`~papercd.control.base.LinearForm.discrete_steps`).
 :func:`delayed_input` is the delayed-input ADRC's exact fractional delay of
 the ESO's input (the ESO integrates its input, so the two-piece input's
 integral is the weighted sum of the two samples).
@@ -36,7 +37,7 @@ from .._memory import check_allocation
 from ..plant.fopdt import FOPDT, delay_split, lag_coefficients
 
 __all__ = ["PredictorModel", "PredictorHooks", "check_model", "check_model_delay", "check_model_lines",
-           "delayed_input", "port_steps", "model_lag_block", "fractional_model_block", "fractional_model_port",
+           "delayed_input", "model_lag_block", "fractional_model_block", "fractional_model_port",
            "smith_feedback"]
 
 
@@ -56,7 +57,13 @@ _smith_fb = py_func(smith_feedback)
 
 
 def check_model(model: Any) -> FOPDT:
-    """``model`` if it is a :class:`~papercd.plant.fopdt.FOPDT`, else a ``TypeError``."""
+    """``model`` if it is a :class:`~papercd.plant.fopdt.FOPDT`, else a ``TypeError``.
+
+    Parameters
+    ----------
+    model : Any
+        The controller's ``model`` argument.
+    """
     if not isinstance(model, FOPDT):
         raise TypeError(f"model must be a papercd FOPDT (K_m, T_m, l_m), got {type(model).__name__}")
     return model
@@ -64,6 +71,15 @@ def check_model(model: Any) -> FOPDT:
 
 def check_model_delay(name: str, delay: Any, ts: float) -> tuple[np.ndarray, np.ndarray]:
     """Validate a model delay (seconds, any real ``>= 0``: fractional delays are exact) and split it at ``ts``.
+
+    Parameters
+    ----------
+    name : str
+        The parameter's name in messages (``"model.delay"``, ``"delay"``).
+    delay : float or array_like
+        The delay(s) in seconds.
+    ts : float
+        The controller's sample time.
 
     Raises
     ------
@@ -90,12 +106,6 @@ def check_model_delay(name: str, delay: Any, ts: float) -> tuple[np.ndarray, np.
     return delay_split(d, ts)
 
 
-def port_steps(delays: Any, ts: float) -> tuple[int, ...]:
-    """Whole samples ``n`` of each delay port of a discrete linear form (its ``z`` carries the fraction)."""
-    n, _ = delay_split(np.asarray(delays, dtype=float).reshape(-1), ts)
-    return tuple(int(v) for v in n)
-
-
 def _loops(b: int) -> str:
     return "1 loop" if b == 1 else f"{b} loops"
 
@@ -108,6 +118,19 @@ def check_model_lines(where: str, model: FOPDT, ts: float, batch: int, min_speed
     sized for the slowest speed ``min_speed``) three arrays of
     ``ceil(delay / (min_speed ts)) + 4`` rows. The limit is papercd's memory
     limit (:func:`papercd.sim.set_memory_limit`).
+
+    Parameters
+    ----------
+    where : str
+        The caller, for the message (``"PADRC()"``).
+    model : FOPDT
+        The internal model.
+    ts : float
+        Sample time.
+    batch : int
+        Loops.
+    min_speed : float, optional
+        The slowest relative speed of a transport-following line.
 
     Raises
     ------
@@ -215,16 +238,23 @@ class PredictorModel:
         i = index if n.size > 1 else 0
         return float(n[i]) * self.ts if float(f[i]) == 0.0 else self.parameters(index)[2]
 
-    def discrete_lag(self, index: int) -> tuple[float, float, float, float]:
-        """``(phi, c_old, c_new, f)`` of the delayed model of element ``index`` at ``ts`` (unit gain)."""
-        _, t, l = self.parameters(index)
-        _, f = delay_split(l, self.ts)
-        phi, c_old, c_new = lag_coefficients(1.0, t, self.ts, f)
-        return float(phi), float(c_old), float(c_new), float(f)
-
 
 def model_lag_block(model: FOPDT, index: int, ts: float, discrete: bool, out: str, inp: str = "u"):
-    """The delay-free model ``G_m``: input ``inp``, output ``out`` (the simulator's ``x``, no feedthrough)."""
+    """The delay-free model ``G_m``: input ``inp``, output ``out`` (the simulator's ``x``, no feedthrough).
+
+    Parameters
+    ----------
+    model : FOPDT
+        The internal model (element ``index`` of a batch).
+    index : int
+        Which loop.
+    ts : float
+        Sample time.
+    discrete : bool
+        The ZOH form at ``ts`` (else continuous).
+    out, inp : str
+        Signal names of the python-control block.
+    """
     import control as ct
 
     k, t, _ = _pick(model, index)
@@ -240,7 +270,17 @@ def fractional_model_block(gain: float, time_constant: float, delay: float, ts: 
     States ``[x, u_prev]``: ``x[k+1] = phi x + c_new u[k] + c_old u[k-1]`` (the
     modified z-transform of ``K / (T s + 1) e^{-f ts s}``); delaying its output
     by the whole part ``n`` gives the delayed model ``y_m1`` exactly, which is
-    what a discrete delay port of ``n`` samples does (:func:`port_steps`).
+    what a discrete delay port of ``n`` samples does
+    (:meth:`~papercd.control.base.LinearForm.discrete_steps`).
+
+    Parameters
+    ----------
+    gain, time_constant, delay : float
+        ``K_m``, ``T_m``, ``l_m``.
+    ts : float
+        Sample time.
+    out, inp : str
+        Signal names of the python-control block.
     """
     import control as ct
 
@@ -259,6 +299,15 @@ def fractional_model_port(sys: Any, gain: float, time_constant: float, delay: fl
 
     For the hand-written linear forms (FilteredSmithPI, FuzzyPIDSmith): two
     states are appended, ``x_f`` and ``u_prev``, and ``z`` reads ``x_f``.
+
+    Parameters
+    ----------
+    sys : control.StateSpace
+        The discrete ``P``, output 0 the command ``u``.
+    gain, time_constant, delay : float
+        ``K_m``, ``T_m``, ``l_m``.
+    port : int
+        The output that is the model lag.
     """
     import control as ct
 

@@ -35,7 +35,7 @@ class DelayedInputADRC(_ADRCCore):
     delay : float or array_like
         Input delay of the ESO in seconds, any finite ``>= 0`` (``0`` gives
         plain LADRC). Usually the process dead time; a fractional number
-        ``n + f`` of samples is exact (see Notes).
+        of samples is exact.
     ts : float
         Sample time in seconds, ``> 0``.
     u_min, u_max, rate_limit, u0, y_min, y_max

@@ -75,23 +75,6 @@ _correct, _law, _predict, _bumpless_x2, _start_x2 = (py_func(f) for f in (eso_co
                                                                          eso_bumpless, eso_start))
 
 
-def _whole_steps(name: str, value: np.ndarray, base_name: str, base: float, what: str = "") -> np.ndarray:
-    """Number of samples ``value / base`` (``>= 0``), requiring a whole number for every element."""
-    ratio = np.asarray(value, dtype=float) / base
-    if np.any(ratio > 2.0**53):
-        i = int(np.argmax(ratio))
-        raise ValueError(f"{name}={float(np.ravel(value)[i])!r} is {float(ratio[i]):.3g} samples of "
-                         f"{base_name}={base!r}: more than 2**53, beyond any delay line")
-    n = np.round(ratio)
-    bad = np.abs(ratio - n) > 1e-9 * np.maximum(1.0, ratio)
-    if np.any(bad):
-        i = int(np.argmax(bad))
-        extra = f" ({what})" if what else ""
-        raise ValueError(f"{name}={float(np.ravel(value)[i])!r} must be a whole multiple (0, 1, 2, ...) of "
-                         f"{base_name}={base!r}{extra}: the ratio {float(ratio[i]):.6g} is not an integer")
-    return n.astype(np.int64)
-
-
 class _ADRCCore(Controller):
     """Discrete first-order LESO plus state-error-feedback law (shared by all ADRC variants).
 

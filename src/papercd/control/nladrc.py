@@ -25,8 +25,6 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
-
 from ..plant.fopdt import FOPDT
 from ._eso import continuous_gains
 from ._esocore import _ESOCore

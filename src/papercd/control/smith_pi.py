@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from .._jit import inline, py_func
-from .._validation import as_param, check_scalar_positive, named_batch_size
+from .._validation import as_param, named_batch_size
 from ..plant.fopdt import FOPDT
 from ._model import PredictorModel, fractional_model_port
 from .base import Controller, LinearForm

@@ -164,6 +164,13 @@ def delay_split(delay: Any, dt: float) -> tuple[np.ndarray, np.ndarray]:
     one split every delay line of papercd uses (the process, the controllers'
     internal models, the linear forms' delay ports).
 
+    Parameters
+    ----------
+    delay : float or array_like
+        Dead time(s) in seconds, ``>= 0``.
+    dt : float
+        Step in seconds, ``> 0``.
+
     Returns
     -------
     n : numpy.ndarray of int64
@@ -184,6 +191,19 @@ def lag_coefficients(gain: Any, tau: Any, dt: float, frac: Any) -> tuple[np.ndar
     ``x[k+1] = phi x[k] + c_new u[k-n] + c_old u[k-n-1]`` with ``phi = e^{-dt/T}``,
     ``c_new = K (1 - e^{-(1-f) dt/T})``, ``c_old = K (e^{-(1-f) dt/T} - phi)``
     (the modified z-transform; ``c_old = 0`` for ``f = 0``).
+
+    Parameters
+    ----------
+    gain, tau : float or array_like
+        ``K`` and ``T`` (``T > 0``).
+    dt : float
+        Step in seconds.
+    frac : float or array_like
+        The delay's fraction ``f`` of a step, in ``[0, 1)`` (:func:`delay_split`).
+
+    Returns
+    -------
+    phi, c_old, c_new : numpy.ndarray
     """
     lag = _lag_coefficients(np.asarray(gain, dtype=float), np.asarray(tau, dtype=float), dt,
                             np.asarray(frac, dtype=float))
@@ -192,8 +212,28 @@ def lag_coefficients(gain: Any, tau: Any, dt: float, frac: Any) -> tuple[np.ndar
 
 def ring_taps(buf: np.ndarray, k: int, n: np.ndarray, cols: np.ndarray, uniform: bool,
               fractional: bool) -> tuple[np.ndarray, np.ndarray | None]:
-    """The delay line's reads at step ``k`` (``u[k]`` written): ``(u[k-n], u[k-n-1])``, the second ``None`` unless
-    ``fractional``; ``uniform``: one delay ``n[0]`` for every loop (a row read, not a gather)."""
+    """The delay line's reads at step ``k`` (``u[k]`` written): ``(u[k-n], u[k-n-1])``.
+
+    Parameters
+    ----------
+    buf : numpy.ndarray, shape (size, B)
+        The ring of inputs, ``u[j]`` at row ``j % size``.
+    k : int
+        The current step.
+    n : numpy.ndarray of int, shape (B,)
+        Whole steps of delay per loop.
+    cols : numpy.ndarray
+        ``arange(B)``.
+    uniform : bool
+        One delay ``n[0]`` for every loop (a row read, not a gather).
+    fractional : bool
+        Also read ``u[k-n-1]``; otherwise the second value is ``None``.
+
+    Returns
+    -------
+    tuple
+        ``(u[k-n], u[k-n-1] or None)``, each ``(B,)``.
+    """
     size = buf.shape[0]
     if uniform:
         n0 = int(n[0])

@@ -977,7 +977,7 @@ def _smith_kernel(n_run, m, phase0, fuzzy, first_tick, frac_p, frac_m, ts, S_all
                             extra = xf
                         S_all[sb + _SM_I * BLK + j] = integral
                         S_all[sb + _SM_E * BLK + j] = e
-                        # SmithModel.advance(u): both model simulators with the applied command
+                        # PredictorModel.advance(u): both model simulators with the applied command
                         xpn = lag_step(ym, P_all[pb + _SM_PHIP * BLK + j], P_all[pb + _SM_CNP * BLK + j], ub)
                         bufM[obufM + _u(j)] = ub
                         newm = ub if I_all[ib + BLK + j] == 0 else G[2 * BLK + j]

@@ -312,7 +312,7 @@ def _kernel(ka, kb, m, phase0, mode, first_tick, ts, S, P, PHW, CW, tab_rs, LP, 
                 S[_YL, b] = yc
             if mode != _PI:
                 # _commit: internal models with the applied command, then (ADRC) the ESO prediction.
-                # The Smith models (SmithModel.advance) are constant-delay lines (m_tr is False)
+                # The Smith models (PredictorModel.advance) are constant-delay lines (m_tr is False)
                 if mode == _PADRC or mode == _MP_FILTERED or mode == _MP_WEIGHTED or smith:
                     _const_advance(TIa, xp, phia, cna, coa, nda, bufa, UC, B)  # the delay-free model
                 if mode == _PADRC or mode == _MP_FILTERED or smith:

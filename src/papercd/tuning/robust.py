@@ -458,7 +458,8 @@ def tune(kind: str, plant: FOPDT, uncertainty: Any = None, ms_max: float = 1.6, 
         Seed of the search (the result is deterministic for a given seed).
     ts : float, optional
         Controller sample time and simulation step (default 0.05 s); the
-        model delay must be a whole multiple of it for predictor controllers.
+        model delay (the plant's) may be any fraction of samples of it: the
+        predictors' internal models take it exactly.
     progress : bool
         Print one line per generation.
     t_end, t_load : float

@@ -55,9 +55,11 @@ def zone_model(dynamics: FOPDT, mapper: ZoneMapper, zone_map: ZoneMap, scan_time
     speed : float
         Relative machine speed the model is built for.
     whole_scans : bool
-        Give each zone a whole number of scans of delay (M-PADRC's internal
-        delay line needs a whole multiple of ``ts``), chosen by
-        :func:`whole_scan_delay`.
+        Give each zone a whole number of scans of delay, chosen by
+        :func:`whole_scan_delay` (the decentralised M-PADRC design's zone
+        models: its tuning grid is per whole-scan delay group). Without it the
+        zone model keeps the fractional delay, which M-PADRC's internal model
+        also takes exactly (``MPADRC(model=zone_model(...), ts=scan_time)``).
 
     Returns
     -------

@@ -150,7 +150,7 @@ def tune_zone_mpadrc(model_gain: float, time_constant: float, model_delay: float
     Parameters
     ----------
     model_gain, time_constant, model_delay : float
-        ``K_m``, ``T_m``, ``l_m`` (a whole multiple of ``ts``).
+        ``K_m``, ``T_m``, ``l_m`` (any ``l_m >= 0``; the zone designs give whole scans).
     ts : float
         Scan time.
     plant_delays : array_like
