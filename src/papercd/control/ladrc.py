@@ -282,9 +282,9 @@ class _ADRCCore(Controller):
         limits), the continuous form its continuous-time equivalent; internal
         dead times are delay ports ``w_i(t) = z_i(t - delays[i])``.
         """
-        import warnings
-
         import control as ct
+
+        from ._connect import interconnect
 
         eso_c, eso_d = self._eso_blocks(index)
         forms = []
@@ -292,9 +292,10 @@ class _ADRCCore(Controller):
         for discrete, eso in ((False, eso_c), (True, eso_d)):
             blocks, znames, delays = self._linear_blocks(index, discrete)
             wnames = [f"w{i + 1}" for i in range(len(znames))]
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")  # python-control warns about signals used only as outputs
-                p = ct.interconnect([eso, *blocks], inputs=["r", "y", *wnames], outputs=["u", *znames])
+            # papercd's matrix interconnect: the same algebra as control.interconnect for these
+            # LTI blocks at a fraction of its cost (the tuner builds one form per checked candidate)
+            p = interconnect([eso, *blocks], inputs=["r", "y", *wnames], outputs=["u", *znames],
+                             dt=self.ts if discrete else 0)
             forms.append(ct.ss(p.A, p.B, p.C, p.D, self.ts if discrete else 0,
                                     inputs=["r", "y", *wnames], outputs=["u", *[f"z{i + 1}" for i in
                                                                                   range(len(znames))]]))
