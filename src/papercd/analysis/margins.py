@@ -169,7 +169,7 @@ def _golden_max(fun, idx: np.ndarray, lo: np.ndarray, hi: np.ndarray, n_iter: in
     return w, np.maximum(fc, fd)
 
 
-def _peak(loop: _Loop, w: np.ndarray, vals: np.ndarray, kind: str, n_peaks: int = 3):
+def _peak(loop: _Loop, w: np.ndarray, vals: np.ndarray, kind: str, n_peaks: int = 3, n_iter: int = 30):
     """Refined maximum over frequency of |S| or |T| per plant: ``(peak, w_peak)``."""
     nb = vals.shape[0]
 
@@ -191,16 +191,20 @@ def _peak(loop: _Loop, w: np.ndarray, vals: np.ndarray, kind: str, n_peaks: int 
     w_best = w[np.argmax(vals, axis=1)]
     if idx_list:
         idx = np.array(idx_list)
-        wr, fr = _golden_max(fun, idx, np.array(lo_list), np.array(hi_list))
+        wr, fr = _golden_max(fun, idx, np.array(lo_list), np.array(hi_list), n_iter)
         for j, b in enumerate(idx):
             if fr[j] > best[b]:
                 best[b], w_best[b] = fr[j], wr[j]
     return best, w_best
 
 
-def _margins_core(ctrl: ControllerEval, plants: PlantSet, eps: float = EPS_SHIFT, *, only_ms: bool = False
-                  ) -> dict[str, Any]:
-    """All figures per plant as arrays; ``only_ms`` computes just stability and Ms (the tuner's constraints)."""
+def _margins_core(ctrl: ControllerEval, plants: PlantSet, eps: float = EPS_SHIFT, *, only_ms: bool = False,
+                  peak_iter: int = 30) -> dict[str, Any]:
+    """All figures per plant as arrays; ``only_ms`` computes just stability and Ms (the tuner's constraints).
+
+    ``peak_iter`` golden-section steps refine each peak of ``|S|`` from its grid bracket (30: the
+    bracket shrinks by 1e-6; the tuner's search uses fewer, its final check the full 30).
+    """
     grid = frequency_grid(ctrl, plants, eps=eps)
     n_unst, resolved, w = _count(ctrl, plants, grid, eps)
     stable = (n_unst == 0) & resolved
@@ -210,7 +214,7 @@ def _margins_core(ctrl: ControllerEval, plants: PlantSet, eps: float = EPS_SHIFT
     nb = plants.size
     if only_ms:
         with np.errstate(divide="ignore", invalid="ignore"):
-            ms, w_ms = _peak(loop, w, np.abs(1.0 / (1.0 + lv)), "s")
+            ms, w_ms = _peak(loop, w, np.abs(1.0 / (1.0 + lv)), "s", n_iter=peak_iter)
         return {"ms": np.where(stable, ms, np.inf), "w_ms": w_ms, "stable": stable, "n_unstable": n_unst}
 
     # --- gain crossovers |L| = 1
