@@ -63,6 +63,9 @@ class Reproduction:
     timings: dict[str, float] = field(default_factory=dict)
     monte_carlo: pd.DataFrame | None = None
     tune_table: pd.DataFrame | None = None
+    fronts: pd.DataFrame | None = None
+    front_metrics: pd.DataFrame | None = None
+    tune_details: dict[str, Any] = field(default_factory=dict)
     speed_table: pd.DataFrame | None = None
     maps: pd.DataFrame | None = None
     claim_extras: dict[str, Any] = field(default_factory=dict)
@@ -224,8 +227,6 @@ def _margin_rows(set_name: str, spec: ControllerSpec, cases: dict[str, Any],
 # ------------------------------------------------------------------ fair tuning
 FAIR_KINDS = {"M-PADRC": "mpadrc", "PADRC": "padrc", "FuzzyPID-FSmith": "fuzzy_pid_smith", "ADRC": "ladrc",
               "PI (tuned)": "pi", "Filtered Smith PI": "filtered_smith_pi"}
-#: tuner budget (simulated candidates per kind), the same for every kind
-BUDGET = {"quick": 40, "full": 240}
 
 
 def _workers(quick: bool, n_tasks: int) -> int:
@@ -261,51 +262,130 @@ def _pool_map(fn: Callable[..., Any], tasks: list[tuple], workers: int,
     return out
 
 
-def _tune_one(label: str, kind: str, budget: int) -> tuple[str, dict[str, Any]]:
-    """Tune one kind (module-level so a process pool can run it)."""
-    from ..tuning.robust import tune
+#: the Pareto fronts: Ms bounds (TV at the tuner's default) and TV bounds (Ms at MS_MAX)
+MS_FRONT = {"quick": (1.5, 1.7, 2.0), "full": (1.3, 1.4, 1.5, 1.6, 1.7, 1.8, 2.0)}
+TV_FRONT = {"quick": (3.0,), "full": (1.6, 2.0, 3.0, 4.5)}
+#: actuator limits of the "limited" tuning (illustrative: the paper gives none), see the report
+ACTUATOR = {"u_min": -2.0, "u_max": 2.0, "rate_limit": 0.5}
+#: the order the kinds are tuned in: longest first, so two processes finish together
+_COST_ORDER = ("mpadrc", "padrc", "ladrc", "filtered_smith_pi", "fuzzy_pid_smith", "pi")
+
+
+def _tune_kind(label: str, kind: str, quick: bool) -> tuple[str, dict[str, Any]]:
+    """Tune one kind: the headline point, its two fronts and the actuator-limited variant (module-level for a
+    process pool)."""
+    from ..tuning import tune, tune_front
 
     t0 = time.perf_counter()
-    res = tune(kind, PAPER_PLANT, uncertainty=DEFAULT_UNCERTAINTY, ms_max=MS_MAX, seed=0, budget=budget)
-    rep = res.report
-    return label, dict(kind=kind, feasible=bool(res.feasible), message=str(res.message),
-                       params={k: (float(v) if isinstance(v, (int, float, np.floating)) else v)
-                               for k, v in res.params.items()},
-                       ts=float(res.settings.get("ts", 0.05)),
-                       worst_iae=float(rep.worst_iae), mean_iae=float(rep.mean_iae), max_ms=float(np.max(rep.ms)),
-                       max_tv=float(np.max(rep.tv)), tv_max=float(res.settings.get("tv_max", np.nan)),
-                       evaluations=int(rep.evaluations),
+    kw: dict[str, Any] = dict(uncertainty=DEFAULT_UNCERTAINTY, seed=0)
+    if quick:
+        kw.update(budget=60 * 3, restarts=1, generations=3)
+    res = tune(kind, PAPER_PLANT, ms_max=MS_MAX, **kw)
+    size = "quick" if quick else "full"
+    cont = {"budget": 60} if quick else None
+    ms_front = tune_front(kind, PAPER_PLANT, "ms_max", MS_FRONT[size], anchor=res, continuation=cont, **kw)
+    tv_default = float(res.settings["tv_max"])
+    tv_front = tune_front(kind, PAPER_PLANT, "tv_max", TV_FRONT[size] + (tv_default,), anchor=res,
+                          continuation=cont, ms_max=MS_MAX, **kw)
+    start = [{k: float(v) for k, v in res.params.items() if isinstance(v, float)}] if res.feasible else None
+    lim_kw = {**kw, **(cont or {}), "restarts": 1, "generations": 0 if start else 3}
+    limited = tune(kind, PAPER_PLANT, ms_max=MS_MAX, start=start, **lim_kw, **ACTUATOR)
+    fronts = pd.concat([ms_front.table(), tv_front.table()], ignore_index=True)
+    fronts.insert(0, "controller", label)
+    return label, dict(kind=kind, result=_result_dict(res), limited=_result_dict(limited), fronts=fronts,
                        seconds=time.perf_counter() - t0)
 
 
-def _fair_specs(quick: bool, log: Callable[[str], None]) -> tuple[dict[str, ControllerSpec], pd.DataFrame]:
-    """Every kind tuned by the same :func:`papercd.tune` call (same set, Ms bound, budget, seed).
+def _result_dict(res: Any) -> dict[str, Any]:
+    """What the report needs of a TuneResult, as plain data (picklable, small)."""
+    rep, conv = res.report, res.convergence
+    return dict(kind=res.kind, feasible=bool(res.feasible), message=str(res.message),
+                params={k: (float(v) if isinstance(v, (int, float, np.floating)) else v)
+                        for k, v in res.params.items()},
+                ts=float(res.settings.get("ts", 0.05)), worst_iae=float(rep.worst_iae), mean_iae=float(rep.mean_iae),
+                max_ms=float(np.max(rep.ms)), max_tv=float(np.max(rep.tv)), max_peak_u=float(np.max(rep.peak_u)),
+                max_kick=float(np.max(rep.kick)), tv_max=float(res.settings["tv_max"]),
+                evaluations=int(rep.evaluations), checks=int(rep.margin_checks), screened=int(rep.screened),
+                restart_best=[float(v) for v in conv.restart_best], spread=float(conv.spread), agree=int(conv.agree),
+                on_bound={k: [v[0], float(v[1])] for k, v in conv.on_bound.items()},
+                binding={k: list(v) for k, v in conv.binding.items()},
+                search_box={k: [float(a), float(b)] for k, (a, b) in res.settings["search_box"].items()},
+                settings={k: res.settings[k] for k in ("restarts", "generations", "budget", "seed", "ms_max")},
+                wall_time=float(rep.wall_time))
 
-    The kinds are tuned in parallel processes (one per core, :func:`_pool_map`).
+
+def _fair_specs(quick: bool, log: Callable[[str], None]) -> tuple[dict[str, ControllerSpec], pd.DataFrame,
+                                                                  pd.DataFrame, dict[str, Any]]:
+    """Every kind tuned by the same :func:`papercd.tune` call (same set, Ms bound, defaults, seed), with fronts.
+
+    The kinds are tuned in parallel processes (one per core, :func:`_pool_map`), longest first.
+    Returns the specs, the tuning table, the fronts and the per-kind details (limited variant).
     """
     from ..control.registry import controller_class
     from ..tuning import simc_params
 
-    budget = BUDGET["quick" if quick else "full"]
-    tasks = [(label, kind, budget) for label, kind in FAIR_KINDS.items()]
-    done = dict(_pool_map(_tune_one, tasks, _workers(quick, len(tasks)), lambda r: log(f"tuned {r[0]}")))
+    items = sorted(FAIR_KINDS.items(), key=lambda kv: _COST_ORDER.index(kv[1]))
+    tasks = [(label, kind, quick) for label, kind in items]
+    done = dict(_pool_map(_tune_kind, tasks, _workers(quick, len(tasks)), lambda r: log(f"tuned {r[0]}")))
     m = {k: float(v) for k, v in PAPER_PLANT.to_dict().items()}
     specs: dict[str, ControllerSpec] = {}
     rows = []
-    for label, out in done.items():
+    for label in FAIR_KINDS:
+        out = done[label]["result"]
         params = dict(out["params"])
         if "model" in controller_class(out["kind"]).model_args:
             params["model"] = dict(m)
-        src = f"pc.tune (Ms <= {MS_MAX}, budget {budget}, seed 0, ts {out['ts']:g} s)"
+        st = out["settings"]
+        src = (f"pc.tune (Ms <= {MS_MAX}, defaults: {st['restarts']} restarts of {st['generations']} DE "
+               f"generations + polish, budget {st['budget']}, seed 0, ts {out['ts']:g} s)")
         specs[label] = ControllerSpec(label, out["kind"], params, src,
                                       "" if out["feasible"] else "INFEASIBLE: " + out["message"], ts=out["ts"])
-        rows.append({k: out[k] for k in ("kind", "feasible", "worst_iae", "mean_iae", "max_ms", "max_tv",
-                                         "tv_max", "evaluations", "seconds")} | {"controller": label})
+        rows.append({"controller": label} | {k: out[k] for k in (
+            "kind", "feasible", "worst_iae", "mean_iae", "max_ms", "max_tv", "tv_max", "max_peak_u", "max_kick",
+            "evaluations", "checks", "spread", "agree")} | {"seconds": done[label]["seconds"]})
     simc = simc_params(PAPER_PLANT)
     specs["SIMC PI"] = ControllerSpec("SIMC PI", "pi", {"kp": float(simc["kp"]), "ki": float(simc["ki"])},
                                       "SIMC rule, tau_c = l (Skogestad 2003)", ts=0.05)
-    table = pd.DataFrame(rows)
-    return specs, table[["controller"] + [c for c in table.columns if c != "controller"]]
+    fronts = pd.concat([done[label]["fronts"] for label in FAIR_KINDS], ignore_index=True)
+    details = {label: done[label] | {"fronts": None} for label in FAIR_KINDS}
+    return specs, pd.DataFrame(rows), fronts, details
+
+
+def _front_specs(fronts: pd.DataFrame) -> list[tuple[str, float, ControllerSpec]]:
+    """A specification per feasible front point: ``(bound, value, spec)`` (the spec's label is the controller)."""
+    from ..control.registry import controller_class
+
+    m = {k: float(v) for k, v in PAPER_PLANT.to_dict().items()}
+    out = []
+    for row in fronts[fronts.feasible].itertuples(index=False):
+        kind = FAIR_KINDS[row.controller]
+        params = {c[len("param_"):]: float(getattr(row, c)) for c in fronts.columns
+                  if c.startswith("param_") and np.isfinite(getattr(row, c))}
+        if "model" in controller_class(kind).model_args:
+            params["model"] = dict(m)
+        out.append((row.bound, float(row.value), ControllerSpec(row.controller, kind, params,
+                                                                f"front {row.bound} = {row.value:g}", ts=0.05)))
+    return out
+
+
+def _front_metrics_one(items: list[tuple[str, float, ControllerSpec]], dt: float) -> pd.DataFrame:
+    """The paper's experiment (three plant cases, two windows) at front points (module-level for a pool)."""
+    cases = paper_scenarios(dt)
+    frames = []
+    for bound, value, spec in items:
+        m = _metrics_rows("front", spec.label, _run_cases(spec, cases, dt), cases)
+        m.insert(1, "bound", bound)
+        m.insert(2, "value", value)
+        frames.append(m)
+    return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
+
+
+def _front_metrics(fronts: pd.DataFrame, dt: float, quick: bool) -> pd.DataFrame:
+    """:func:`_front_metrics_one` for every feasible point of every front, one task per controller."""
+    items = _front_specs(fronts)
+    tasks = [([it for it in items if it[2].label == label], dt) for label in FAIR_KINDS]
+    parts = _pool_map(_front_metrics_one, [t for t in tasks if t[0]], _workers(quick, len(tasks)))
+    return pd.concat([p for p in parts if len(p)], ignore_index=True)
 
 
 # ------------------------------------------------------------------ Monte Carlo
@@ -483,7 +563,7 @@ def run_reproduce(out: str | Path = "reproduction", quick: bool = False, progres
     matplotlib.use("Agg")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    bar = _Progress(progress, total=14)
+    bar = _Progress(progress, total=15)
     timings: dict[str, float] = {}
     t_start = time.perf_counter()
     try:
@@ -526,10 +606,12 @@ def _run(tmp: Path, quick: bool, dt: float, bar: _Progress, timings: dict[str, f
     bar.step("Table 1 simulated")
     # 2. fairly tuned
     with _timed(timings, "fair tuning"):
-        fair, tune_table = _fair_specs(quick, bar.step)
+        fair, tune_table, fronts, tune_details = _fair_specs(quick, bar.step)
     specs["fairly tuned"] = fair
     with _timed(timings, "fairly tuned: simulate"):
         results["fairly tuned"] = {k: _run_cases(s, cases, dt) for k, s in fair.items()}
+    with _timed(timings, "fronts: simulate"):
+        front_metrics = _front_metrics(fronts, dt, quick)
     bar.step("tuned set simulated")
     # 3. the two readings
     readings = {"filtered (Table 1)": replace(printed["M-PADRC"], params=dict(printed["M-PADRC"].params)),
@@ -596,11 +678,56 @@ def _run(tmp: Path, quick: bool, dt: float, bar: _Progress, timings: dict[str, f
                                                figures_dir=figs, quick=quick, dt=dt)
     bar.step("claims evaluated")
 
+    with _timed(timings, "fronts, kicks, misreadings"):
+        claim_extras.update(_extras(printed, fair, results, fronts, figs, dt))
+    bar.step("fronts and misreadings")
+
     rep = Reproduction(out_dir=tmp, metrics=metrics, margins=margins_df, claims=claims, specs=specs,
-                       timings=timings, monte_carlo=mc, tune_table=tune_table, speed_table=speed_table, maps=maps,
+                       timings=timings, monte_carlo=mc, tune_table=tune_table, fronts=fronts,
+                       front_metrics=front_metrics, tune_details=tune_details, speed_table=speed_table, maps=maps,
                        claim_extras=claim_extras, n_mc=n_mc, ms_max=MS_MAX)
     bar.step("writing report")
     return rep
+
+
+def _extras(printed: dict[str, ControllerSpec], fair: dict[str, ControllerSpec], results: dict[str, Any],
+            fronts: pd.DataFrame, figs: Path, dt: float) -> dict[str, Any]:
+    """The fronts figure, the kicks and what the report explains so that it is not misread."""
+    from .._plotting import pyplot
+    from .fronts import fig_fronts, fig_kicks
+    from .misreadings import controller_alone, gain_crossings, weighted_offset
+
+    out: dict[str, Any] = {}
+    fig_fronts(fronts, figs / "fronts.png")
+    runs = {label: results["fairly tuned"][label]["nominal"] for label in FAIR_KINDS}
+    steady = 1.0 / float(PAPER_PLANT.gain[0])
+    fig_kicks(runs, figs / "kicks.png", steady=steady)
+    rows = {}
+    for label, res in runs.items():
+        u, t = np.ravel(res.u), np.asarray(res.t)
+        rows[label] = dict(kick=float(np.max(np.abs(u[t < float(PAPER_PLANT.delay[0])]))),
+                           peak=float(np.max(np.abs(u))), tv=float(np.sum(np.abs(np.diff(u)))))
+    out["kicks"] = {"steady": steady, "rows": rows}
+    ca = controller_alone(printed["M-PADRC"], dt=dt)
+    out["controller_alone"] = {"u_at": ca["u_at"], "grows": ca["grows"]}
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(8, 3.6))
+    try:
+        ax.plot(ca["t"], ca["u"], lw=1.0)
+        ax.set_yscale("symlog", linthresh=1.0)
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel("command u (symmetric log scale)")
+        ax.set_title("Table 1 M-PADRC alone: measurement held at 0, setpoint 1", fontsize=9)
+        ax.grid(True, alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(figs / "table1_mpadrc_alone.png", dpi=110)
+    finally:
+        plt.close(fig)
+    gc = gain_crossings(printed["PADRC"], PAPER_PLANT)
+    out["gain_crossings"] = gc
+    wo = weighted_offset(fair["M-PADRC"], PAPER_PLANT)
+    out["weighted_offset"] = dict(wo, t_end=3000.0)
+    return out
 
 
 def _map_one(spec: ControllerSpec, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -676,6 +803,10 @@ def _write_report(tmp: Path, rep: Reproduction, quick: bool, dt: float, timings:
         rep.monte_carlo.to_parquet(tmp / "monte_carlo.parquet", index=False)
         rep.monte_carlo.to_csv(tmp / "monte_carlo.csv", index=False)
     pd.DataFrame(rep.claims).to_csv(tmp / "claims.csv", index=False)
+    if rep.fronts is not None:
+        rep.fronts.to_csv(tmp / "fronts.csv", index=False)
+    if rep.front_metrics is not None:
+        rep.front_metrics.to_csv(tmp / "front_metrics.csv", index=False)
     (tmp / "parameters.toml").write_text(dump_toml(_params_toml(rep, dt, quick)), encoding="utf-8")
     env = {"python": sys.version.split()[0], "platform": platform.platform(), "papercd": __version__,
            "numpy": np.__version__, "cpus": os.cpu_count()}

@@ -124,18 +124,7 @@ def write_report(tmp: Path, rep: Any, *, quick: bool, dt: float, timings: dict[s
         doc.heading(f"Parameter set: {set_name}")
         doc.text(intro)
         if set_name == "fairly tuned" and rep.tune_table is not None:
-            tt = rep.tune_table
-            doc.text("Tuning results (achieved worst case over the uncertainty set; the tuner's scenario is "
-                     "0-120 s with the load step at 60 s, so its IAE is not the table's below; `tv_max` is the "
-                     "bound on the total variation of u, the tuner's default 4 (1/K_min + 0.5)):")
-            doc.table(tt)
-            if len(tt):
-                lo, hi = tt.worst_iae.min(), tt.worst_iae.max()
-                best = tt.loc[tt.worst_iae.idxmin(), "controller"]
-                doc.text(f"At matched robustness the tuned controllers' worst-case IAE spans {lo:.3g} to "
-                         f"{hi:.3g} (best: {best}); M-PADRC ranks "
-                         f"{int((tt.worst_iae < float(tt.loc[tt.controller == 'M-PADRC', 'worst_iae'].iloc[0])).sum()) + 1}"
-                         f" of {len(tt)}.")
+            _tuning_section(doc, rep)
         params = [dict(controller=k, source=s.source, **{p: v for p, v in s.params.items() if p != "model"})
                   for k, s in rep.specs[set_name].items()]
         cols = ["controller", "source"] + sorted({p for row in params for p in row} - {"controller", "source"})
@@ -150,6 +139,10 @@ def write_report(tmp: Path, rep: Any, *, quick: bool, dt: float, timings: dict[s
         if set_name == "as printed":
             doc.figure("figures/nyquist_table1_mpadrc.png",
                        "Table 1 M-PADRC on the nominal plant: loop gain and Nyquist curve with the exact dead time")
+            _misreadings_section(doc, rep)
+        if set_name == "fairly tuned":
+            _fronts_section(doc, rep)
+            _effort_section(doc, rep)
 
     if set_name and "M-PADRC readings" in rep.specs:
         m = rep.metrics
@@ -157,13 +150,18 @@ def write_report(tmp: Path, rep: Any, *, quick: bool, dt: float, timings: dict[s
         if len(sel):
             doc.text("Steady-state error of the two readings on the mismatch plant (tracking window):")
             doc.table(sel, columns=["controller", "ss_error", "iae", "overshoot_pct"])
-            wt = rep.specs["M-PADRC readings"].get("weighted (tuned)")
-            if wt is not None:
-                k, km, pm = 1.2 * 1.14, 1.14, float(wt.params["pm"])
-                doc.text(f"Predicted for the weighted reading at the tuned p_m = {pm:.3g}: y_ss = r K p_m / (K + "
-                         f"(p_m - 1) K_m) = {k * pm / (k + (pm - 1) * km):.4f}, an error of "
-                         f"{1 - k * pm / (k + (pm - 1) * km):+.4f} (the run's 70-80 s mean may still carry some "
-                         f"transient; `tests/test_reproduce.py` checks the formula on a long run).")
+            wo = rep.claim_extras.get("weighted_offset")
+            if wo is not None:
+                doc.text(
+                    f"The weighted reading at the tuned parameters does not reject the load step, even on the "
+                    f"nominal plant: at rest its ESO holds y_fb = r with y_fb = y_p + W(0) (y_p' - y_p), "
+                    f"W(0) = (p_m - 1)/p_m, y_p = K (u + w), y_p' = K_m u, which gives y_ss = K (r p_m + "
+                    f"(p_m - 1) K_m w) / (K + (p_m - 1) K_m). At the tuned p_m = {wo['pm']:.4g}, r = 1, w = -0.5 "
+                    f"(nominal plant, K = K_m) that is y_ss = {wo['predicted']:.4f}, a steady-state error of "
+                    f"{wo['error']:.4f}; a {wo['t_end']:g} s run settles at {wo['simulated']:.4f} "
+                    f"({'at rest' if wo['at_rest'] else 'not yet at rest'}). Without the load the same formula "
+                    f"gives y_ss = r on the nominal plant and r K p_m / (K + (p_m - 1) K_m) under a gain error. "
+                    f"The `filtered` reading has integral action on y_p itself and no offset (tables above).")
 
     doc.heading("Robustness maps")
     doc.text("Which plants each controller keeps stable over a grid of gain and delay factors (time constant "
@@ -270,3 +268,197 @@ def _discussion(rep: Any, claims: pd.DataFrame) -> list[str]:
                "rules' arithmetic (C7). The section 3.2 argument (C6) reasons from open-loop pole positions, "
                "which do not decide closed-loop stability of a loop with a dead time.")
     return out
+
+
+# ------------------------------------------------------------------ the sections of issue 14
+_BOUND_NOTES = {
+    ("mpadrc", "pm", "high"): "p_m at 1000 stands for p_m -> inf (W = 1 to 0.1 %): the tuned M-PADRC is PADRC with "
+                              "the T_f filter on the model mismatch, a Smith predictor with a robustness filter",
+    ("mpadrc", "ko", "high"): "w_o = 100 w_c: a deadbeat observer (exp(-w_o ts) ~ 0), beyond which w_o changes "
+                              "nothing",
+    ("mpadrc", "ko", "low"): "w_o = 0.01 w_c: an observer a hundred times slower than the loop",
+    ("ladrc", "wc", "high"): "w_c at 20/T: with w_o << w_c LADRC tends to a PI (kp = 2 w_o/b0, ki = w_o^2/b0) "
+                             "plus a lag at w_c; the box, not a constraint, stops it",
+    ("padrc", "wc", "high"): "w_c at 20/T: PADRC tends to a Smith-predictor PI (see ADRC)",
+}
+
+
+def _fmt_bound(kind: str, on: dict) -> str:
+    if not on:
+        return "none"
+    return "; ".join(f"{k} at its {side} bound {v:.4g}" for k, (side, v) in on.items())
+
+
+def _fmt_binding(b: dict) -> str:
+    if not b:
+        return "none"
+    names = {"ms": "Ms", "tv": "TV", "peak_u": "peak |u|", "kick": "kick"}
+    return "; ".join(f"{names.get(k, k)} on plant{'s' if len(v) > 1 else ''} {', '.join(str(i) for i in v)}"
+                     for k, v in b.items())
+
+
+def _tuning_section(doc: Document, rep: Any) -> None:
+    """The tuning problem, its search box, and the tuner's own evidence of convergence."""
+    det = rep.tune_details
+    tt = rep.tune_table
+    first = next(iter(det.values()))["result"]
+    st = first["settings"]
+    doc.text(
+        f"The problem, the same for every kind: minimise the worst IAE over the 9 plants of the uncertainty set "
+        f"(the tuner's scenario: setpoint step at 0, load step -0.5 at 60 s, 120 s, ts = 0.05 s) subject to Ms <= "
+        f"{rep.ms_max:g} and closed-loop stability on every plant (sampled loop, exact delays) and TV of u <= "
+        f"{first['tv_max']:.4g} (the tuner's default, 4 (1/K_min + 0.5)). The tuner at its defaults: "
+        f"{st['restarts']} independent restarts, each a differential evolution of {st['generations']} generations "
+        f"and a local polish of its best point (trust-region linear programming on the per-plant IAEs and the "
+        f"constraints, then Nelder-Mead), a budget of {st['budget']} simulated candidates for the 5-parameter "
+        f"M-PADRC (400 per parameter), seed {st['seed']}. The test suite checks that these defaults reach within "
+        f"2 % of reference optima found by a far larger search (`benchmarks/reference_optima.py`: more restarts "
+        f"and generations, and scipy's differential evolution with Nelder-Mead, every best point re-simulated "
+        f"and re-checked plant by plant).")
+    doc.text("The search box is a modelling choice; the one used (log scale, `ko = w_o / w_c`):")
+    rows = []
+    for label, d in det.items():
+        box = d["result"]["search_box"]
+        rows.append(dict(controller=label, kind=d["kind"], box="; ".join(f"{k} [{lo:.4g}, {hi:.4g}]"
+                                                                         for k, (lo, hi) in box.items())))
+    doc.table(rows)
+    doc.text("The tuner's evidence of its own convergence: the best objective of each restart (restarts that "
+             "agree found the same optimum), the parameters that end on a bound of the box, and the constraints "
+             "that bind at the optimum (plants numbered as in `uncertainty_set`: 8 corners, then the nominal, 8):")
+    rows = []
+    for label, d in det.items():
+        r = d["result"]
+        rows.append(dict(controller=label, worst_iae=r["worst_iae"],
+                         restarts=", ".join(f"{v:.4g}" for v in r["restart_best"]),
+                         spread_pct=100 * r["spread"], on_bound=_fmt_bound(d["kind"], r["on_bound"]),
+                         binding=_fmt_binding(r["binding"]), evaluations=r["evaluations"],
+                         checks=r["checks"], seconds=d["seconds"]))
+    doc.table(rows)
+    notes = [note for label, d in det.items() for (k, p, side), note in _BOUND_NOTES.items()
+             if k == d["kind"] and p in d["result"]["on_bound"] and d["result"]["on_bound"][p][0] == side]
+    if notes:
+        doc.bullets([n[0].upper() + n[1:] + "." for n in dict.fromkeys(notes)])
+    doc.text("Achieved figures at the optimum (worst plant): IAE in the tuner's scenario, Ms, TV of u, peak |u| "
+             "and the kick (max |u| before the output can respond to the setpoint step):")
+    doc.table(tt, columns=["controller", "kind", "feasible", "worst_iae", "mean_iae", "max_ms", "max_tv",
+                           "max_peak_u", "max_kick"])
+    if len(tt):
+        order = tt.sort_values("worst_iae").controller.tolist()
+        doc.text(f"At this one point (Ms <= {rep.ms_max:g}, the default TV bound) the ranking by worst-case IAE "
+                 f"is {', '.join(order)}; M-PADRC ranks {order.index('M-PADRC') + 1} of {len(order)}. One point "
+                 f"is not a verdict: the fronts below give the ranking at every Ms and effort bound.")
+
+
+def _fronts_section(doc: Document, rep: Any) -> None:
+    from .fronts import front_points, ranking
+
+    fr = rep.fronts
+    if fr is None or not len(fr):
+        return
+    doc.heading("Pareto fronts: IAE against robustness and against actuator effort")
+    doc.text("The fair comparison of controllers for a process with dead time is a trade-off curve (Grimholt & "
+             "Skogestad): the best worst-case IAE each kind reaches at each Ms bound (the TV bound at the tuner's "
+             "default), and at each TV bound (Ms <= 1.7). Every point is tuned by the same `pc.tune`: the "
+             "headline point in full, the others by continuation from their neighbour (`papercd.tuning."
+             "tune_front`); the test suite checks that a front is monotone (a looser bound never costs IAE). "
+             "The bottom row shows what the robustness front costs in actuator effort: the kick grows with the "
+             "Ms bound, and for the predictor controllers it is several times the steady command.")
+    doc.figure("figures/fronts.png", "Worst-case IAE against the Ms bound and against TV; the kick and TV along "
+                                     "the Ms front")
+    cols = []
+    for bound, vals, name in (("ms_max", (1.3, 1.4, 1.5, 1.6, 1.7, 1.8, 2.0), "Ms <= {:g}"),
+                              ("tv_max", tuple(sorted(fr.loc[fr.bound == "tv_max", "value"].unique())),
+                               "TV <= {:.3g}")):
+        for v in front_points(fr, bound, vals):
+            cols.append((bound, v, name.format(v)))
+    table = {}
+    for bound, v, name in cols:
+        r = ranking(fr, bound, v)
+        for row in r.itertuples():
+            cell = f"{row.worst_iae:.4g} ({row.rank})" if np.isfinite(row.worst_iae) else "infeasible"
+            table.setdefault(row.controller, {"controller": row.controller})[name] = cell
+    doc.text("Worst-case IAE (rank) at every point of the two fronts:")
+    doc.table(list(table.values()), columns=["controller"] + [c[2] for c in cols])
+    mp = []
+    for bound, v, name in cols:
+        r = ranking(fr, bound, v)
+        hit = r[r.controller == "M-PADRC"]
+        if len(hit):
+            mp.append(f"{name}: {int(hit['rank'].iloc[0])} of {len(r)} (best {r.iloc[0].controller})")
+    if mp:
+        doc.text("M-PADRC's rank along the fronts: " + "; ".join(mp) + ".")
+
+
+def _effort_section(doc: Document, rep: Any) -> None:
+    tt, det = rep.tune_table, rep.tune_details
+    if tt is None or not len(tt):
+        return
+    doc.heading("Actuator effort: the setpoint kick, and tuning with a range and a rate limit")
+    kicks = rep.claim_extras.get("kicks", {})
+    steady = kicks.get("steady")
+    rows = []
+    for label, k in kicks.get("rows", {}).items():
+        rows.append(dict(controller=label, kick=k["kick"], kick_over_steady=k["kick"] / steady if steady else np.nan,
+                         max_abs_u=k["peak"], tv_u=k["tv"]))
+    doc.text("The worst-case IAE rewards a fast setpoint response, and a controller that can act on a delay-free "
+             "model (the Smith-predictor family, and M-PADRC at large p_m) buys it with a large first command, "
+             "limited only by the TV bound. On the nominal plant of the paper's experiment, the tuned "
+             f"controllers' kick (max |u| before the output responds, t < 8 s) against the steady command "
+             f"1/K = {steady:.3g} for the unit setpoint:" if steady else "")
+    if rows:
+        doc.table(rows)
+        fs = [r for r in rows if r["controller"] == "Filtered Smith PI"]
+        if fs:
+            doc.text(f"The Filtered Smith PI commands u = {fs[0]['kick']:.3g} at the setpoint step, "
+                     f"{fs[0]['kick_over_steady']:.2g} times its steady value: a dilution valve asked for that "
+                     f"would saturate or slew. Its IAE advantage at the default TV bound is this kick, which is "
+                     f"why the effort front and the limited tuning below belong to the verdict.")
+    doc.figure("figures/kicks.png", "The command at the start of the setpoint step, tuned controllers, nominal plant")
+    lim = [dict(controller=label, worst_iae_free=d["result"]["worst_iae"], worst_iae_limited=d["limited"]["worst_iae"]
+                if d["limited"]["feasible"] else np.nan, feasible=d["limited"]["feasible"],
+                max_tv=d["limited"]["max_tv"], max_kick=d["limited"]["max_kick"]) for label, d in det.items()]
+    if lim:
+        from .reproduce import ACTUATOR
+
+        doc.text(f"Actuator limits (illustrative: the paper gives none): |u| <= {ACTUATOR['u_max']:g} (the range; "
+                 f"the scenario's steady commands need up to 1/K_min + 0.5 = 1.6) and |du/dt| <= "
+                 f"{ACTUATOR['rate_limit']:g} per second (the rate), applied inside every controller with "
+                 f"anti-windup (the observer sees the applied command), each kind re-tuned with the limits in "
+                 f"its simulation (`pc.tune(..., u_min=, u_max=, rate_limit=)`, warm-started from its unlimited "
+                 f"optimum; the Ms check is of the linear loop):")
+        doc.table(sorted(lim, key=lambda r: r["worst_iae_limited"] if np.isfinite(r["worst_iae_limited"]) else 1e9))
+
+
+def _misreadings_section(doc: Document, rep: Any) -> None:
+    ex = rep.claim_extras
+    ca, gc = ex.get("controller_alone"), ex.get("gain_crossings")
+    if not ca and not gc:
+        return
+    doc.text("**What the margins table would otherwise mislead about.**")
+    items = []
+    if ca:
+        g = rep.margins
+        row = g[(g["set"] == "as printed") & (g.controller == "M-PADRC") & (g.case == "nominal")]
+        gm, pmd = (float(row.gm.iloc[0]), float(row.pm.iloc[0])) if len(row) else (np.nan, np.nan)
+        at = ca["u_at"]
+        items.append(
+            f"Table 1's M-PADRC is marked unstable although its gain margin ({gm:.3g}) and phase margin "
+            f"({pmd:.3g} deg) are positive. Margins describe where the Nyquist curve of L crosses the unit circle "
+            f"and the negative real axis; whether the closed loop is stable also depends on L's own unstable "
+            f"poles, which here are the controller's: with the measurement held at 0 (the process disconnected) "
+            f"and r = 1, its command is u = {at[10.0]:.3g}, {at[20.0]:.3g}, {at[40.0]:.3g} and "
+            f"{at[max(at)]:.4g} at 10, 20, 40 and {max(at):g} s. The instability is inside the controller's own "
+            f"loop (its ESO acting on the internal model and the weighting, through the model's 8 s delay); the "
+            f"argument-principle test counts it (figure below).")
+    if gc:
+        w = gc["w"]
+        items.append(
+            f"Table 1's PADRC on the nominal plant is stable with a phase margin of {gc['reported_pm']:.3g} deg: "
+            f"|L| = 1 at {len(w)} frequencies between {w.min():.3g} and {w.max():.3g} rad/s (the dead time winds "
+            f"the Nyquist curve), with phase margins {', '.join(f'{v:.0f}' for v in gc['pm'])} deg; the table "
+            f"reports the one of smallest magnitude. None of them decides stability (the encirclement count "
+            f"does: {gc['n_unstable']} roots in the right half-plane); the delay margin, {gc['dm']:.3g} s, is "
+            f"the figure to read.")
+    doc.bullets(items)
+    if ca:
+        doc.figure("figures/table1_mpadrc_alone.png", "Table 1 M-PADRC with the process disconnected (y = 0, r = 1)")
