@@ -290,11 +290,12 @@ class FuzzyPIDSmith(SmithStateMixin, Controller):
 
     @classmethod
     def search_space(cls, K: float, T: float, l: float) -> list[tuple[str, float, float]]:
-        """``kp`` in ``[0.01, 20] / K``, ``ki`` in ``[0.1 / (K (T + l)), 20 / (K T)]``.
+        """``kp`` in ``[0.01, 100] / K``, ``ki`` in ``[0.1 / (K (T + l)), 100 / (K T)]``.
 
-        See :meth:`Controller.search_space`; the tuner holds ``kd`` at 0 (:attr:`fixed_defaults`).
+        As :meth:`FilteredSmithPI.search_space` (a PID inside a Smith predictor); the
+        tuner holds ``kd`` at 0 (:attr:`fixed_defaults`). See :meth:`Controller.search_space`.
         """
-        return [("kp", 0.01 / K, 20.0 / K), ("ki", 0.1 / (K * (T + l)), 20.0 / (K * T))]
+        return [("kp", 0.01 / K, 100.0 / K), ("ki", 0.1 / (K * (T + l)), 100.0 / (K * T))]
     state_names = ("integral", "_d", "_e", "_first", "_yfb", "_gains")
     state_kinds = {"_first": "bool", "_gains": "gains"}
 

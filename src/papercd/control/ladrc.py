@@ -88,13 +88,19 @@ class _ADRCCore(Controller):
 
     @classmethod
     def search_space(cls, K: float, T: float, l: float) -> list[tuple[str, float, float]]:
-        """``b0`` in ``[0.5, 20] K / T``, ``wc`` in ``[0.1 / (T + l), 10 / T]``, ``ko = wo / wc`` in ``[1, 20]``.
+        """``b0`` in ``[0.1, 50] K / T``, ``wc`` in ``[0.1 / (T + l), 20 / T]``, ``ko = wo / wc`` in ``[0.01, 100]``.
 
-        ``ko`` keeps the observer at least as fast as the loop (the ADRC design rule
-        ``wo = 2..10 wc``, widened); see :meth:`Controller.search_space`.
+        The ADRC rule ``wo = 2..10 wc`` is a rule of thumb, not a constraint:
+        tuned for robustness the observer may be slower than the loop (``ko < 1``:
+        as ``wc`` grows the controller tends to a PI with ``kp = 2 wo / b0``,
+        ``ki = wo^2 / b0``) or deadbeat (``exp(-wo ts) ~ 0``, beyond which a larger
+        ``wo`` changes nothing). ``wc >= 0.1 / (T + l)`` excludes loops ten times
+        slower than the process; ``20 / T`` and ``50 K / T`` are far beyond what a
+        robust loop on a process with dead time uses, so that a constraint binds,
+        not the box. See :meth:`Controller.search_space`.
         """
         b = K / T
-        return [("b0", 0.5 * b, 20.0 * b), ("wc", 0.1 / (T + l), 10.0 / T), ("ko", 1.0, 20.0)]
+        return [("b0", 0.1 * b, 50.0 * b), ("wc", 0.1 / (T + l), 20.0 / T), ("ko", 0.01, 100.0)]
 
     # _xp1, _xp2: the ESO's predicted state for the next sample; _started: the
     # observer has been initialised from the first measurement.

@@ -158,8 +158,14 @@ class MPADRC(_ADRCCore):
 
     @classmethod
     def search_space(cls, K: float, T: float, l: float) -> list[tuple[str, float, float]]:
-        """The ADRC box (:meth:`LADRC.search_space`), ``pm`` in ``[1, 50]`` and ``tf`` in ``[0.02, 3] l``."""
-        return super().search_space(K, T, l) + [("pm", 1.0, 50.0), ("tf", 0.02 * l, 3.0 * l)]
+        """The ADRC box (:meth:`LADRC.search_space`), ``pm`` in ``[1, 1000]`` and ``tf`` in ``[0.02, 10] l``.
+
+        ``pm = 1000`` stands for ``pm -> inf``: ``W``'s pole ``2 pm / l_m`` is then above
+        the Nyquist frequency of any sample time longer than ``pi l_m / 2000`` (0.013 s
+        for 8 s) and ``W = (pm - 1) / pm`` is 1 to 0.1 %: M-PADRC there is PADRC with the
+        ``tf`` filter on the model mismatch, a limit the tuner may choose.
+        """
+        return super().search_space(K, T, l) + [("pm", 1.0, 1000.0), ("tf", 0.02 * l, 10.0 * l)]
     _sim_names = ("_sim_p", "_sim_m")
 
     def __init__(self, b0: Any, wc: Any, wo: Any, model: FOPDT, pm: Any, tf: Any, ts: float,

@@ -124,8 +124,14 @@ class FilteredSmithPI(SmithStateMixin, PI):
 
     @classmethod
     def search_space(cls, K: float, T: float, l: float) -> list[tuple[str, float, float]]:
-        """``kp`` in ``[0.01, 20] / K``, ``ki`` in ``[0.1 / (K (T + l)), 20 / (K T)]``, ``tf`` in ``[0.02, 3] l``."""
-        return [("kp", 0.01 / K, 20.0 / K), ("ki", 0.1 / (K * (T + l)), 20.0 / (K * T)), ("tf", 0.02 * l, 3.0 * l)]
+        """``kp`` in ``[0.01, 100] / K``, ``ki`` in ``[0.1 / (K (T + l)), 100 / (K T)]``, ``tf`` in ``[0.02, 10] l``.
+
+        The predictor removes the dead time from the nominal loop, so the primary
+        PI may be far more aggressive than a PI on the plant: the upper bounds are
+        wide enough that an effort or robustness bound binds, not the box.
+        """
+        return [("kp", 0.01 / K, 100.0 / K), ("ki", 0.1 / (K * (T + l)), 100.0 / (K * T)),
+                ("tf", 0.02 * l, 10.0 * l)]
 
     def __init__(self, kp: Any, ki: Any, model: FOPDT, ts: float, tf: Any = None, u_min: Any = None,
                  u_max: Any = None, *, rate_limit: Any = None, u0: Any = 0.0, y_min: Any = None, y_max: Any = None) -> None:
