@@ -740,7 +740,7 @@ class _Search:
         bounds_fig = [(k, b) for k, b in (("tv", prob.tv_max), ("peak", prob.u_peak_max), ("kick", prob.kick_max))
                       if np.isfinite(b)]
         f0 = None
-        while s >= tol and self.left(limit) >= 2 * d + 1:
+        while s >= tol and self.left(limit) >= 2 * d + 3:
             it += 1
             h = min(0.25 * s, 0.005)
             lo_pts = np.clip(x[None, :] - h * eye, 0.0, 1.0)
