@@ -115,3 +115,83 @@ def test_effective_delay_matches_closed_form():
         spec = table1_specs()["M-PADRC"]
         spec.params = dict(spec.params, pm=pm)
         assert effective_delay_low_frequency(spec) == pytest.approx(8.0 / pm, rel=1e-6)
+
+
+# ------------------------------------------------------------------ issue 14: fronts, claims at the fronts' points
+def test_fronts_table_is_what_its_parameters_give(quick_run):
+    """Each published front point re-simulates (tuner scenario, one loop at a time) to its worst IAE."""
+    from papercd.control.registry import make_controller
+    from papercd.plant.disturbances import Step
+    from papercd.tuning import uncertainty_set
+
+    out, _ = quick_run
+    fr = pd.read_csv(out / "fronts.csv")
+    assert set(fr.bound) == {"ms_max", "tv_max"}
+    assert set(fr.controller) >= {"M-PADRC", "PADRC", "FuzzyPID-FSmith", "ADRC", "PI (tuned)", "Filtered Smith PI"}
+    nominal = pc.FOPDT(1.14, 2.43, 8.0)
+    plants = uncertainty_set(nominal)
+    kinds = {"M-PADRC": "mpadrc", "PI (tuned)": "pi", "Filtered Smith PI": "filtered_smith_pi"}
+    checked = 0
+    for row in fr[fr.feasible & fr.controller.isin(list(kinds))].itertuples():
+        kind = kinds[row.controller]
+        params = {c[6:]: getattr(row, c) for c in fr.columns if c.startswith("param_") and np.isfinite(getattr(row, c))}
+        extra = {"model": nominal} if kind != "pi" else {}
+        worst = max(float(np.trapezoid(np.abs(np.ravel(s.r) - np.ravel(s.y)), dx=0.05)) for s in (
+            pc.simulate(plants[i], make_controller(kind, ts=0.05, **extra, **params), t_end=120.0, dt=0.05,
+                        disturbance=Step(60.0, -0.5)) for i in range(plants.batch_size)))
+        assert worst == pytest.approx(row.worst_iae, rel=1e-9)
+        assert row.max_ms <= row.value * (1 + 1e-9) if row.bound == "ms_max" else row.max_tv <= row.value * (1 + 1e-9)
+        checked += 1
+    assert checked >= 8
+
+
+def test_comparison_claims_say_where_on_the_fronts_they_hold(quick_run):
+    out, _ = quick_run
+    claims = pd.read_csv(out / "claims.csv").set_index("id")
+    fm = pd.read_csv(out / "front_metrics.csv")
+    for cid, case, window, col in (("C10", "nominal", "tracking", "iae"), ("C13", "mismatch", "disturbance", "iae"),
+                                   ("C16", "nominal", "tracking", "tv_u")):
+        text = claims.loc[cid, "fronts"]
+        assert "MS front" in text and "TV front" in text
+        # recompute the verdict at every Ms-front point from the published front metrics
+        sel = fm[(fm.bound == "ms_max") & (fm.case == case) & (fm.window == window)
+                 & fm.controller.isin(["M-PADRC", "PADRC", "FuzzyPID-FSmith", "ADRC"])]
+        for v, g in sel.groupby("value"):
+            vals = g.set_index("controller")[col].where(~g.set_index("controller").unstable, np.inf)
+            holds = vals.idxmin() == "M-PADRC"
+            name = f"Ms <= {v:g}"
+            listed_yes = ("holds at" in text) and name in text.split("MS front")[1].split(";")[0].split("not at")[0]
+            assert holds == listed_yes, (cid, name, text)
+    assert claims.loc["C22", "verdict"] == FAILS and "P_m + 1" in claims.loc["C22", "numbers"]
+    # evidence names the figure files as they are written
+    figs = {p.name for p in (out / "figures").glob("*.png")}
+    for ev in claims.evidence:
+        for token in str(ev).replace(";", " ").split():
+            if token.startswith("figures/") and "*" in token:
+                stem = token.split("*")[-1]
+                assert any(f.endswith(stem) for f in figs), token
+
+
+def test_misreadings_are_shown_with_numbers(quick_run):
+    from papercd.report.misreadings import controller_alone, gain_crossings, weighted_steady_state
+
+    specs = table1_specs()
+    alone = controller_alone(specs["M-PADRC"], t_end=60.0, dt=0.01)
+    assert alone["grows"]  # the controller's own loop diverges with the process disconnected
+    g = gain_crossings(specs["PADRC"], pc.FOPDT(1.14, 2.43, 8.0))
+    assert g["stable"] and g["reported_pm"] < 0 and g["w"].size > 3
+    assert g["reported_pm"] == pytest.approx(g["pm"][np.argmin(np.abs(g["pm"]))])
+    # the weighted reading's load offset: closed form against a long run (nominal plant, load -0.5)
+    out, _ = quick_run
+    params = tomllib.loads((out / "parameters.toml").read_text())["M-PADRC readings"]["weighted (tuned)"]
+    p = {k: v for k, v in params.items() if k not in ("kind", "source", "notes", "ts")}
+    p["model"] = pc.FOPDT(**p["model"])
+    from papercd.plant.disturbances import Step
+
+    res = pc.simulate(pc.FOPDT(1.14, 2.43, 8.0), pc.MPADRC(ts=params["ts"], **p), t_end=3000, dt=params["ts"],
+                      disturbance=Step(80.0, -0.5))
+    y = np.ravel(res.y)
+    assert np.ptp(y[-2000:]) < 1e-4
+    assert y[-1] == pytest.approx(weighted_steady_state(1.14, 1.14, p["pm"], 1.0, -0.5), abs=1e-3)
+    md = (out / "report.md").read_text()
+    assert "y_ss = K (r p_m + (p_m - 1) K_m w) / (K + (p_m - 1) K_m)" in md

@@ -115,3 +115,118 @@ def test_custom_uncertainty_set_and_mean_objective():
     assert res.plants is plants and res.report.iae.shape == (2,)
     assert res.feasible, res.message
     assert res.report.mean_iae == pytest.approx(np.mean(res.report.iae))
+
+
+# ------------------------------------------------------------------ issue 14: evidence, effort bounds, options
+def test_convergence_evidence_names_the_bound_that_binds():
+    # a box whose kp ceiling is below PI's optimum (about 0.21): the result must sit on it and say so
+    res = pc.tune("pi", NOMINAL, ms_max=1.7, budget=200, restarts=2, generations=4, bounds={"kp": (0.01, 0.1)})
+    assert res.feasible, res.message
+    conv = res.convergence
+    assert res.params["kp"] == pytest.approx(0.1, rel=0.01)
+    assert conv.on_bound.get("kp") == ("high", 0.1)
+    assert "ki" not in conv.on_bound
+    assert conv.restart_best.shape == (2,) and len(conv.restart_params) == 2
+    assert conv.spread == pytest.approx((np.max(conv.restart_best) - np.min(conv.restart_best))
+                                        / np.min(conv.restart_best))
+    assert res.report.worst_iae == pytest.approx(np.min(conv.restart_best))
+
+
+def test_binding_constraints_are_the_ones_at_their_bound():
+    res = pc.tune("pi", NOMINAL, ms_max=1.6, budget=240, seed=2)
+    assert res.feasible, res.message
+    b = res.convergence.binding
+    # PI's optimum is limited by Ms (its TV stays far below the default bound)
+    assert b["ms"] and all(res.report.ms[i] >= 0.995 * 1.6 for i in b["ms"])
+    assert "tv" not in b and np.max(res.report.tv) < 0.5 * res.settings["tv_max"]
+    # the trace records improvements only
+    tr = res.convergence.trace
+    assert np.all(np.diff(tr[:, 2]) < 0) and np.all(np.diff(tr[:, 0]) >= 0) and np.all(np.diff(tr[:, 1]) >= 0)
+    assert tr[-1, 2] == pytest.approx(res.report.worst_iae)
+
+
+def test_effort_bounds_hold_on_every_plant_when_resimulated():
+    res = pc.tune("filtered_smith_pi", NOMINAL, ms_max=1.7, budget=300, restarts=1, generations=5,
+                  kick_max=1.5, u_peak_max=2.0)
+    assert res.feasible, res.message
+    assert np.max(res.report.kick) <= 1.5 + 1e-12 and np.max(res.report.peak_u) <= 2.0 + 1e-12
+    for i in range(res.plants.batch_size):
+        p = res.plants[i]
+        sim = pc.simulate(p, res.controller, t_end=120.0, dt=0.05, disturbance=Step(60.0, -0.5))
+        u = np.ravel(sim.u)
+        assert np.max(np.abs(u)) <= 2.0 + 1e-12
+        assert np.max(np.abs(u[sim.t < float(p.delay[0])])) <= 1.5 + 1e-12
+        assert np.max(np.abs(u[sim.t < float(p.delay[0])])) == pytest.approx(res.report.kick[i], rel=1e-12)
+
+
+def test_actuator_limits_run_inside_the_tuned_loops():
+    res = pc.tune("pi", NOMINAL, ms_max=1.7, budget=120, restarts=1, generations=3, u_min=-1.8, u_max=1.8,
+                  rate_limit=0.5)
+    assert res.feasible, res.message
+    assert res.params["u_max"] == 1.8 and res.params["rate_limit"] == 0.5
+    assert np.max(res.report.peak_u) <= 1.8 + 1e-12
+    sim = pc.simulate(res.plants[0], res.controller, t_end=120.0, dt=0.05, disturbance=Step(60.0, -0.5))
+    assert np.max(np.abs(np.diff(np.ravel(sim.u)))) <= 0.5 * 0.05 + 1e-12
+
+
+def test_warm_start_from_an_optimum_keeps_it_and_from_a_looser_bound_restores_feasibility():
+    a = pc.tune("pi", NOMINAL, ms_max=1.7, budget=400, seed=0)
+    assert a.feasible, a.message
+    start = {k: v for k, v in a.params.items()}
+    same = pc.tune("pi", NOMINAL, ms_max=1.7, restarts=1, generations=0, start=start, budget=80)
+    assert same.report.worst_iae <= a.report.worst_iae * (1 + 1e-12)
+    # the same start is infeasible for Ms <= 1.5: the polish must restore feasibility first
+    strict = pc.tune("pi", NOMINAL, ms_max=1.5, restarts=1, generations=0, start=start, budget=200)
+    assert strict.feasible, strict.message
+    assert np.max(strict.report.ms) <= 1.5 and strict.report.worst_iae > a.report.worst_iae
+
+
+def test_screened_check_never_rejects_a_feasible_candidate():
+    from papercd.tuning.robust import _Problem
+
+    prob = _Problem("mpadrc", NOMINAL, uncertainty_set(NOMINAL), 1.6, 6.4, "worst", 0.05, 120.0, 60.0, {})
+    rng = np.random.default_rng(5)
+    x = rng.random((40, prob.dim))
+    screened = 0
+    for i in range(x.shape[0]):
+        params = {k: float(v[0]) for k, v in prob.decode(x[i:i + 1]).items()}
+        quick = prob.check(params, screen=True)
+        full = prob.check(params)
+        ok_full = bool(np.all(full["stable"]) and np.max(full["ms"]) <= 1.6)
+        if quick.get("screened"):
+            screened += 1
+            assert not ok_full  # rejected by the screen: infeasible in the full check too
+            # the screen's values are grid values, never above the refined peak of a stable loop
+            st = np.asarray(full["stable"])
+            assert np.all(quick["ms"][st] <= full["ms"][st] * (1 + 1e-9))
+    assert 5 <= screened < x.shape[0]  # the sample exercises both branches
+
+
+def test_bad_options_are_refused_naming_them():
+    with pytest.raises(ValueError, match="bounds names"):
+        pc.tune("pi", NOMINAL, bounds={"b0": (1.0, 2.0)})
+    with pytest.raises(ValueError, match=r"bounds\['kp'\]"):
+        pc.tune("pi", NOMINAL, bounds={"kp": (0.2, 0.1)})
+    with pytest.raises(ValueError, match=r"bounds\['kp'\]"):
+        pc.tune("pi", NOMINAL, bounds={"kp": (0.0, 0.1)})
+    with pytest.raises(ValueError, match="restarts"):
+        pc.tune("pi", NOMINAL, restarts=0)
+    with pytest.raises(ValueError, match="generations"):
+        pc.tune("pi", NOMINAL, generations=-1)
+    with pytest.raises(ValueError, match="kick_max"):
+        pc.tune("pi", NOMINAL, kick_max=0.0)
+    with pytest.raises(ValueError, match="tv_max"):
+        pc.tune("pi", NOMINAL, tv_max=float("nan"))
+    with pytest.raises(ValueError, match=r"start\[0\] lacks"):
+        pc.tune("pi", NOMINAL, start={"kp": 0.2})
+    with pytest.raises(ValueError, match=r"start\[1\] must be a dict"):
+        pc.tune("pi", NOMINAL, start=[{"kp": 0.2, "ki": 0.04}, 3])
+
+
+def test_default_budget_grows_with_the_dimension():
+    from papercd.tuning import default_budget
+
+    assert default_budget(5) > default_budget(3) > default_budget(2)
+    res = pc.tune("pi", NOMINAL, ms_max=1.7, seed=1)
+    assert res.settings["budget"] == default_budget(2)
+    assert res.report.evaluations <= default_budget(2)

@@ -157,6 +157,7 @@ class _Context:
     figures_dir: Path
     dt: float
     extras: dict[str, Any] = field(default_factory=dict)
+    front_metrics: pd.DataFrame | None = None
 
     @property
     def pm(self) -> float:
@@ -169,8 +170,50 @@ class _Context:
         return float(self.printed_m.params["model"]["delay"])
 
 
-def _row(cid: str, section: str, claim: str, verdict: str, evidence: str, numbers: str) -> dict[str, Any]:
-    return dict(id=cid, section=section, claim=claim, verdict=verdict, numbers=numbers, evidence=evidence)
+def _row(cid: str, section: str, claim: str, verdict: str, evidence: str, numbers: str,
+         fronts: str = "-") -> dict[str, Any]:
+    return dict(id=cid, section=section, claim=claim, verdict=verdict, numbers=numbers, fronts=fronts,
+                evidence=evidence)
+
+
+def _slug(case: str) -> str:
+    """A plant case as it appears in the figure file names."""
+    return case.replace(" ", "-").replace("%", "pct").replace("+", "p")
+
+
+_FRONT_NAMES = {"ms_max": "Ms <= {:g}", "tv_max": "TV <= {:.3g}"}
+
+
+def _front_holds(ctx: _Context, case: str, window: str, col: str) -> str:
+    """At which points of the Pareto fronts M-PADRC has the smallest ``col`` among the paper's four.
+
+    Every point's controllers are the ones tuned at that point of the front (the paper's 160 s
+    experiment on ``case``); a kind whose run is unstable there counts as worst.
+    """
+    fm = ctx.front_metrics
+    if fm is None or not len(fm):
+        return "-"
+    parts = []
+    for bound in ("ms_max", "tv_max"):
+        sel = fm[(fm.bound == bound) & (fm.case == case) & (fm.window == window) & fm.controller.isin(FOUR)]
+        yes, no = [], []
+        for v, g in sel.groupby("value"):
+            vals = {r.controller: (float(getattr(r, col)) if not bool(r.unstable) else np.inf)
+                    for r in g.itertuples()}
+            vals = {c: (np.inf if not np.isfinite(x) else x) for c, x in vals.items()}
+            if "M-PADRC" not in vals:
+                continue
+            best = min(vals, key=vals.get)
+            (yes if best == "M-PADRC" and np.isfinite(vals[best]) else no).append(
+                (_FRONT_NAMES[bound].format(v), best))
+        if yes or no:
+            if not yes:
+                parts.append(f"{bound.split('_')[0].upper()} front: at no point (best: "
+                             f"{', '.join(sorted({b for _, b in no}))})")
+            else:
+                parts.append(f"{bound.split('_')[0].upper()} front: holds at {', '.join(n for n, _ in yes)}"
+                             + (f"; not at {', '.join(n for n, _ in no)}" if no else ""))
+    return "; ".join(parts) if parts else "-"
 
 
 # ------------------------------------------------------------------ 3.1: the weighted feedback signal
@@ -295,6 +338,28 @@ def _c6_poles_move_left(ctx: _Context) -> list[dict[str, Any]]:
     return [row]
 
 
+def _c22_eq18(ctx: _Context) -> list[dict[str, Any]]:
+    """Eq. (18) against the algebra of eqs. (5), (14), (16), (17) (numerically; the tests do it symbolically)."""
+    from .misreadings import eq18_check
+
+    p = ctx.printed_m.params
+    pts = (0.3 + 0.7j, 1.1 + 0.05j, 0.02 + 2.0j)
+    checks = [eq18_check(float(p["b0"]), float(p["wc"]), float(p["wo"]), ctx.pm, FOPDT(**p["model"]), s)
+              for s in pts]
+    slip = all(abs(c["ratio_r"] - c["one_over_p1"]) < 1e-9 * abs(c["one_over_p1"])
+               and abs(c["ratio_y"] - c["one_over_p1"]) < 1e-9 * abs(c["one_over_p1"]) for c in checks)
+    same = all(abs(c["ratio_r"] - 1) < 1e-9 and abs(c["ratio_y"] - 1) < 1e-9 for c in checks)
+    c0 = checks[0]
+    return [_row("C22", "3.2, eq. (18)", "Substituting eqs. (16), (17) into the control law (5) gives eq. (18).",
+                 HOLDS if same else FAILS, "claims table; tests/test_claims_eq18.py (symbolic, sympy)",
+                 ("eq. (18) agrees with the algebra" if same else
+                  f"the bracket of eq. (18)'s right-hand side lacks the factor P_m + 1 its denominator carries: "
+                  f"printed / derived coefficient of r and of y_p = 1/(P_m + 1) at "
+                  f"{len(pts)} frequencies (at s = {pts[0]}: {c0['ratio_r']:.4f} vs 1/(P_m + 1) = "
+                  f"{c0['one_over_p1']:.4f}){'' if slip else '; and not only that factor'}. The denominator "
+                  f"also implies z_2's u-term -w_o^2 b0 u/(s + w_o)^2, where eq. (17) prints +"))]
+
+
 # ------------------------------------------------------------------ 3.3: the tuning rules
 def _c7_c8_tuning_rules(ctx: _Context) -> list[dict[str, Any]]:
     d, pm, l, printed = ctx.d, ctx.pm, ctx.l, ctx.printed_m.params
@@ -352,11 +417,14 @@ def _c10_c15_best_iae(ctx: _Context) -> list[dict[str, Any]]:
     for cid, case, sec, fig in _CASES:
         rows.append(_row(cid, f"{sec}, {fig}", f"{case} plant: M-PADRC tracks the setpoint better (smallest tracking "
                          f"IAE) than PADRC, FuzzyPID-FSmith and ADRC.", _verdict_best(d, case, "tracking", "iae"),
-                         f"metrics table; figures/response_*_{case}.png", _comparison_text(d, case, "tracking", "iae")))
+                         f"metrics table; figures/response_*_{_slug(case)}.png",
+                         _comparison_text(d, case, "tracking", "iae"), _front_holds(ctx, case, "tracking", "iae")))
         rows.append(_row(f"C{int(cid[1:]) + 1}", f"{sec}, {fig}", f"{case} plant: M-PADRC recovers from the load "
                          f"disturbance faster (smallest disturbance IAE) than the other three.",
-                         _verdict_best(d, case, "disturbance", "iae"), f"metrics table; figures/response_*_{case}.png",
-                         _comparison_text(d, case, "disturbance", "iae")))
+                         _verdict_best(d, case, "disturbance", "iae"),
+                         f"metrics table; figures/response_*_{_slug(case)}.png",
+                         _comparison_text(d, case, "disturbance", "iae"),
+                         _front_holds(ctx, case, "disturbance", "iae")))
     return rows
 
 
@@ -365,7 +433,8 @@ def _c16_c18_smoothest(ctx: _Context) -> list[dict[str, Any]]:
     sections = {"nominal": "4.1", "mismatch": "4.2", "delay+20%": "4.3"}
     return [_row(cid, sections[case], f"{case} plant: the M-PADRC control signal is the smoothest of the four "
                  f"(smallest total variation of u while tracking).", _verdict_best(ctx.d, case, "tracking", "tv_u"),
-                 "metrics table (tv_u)", _comparison_text(ctx.d, case, "tracking", "tv_u"))
+                 "metrics table (tv_u)", _comparison_text(ctx.d, case, "tracking", "tv_u"),
+                 _front_holds(ctx, case, "tracking", "tv_u"))
             for cid, case in (("C16", "nominal"), ("C17", "mismatch"), ("C18", "delay+20%"))]
 
 
@@ -416,13 +485,13 @@ def _conclusions(claims: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 #: The claims in the order of the report's table (each function returns its rows).
 CLAIMS = (_c1_effective_delay, _c2_large_pm, _c3_c4_mismatch_filter, _c5_pm_one_is_ladrc, _c21_eq21_coefficients,
-          _c6_poles_move_left, _c7_c8_tuning_rules, _c9_table1_stable, _c10_c15_best_iae, _c16_c18_smoothest,
+          _c22_eq18, _c6_poles_move_left, _c7_c8_tuning_rules, _c9_table1_stable, _c10_c15_best_iae, _c16_c18_smoothest,
           _c19_no_offset, _c20_padrc_poor)
 
 
 def evaluate_claims(*, specs: dict[str, dict[str, ControllerSpec]], metrics: pd.DataFrame, margins: pd.DataFrame,
-                    results: dict[str, Any], figures_dir: Path, quick: bool,
-                    dt: float = 0.01) -> tuple[list[dict[str, Any]], dict]:
+                    results: dict[str, Any], figures_dir: Path, quick: bool, dt: float = 0.01,
+                    front_metrics: pd.DataFrame | None = None) -> tuple[list[dict[str, Any]], dict]:
     """Evaluate every claim; return the table rows and extra tables (tf sweep, pole check).
 
     Parameters
@@ -435,8 +504,12 @@ def evaluate_claims(*, specs: dict[str, dict[str, ControllerSpec]], metrics: pd.
         Smoke-test size (same rules, fewer plants).
     dt : float
         Simulation step of the extra runs.
+    front_metrics : pandas.DataFrame, optional
+        The paper's experiment at every point of the Pareto fronts (``bound``, ``value`` columns):
+        the comparison claims then also say at which points they hold.
     """
-    ctx = _Context(_Data(metrics, margins), specs[P]["M-PADRC"], specs[F]["M-PADRC"], Path(figures_dir), dt)
+    ctx = _Context(_Data(metrics, margins), specs[P]["M-PADRC"], specs[F]["M-PADRC"], Path(figures_dir), dt,
+                   front_metrics=front_metrics)
     claims: list[dict[str, Any]] = []
     for claim in CLAIMS:
         claims += claim(ctx)

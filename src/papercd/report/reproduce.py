@@ -276,13 +276,13 @@ def _tune_kind(label: str, kind: str, quick: bool) -> tuple[str, dict[str, Any]]
     process pool)."""
     from ..tuning import tune, tune_front
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     kw: dict[str, Any] = dict(uncertainty=DEFAULT_UNCERTAINTY, seed=0)
     if quick:
-        kw.update(budget=60 * 3, restarts=1, generations=3)
+        kw.update(budget=120, restarts=1, generations=3)
     res = tune(kind, PAPER_PLANT, ms_max=MS_MAX, **kw)
     size = "quick" if quick else "full"
-    cont = {"budget": 60} if quick else None
+    cont = {"budget": 40} if quick else None
     ms_front = tune_front(kind, PAPER_PLANT, "ms_max", MS_FRONT[size], anchor=res, continuation=cont, **kw)
     tv_default = float(res.settings["tv_max"])
     tv_front = tune_front(kind, PAPER_PLANT, "tv_max", TV_FRONT[size] + (tv_default,), anchor=res,
@@ -293,7 +293,7 @@ def _tune_kind(label: str, kind: str, quick: bool) -> tuple[str, dict[str, Any]]
     fronts = pd.concat([ms_front.table(), tv_front.table()], ignore_index=True)
     fronts.insert(0, "controller", label)
     return label, dict(kind=kind, result=_result_dict(res), limited=_result_dict(limited), fronts=fronts,
-                       seconds=time.perf_counter() - t0)
+                       seconds=time.perf_counter() - t0, cpu_seconds=time.process_time() - c0)
 
 
 def _result_dict(res: Any) -> dict[str, Any]:
@@ -342,7 +342,8 @@ def _fair_specs(quick: bool, log: Callable[[str], None]) -> tuple[dict[str, Cont
                                       "" if out["feasible"] else "INFEASIBLE: " + out["message"], ts=out["ts"])
         rows.append({"controller": label} | {k: out[k] for k in (
             "kind", "feasible", "worst_iae", "mean_iae", "max_ms", "max_tv", "tv_max", "max_peak_u", "max_kick",
-            "evaluations", "checks", "spread", "agree")} | {"seconds": done[label]["seconds"]})
+            "evaluations", "checks", "spread", "agree")} | {"seconds": done[label]["seconds"],
+                                                            "cpu_seconds": done[label]["cpu_seconds"]})
     simc = simc_params(PAPER_PLANT)
     specs["SIMC PI"] = ControllerSpec("SIMC PI", "pi", {"kp": float(simc["kp"]), "ki": float(simc["ki"])},
                                       "SIMC rule, tau_c = l (Skogestad 2003)", ts=0.05)
@@ -453,7 +454,8 @@ def _fig_cases(results: dict[str, dict[str, Any]], case: str, title: str, path: 
 
     plt = pyplot()
 
-    fig = plot_comparison({label: res[case] for label, res in results.items()}, title=title)
+    fig = plot_comparison({label: res[case] for label, res in results.items()}, title=title,
+                          events={80.0: "load step -0.5 at the process input"})
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
@@ -495,7 +497,10 @@ def _fig_speed(runs: dict[str, dict[str, Any]], path: Path) -> None:
         ax[1, j].set_ylabel("y")
         ax[2, j].set_ylabel("u")
         ax[2, j].set_xlabel("time [s]")
-        ax[1, j].legend(fontsize=7)
+        if j == 0:
+            ax[2, j].legend(fontsize=7, loc="lower right")
+        for a in ax[1:, j]:
+            a.axvline(80.0, color="0.4", ls=":", lw=1.0)  # the load step
         for a in ax[:, j]:
             a.grid(True, alpha=0.3)
     fig.tight_layout()
@@ -675,7 +680,7 @@ def _run(tmp: Path, quick: bool, dt: float, bar: _Progress, timings: dict[str, f
 
     with _timed(timings, "claims"):
         claims, claim_extras = evaluate_claims(specs=specs, metrics=metrics, margins=margins_df, results=results,
-                                               figures_dir=figs, quick=quick, dt=dt)
+                                               figures_dir=figs, quick=quick, dt=dt, front_metrics=front_metrics)
     bar.step("claims evaluated")
 
     with _timed(timings, "fronts, kicks, misreadings"):
@@ -740,38 +745,45 @@ def _map_one(spec: ControllerSpec, n: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _robustness_maps(specs: dict[str, ControllerSpec], path: Path, n: int, quick: bool) -> pd.DataFrame:
-    """Stable region over (gain error, delay error) at the nominal time constant, per controller."""
+    """Stable region over (delay error, gain error) at the nominal time constant, per controller.
+
+    The axes are those of ``papercd analyze`` (delay factor across, gain factor up; unstable hatched
+    grey, + the nominal plant), and one colour scale of the delay margin serves every panel.
+    """
     from .._plotting import pyplot
 
     plt = pyplot()
-
     gains = np.linspace(0.5, 2.5, n)
     delays = np.linspace(0.5, 2.5, n)
     maps = _pool_map(_map_one, [(spec, n) for spec in specs.values()], _workers(quick, len(specs)))
+    finite = [dm[st & np.isfinite(dm)] for st, dm in maps]
+    vmax = max([float(f.max()) for f in finite if f.size] + [1.0])
     rows = []
-    fig, ax = plt.subplots(1, len(specs), figsize=(3.2 * len(specs), 3.4), squeeze=False)
-    for j, (label, (stable, dm)) in enumerate(zip(specs, maps)):
-        img = np.where(stable, dm, np.nan)
-        a = ax[0, j]
-        im = a.imshow(img.T, origin="lower", extent=(gains[0], gains[-1], delays[0], delays[-1]), aspect="auto",
-                      cmap="viridis", vmin=0)
-        a.contour(gains, delays, stable.T.astype(float), levels=[0.5], colors="r", linewidths=1.0)
-        a.plot([1.0], [1.0], "w+", ms=10)
-        a.set_title(label, fontsize=8)
-        a.set_xlabel("gain factor")
-        if j == 0:
-            a.set_ylabel("delay factor")
-        if stable.any():
-            fig.colorbar(im, ax=a, fraction=0.046, label="delay margin [s]" if j == len(specs) - 1 else None)
-        else:
-            a.text(0.5, 0.5, "unstable on\nthe whole grid", transform=a.transAxes, ha="center", va="center",
-                   color="r")
-        rows.append(dict(controller=label, stable_fraction=float(np.mean(stable)),
-                         nominal_stable=bool(stable[n // 2, n // 2])))
-    fig.suptitle("Stable region (coloured: delay margin; blank: unstable) at the nominal time constant", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    fig, ax = plt.subplots(1, len(specs), figsize=(2.9 * len(specs) + 1.2, 3.4), squeeze=False)
+    im = None
+    try:
+        for j, (label, (stable, dm)) in enumerate(zip(specs, maps)):
+            a = ax[0, j]
+            shown = np.where(stable, dm, np.nan)  # (gain, delay)
+            im = a.pcolormesh(delays, gains, shown, shading="nearest", cmap="viridis", vmin=0.0, vmax=vmax)
+            if not stable.all():
+                a.pcolormesh(delays, gains, np.where(stable, np.nan, 0.0), shading="nearest", cmap="Greys",
+                             vmin=-1, vmax=1, hatch="//", alpha=0.6)
+            a.plot([1.0], [1.0], "w+", ms=10, mew=2)
+            a.set_title(label, fontsize=8)
+            a.set_xlabel("delay factor")
+            if j == 0:
+                a.set_ylabel("gain factor")
+            rows.append(dict(controller=label, stable_fraction=float(np.mean(stable)),
+                             nominal_stable=bool(stable[n // 2, n // 2])))
+        fig.suptitle("Delay margin where stable (one colour scale), unstable hatched grey, + nominal; time "
+                     "constant nominal", fontsize=9)
+        fig.tight_layout(rect=(0, 0, 0.93, 1))
+        cax = fig.add_axes((0.94, 0.15, 0.012, 0.7))
+        fig.colorbar(im, cax=cax, label="delay margin [s]")
+        fig.savefig(path, dpi=110)
+    finally:
+        plt.close(fig)
     return pd.DataFrame(rows)
 
 

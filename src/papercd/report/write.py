@@ -165,9 +165,10 @@ def write_report(tmp: Path, rep: Any, *, quick: bool, dt: float, timings: dict[s
 
     doc.heading("Robustness maps")
     doc.text("Which plants each controller keeps stable over a grid of gain and delay factors (time constant "
-             "nominal), with the delay margin in colour; the red line is the stability boundary, + the nominal "
-             "plant. Computed in the frequency domain with the exact delay; `tests/test_robustness_map.py` checks "
-             "it against batch simulation.")
+             "nominal), with the delay margin in colour on one scale for every panel; unstable plants are hatched "
+             "grey, + marks the nominal plant. The axes are those of `papercd analyze` (delay factor across, gain "
+             "factor up). Computed in the frequency domain with the exact delay; `tests/test_robustness_map.py` "
+             "checks it against batch simulation.")
     doc.figure("figures/robustness_maps.png", "Robust-stability maps")
     if rep.maps is not None:
         doc.table(rep.maps)
@@ -199,8 +200,11 @@ def write_report(tmp: Path, rep: Any, *, quick: bool, dt: float, timings: dict[s
 
     doc.heading("Claims, one by one")
     doc.text("Each verdict is computed by a rule in `papercd/report/claims.py` from this run's numbers. "
-             "'holds only with re-tuning': false at Table 1, true at the fairly tuned parameters.")
-    doc.table(claims, columns=["id", "section", "claim", "verdict", "numbers", "evidence"])
+             "'holds only with re-tuning': false at Table 1, true at the fairly tuned parameters (the headline "
+             f"point: Ms <= {rep.ms_max:g}, the tuner's default TV bound). A comparison made at one point of the "
+             "trade-off is not a verdict on the controllers, so the `fronts` column repeats every comparison "
+             "claim at each point of the two Pareto fronts, with the controllers tuned at that point.")
+    doc.table(claims, columns=["id", "section", "claim", "verdict", "numbers", "fronts", "evidence"])
     tf = rep.claim_extras.get("tf_sweep")
     if tf is not None:
         doc.figure("figures/tf_sweep.png", "Section 3.3's filter-coefficient claim")
@@ -211,6 +215,11 @@ def write_report(tmp: Path, rep: Any, *, quick: bool, dt: float, timings: dict[s
 
     doc.heading("Run")
     doc.table([dict(step=k, seconds=v) for k, v in timings.items()])
+    if rep.tune_details:
+        doc.text("The fair tuning per kind (the headline tune, its two fronts and the limited variant; the kinds "
+                 "run in parallel processes, longest first), wall and CPU seconds of each task:")
+        doc.table([dict(controller=k, wall_seconds=d["seconds"], cpu_seconds=d.get("cpu_seconds", np.nan))
+                   for k, d in rep.tune_details.items()])
     doc.table([dict(item=k, value=str(v)) for k, v in env.items()])
     doc.write(tmp)
 
@@ -332,7 +341,7 @@ def _tuning_section(doc: Document, rep: Any) -> None:
                          restarts=", ".join(f"{v:.4g}" for v in r["restart_best"]),
                          spread_pct=100 * r["spread"], on_bound=_fmt_bound(d["kind"], r["on_bound"]),
                          binding=_fmt_binding(r["binding"]), evaluations=r["evaluations"],
-                         checks=r["checks"], seconds=d["seconds"]))
+                         checks=r["checks"], seconds=r["wall_time"]))
     doc.table(rows)
     notes = [note for label, d in det.items() for (k, p, side), note in _BOUND_NOTES.items()
              if k == d["kind"] and p in d["result"]["on_bound"] and d["result"]["on_bound"][p][0] == side]

@@ -201,7 +201,8 @@ class TuneConvergence:
         (indices into ``TuneResult.plants``) where they bind:
         ``{"ms": [...], "tv": [...], "peak_u": [...], "kick": [...]}``.
     trace : numpy.ndarray
-        ``(k, 2)``: evaluations spent and best feasible objective, at every improvement.
+        ``(k, 3)``: evaluations spent, seconds since the search began and the best feasible
+        objective, at every improvement.
     restart_params : list of dict
         The searched parameters each restart ended at.
     """
@@ -544,7 +545,9 @@ class _Search:
         self._viol: dict[bytes, float] = {}
         self._cx: list[np.ndarray] = []  # checked points and their Ms per plant (inf: unstable)
         self._cms: list[np.ndarray] = []
-        self.trace: list[tuple[int, float]] = []  # (evaluations, best feasible objective) at every improvement
+        # (evaluations, seconds, best feasible objective) at every improvement
+        self.trace: list[tuple[int, float, float]] = []
+        self._t0 = time.perf_counter()
         self.phases: list[tuple] = []  # (restart, phase, evaluations, full checks, screens, objective, violation)
         self._best = np.inf
         self._shown = ("", "")  # the last progress line printed, and where
@@ -584,7 +587,7 @@ class _Search:
                 self._cms.append(ms)
         if v == 0.0 and figs_i["j"] < self._best:
             self._best = float(figs_i["j"])
-            self.trace.append((self.evals, self._best))
+            self.trace.append((self.evals, time.perf_counter() - self._t0, self._best))
         return v
 
     def best_of(self, x: np.ndarray) -> tuple[np.ndarray, float, float]:
@@ -1225,4 +1228,4 @@ def _convergence(prob: _Problem, x_best: np.ndarray, finals: list, report: TuneR
     return TuneConvergence(restart_best=np.array([f[1] if f[2] == 0.0 else np.inf for f in finals]),
                            restart_params=restart_params,
                            spread=spread, agree=agree, on_bound=on_bound, binding=binding,
-                           trace=np.array(search.trace, dtype=float).reshape(-1, 2))
+                           trace=np.array(search.trace, dtype=float).reshape(-1, 3))
