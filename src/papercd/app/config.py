@@ -65,7 +65,7 @@ the first ``[table]`` header, as TOML requires::
     [tuning]                           # optional, `papercd tune` (papercd.tune's arguments)
     ms_max = 1.6                       # > 1
     objective = "worst"                # "worst" or "mean" IAE over the set
-    budget = 1000                      # candidates to simulate, >= 8
+    # budget = 800                     # candidates to simulate, >= 8; default: tune()'s, 400 per parameter
     seed = 0                           # >= 0
     # tv_max = 6.0                     # > 0; default: tune()'s
     [tuning.uncertainty]               # relative half-ranges of the plant set (corners + centre)
@@ -465,8 +465,9 @@ class TuningTable(Table):
     tv_max: PosReal | None = None
     """[input unit] Bound on the command's total variation on every plant; none: 4 times the least TV a monotone
     command needs on the lowest-gain plant."""
-    budget: _Budget = _TUNE_DEFAULTS["budget"]
-    """[-] Candidates simulated (the same for every controller kind)."""
+    budget: _Budget | None = _TUNE_DEFAULTS["budget"]
+    """[-] Candidates simulated in all; none: tune()'s default, 400 per searched parameter (the budget grows with
+    the dimension of the search)."""
     seed: Seed = _TUNE_DEFAULTS["seed"]
     """[-] Seed of the search (the result is deterministic for a seed)."""
     uncertainty: UncertaintyTable = Field(default_factory=UncertaintyTable)

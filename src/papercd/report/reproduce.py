@@ -398,18 +398,30 @@ def _draw_plants(n: int, seed: int = 2024) -> FOPDT:
                  l * (1 + DEFAULT_UNCERTAINTY["delay"] * u[2]))
 
 
+_MC_CHUNK = 250
+
+
 def _mc_one(label: str, spec: ControllerSpec, n: int, dt: float) -> pd.DataFrame:
     """One controller on the ``n`` Monte Carlo plants (module-level so a process pool can run it)."""
     from ..plant.disturbances import Step
     from ..sim.metrics import compute_metrics
 
     plants = _draw_plants(n)
-    res = simulate(plants, spec.build(), 160.0, dt, setpoint=1.0, disturbance=Step(80.0, -0.5))
-    y, u, r = (a if a.ndim == 2 else a[:, None] for a in (res.y, res.u, res.r))
-    m = compute_metrics(res.t, r, y, u, windows=((0.0, 160.0),), names=("all",))
-    # "Stable" here also requires the run to come to rest: a slowly growing
-    # oscillation can stay inside the divergence bound for 160 s.
-    m["settled"] = settled(y, dt)
+    frames = []
+    # in chunks: the records of 1000 loops x 16001 steps and the memory check's estimate of a
+    # controller built for one loop and broadcast (its arrays counted once per loop) stay small
+    for lo in range(0, n, _MC_CHUNK):
+        sl = slice(lo, lo + _MC_CHUNK)
+        part = FOPDT(plants.gain[sl], plants.time_constant[sl], plants.delay[sl])
+        res = simulate(part, spec.build(), 160.0, dt, setpoint=1.0, disturbance=Step(80.0, -0.5))
+        y, u, r = (a if a.ndim == 2 else a[:, None] for a in (res.y, res.u, res.r))
+        m = compute_metrics(res.t, r, y, u, windows=((0.0, 160.0),), names=("all",))
+        # "Stable" here also requires the run to come to rest: a slowly growing
+        # oscillation can stay inside the divergence bound for 160 s.
+        m["settled"] = settled(y, dt)
+        frames.append(m)
+    m = pd.concat(frames, ignore_index=True)
+    m["loop"] = np.arange(len(m))
     m["controller"] = label
     m["gain"], m["time_constant"], m["delay"] = plants.gain, plants.time_constant, plants.delay
     return m

@@ -86,6 +86,7 @@ def write_report(tmp: Path, rep: Any, *, quick: bool, dt: float, timings: dict[s
     fair = rep.margins[rep.margins["set"] == "fairly tuned"]
     items.append(f"Tuned by one procedure (same uncertainty set, Ms <= {rep.ms_max:g}), "
                  f"the stable loops are {int((fair.stable & fair.settled).sum())} of {len(fair)}.")
+    items += _front_findings(rep)
     doc.bullets(items)
 
     doc.heading("Set-up")
@@ -471,3 +472,47 @@ def _misreadings_section(doc: Document, rep: Any) -> None:
     doc.bullets(items)
     if ca:
         doc.figure("figures/table1_mpadrc_alone.png", "Table 1 M-PADRC with the process disconnected (y = 0, r = 1)")
+
+
+def _front_findings(rep: Any) -> list[str]:
+    """The headline findings on the fair comparison: ranks at the headline point and along the fronts."""
+    from .fronts import front_points, ranking
+
+    out: list[str] = []
+    fr, tt, det = rep.fronts, rep.tune_table, rep.tune_details
+    if fr is None or not len(fr) or tt is None or not len(tt):
+        return out
+    order = tt.sort_values("worst_iae").controller.tolist()
+    conv = [f"{k} {100 * d['result']['spread']:.2g} %" for k, d in det.items()]
+    out.append(f"Every kind tuned by the same converged `pc.tune` (its restarts agree: spread of the best "
+               f"objective over restarts {', '.join(conv)}; the test suite holds the tuner within 2 % of reference "
+               f"optima from a far larger search). At Ms <= {rep.ms_max:g} and the default TV bound the ranking is "
+               f"{' > '.join(order)}: M-PADRC ranks {order.index('M-PADRC') + 1} of {len(order)}.")
+    parts = []
+    for bound, vals, name in (("ms_max", (1.3, 1.4, 1.6, 1.8, 2.0), "Ms <= {:g}"),
+                              ("tv_max", tuple(sorted(fr.loc[fr.bound == "tv_max", "value"].unique())),
+                               "TV <= {:.3g}")):
+        for v in front_points(fr, bound, vals):
+            r = ranking(fr, bound, v)
+            hit = r[r.controller == "M-PADRC"]
+            if len(hit):
+                parts.append(f"{name.format(v)}: {int(hit['rank'].iloc[0])} (best {r.iloc[0].controller})")
+    if parts:
+        out.append("A ranking holds at one point of a trade-off only. M-PADRC's rank along the Pareto fronts: "
+                   + "; ".join(parts) + " (section 'Pareto fronts').")
+    m = det.get("M-PADRC", {}).get("result", {})
+    if m.get("on_bound"):
+        out.append(f"The tuned M-PADRC sits on its search box ({_fmt_bound('mpadrc', m['on_bound'])}): at "
+                   f"p_m -> inf its weighted feedback is the delay-free model alone, so the best M-PADRC is PADRC "
+                   f"with the T_f filter on the model mismatch, a filtered Smith predictor; the ADRC kinds without "
+                   f"that filter reach their best as w_c grows beyond w_o (towards a PI), where the box stops them.")
+    kicks = rep.claim_extras.get("kicks", {})
+    steady = kicks.get("steady")
+    rows = kicks.get("rows", {})
+    big = sorted(((k, v["kick"]) for k, v in rows.items()), key=lambda kv: -kv[1])
+    if steady and big:
+        out.append("The fastest tuned controllers buy their IAE with the setpoint kick: "
+                   + ", ".join(f"{k} u = {v:.3g} ({v / steady:.2g} x the steady command)" for k, v in big[:3])
+                   + "; the effort front and the range/rate-limited tuning show what remains of the ranking when "
+                     "the dilution valve cannot follow (sections 'Pareto fronts' and 'Actuator effort').")
+    return out
