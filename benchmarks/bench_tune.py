@@ -19,6 +19,10 @@ the final best with its totals; then the ratios of the seconds to 1 %.
 Target: papercd reaches 1 % of the best known point in fewer seconds than both.
 
 Run: ``python benchmarks/bench_tune.py [kind ...] [--de-iter N] [--nm-starts N] [--nm-fev N]``.
+
+``python benchmarks/bench_tune.py pi mpadrc padrc ... --seeds 0 1 2`` instead prints, per kind and seed,
+``pc.tune`` at its defaults against the reference optimum (the gap in %, evaluations, CPU seconds): the
+check at three seeds that the test suite makes for PI only (M-PADRC there at one seed, for its time).
 """
 
 from __future__ import annotations
@@ -77,14 +81,34 @@ def run_nm(kind: str, starts: int, fev: int) -> dict:
             "evals": obj.evals, "seconds": time.perf_counter() - obj.t0}
 
 
+def seeds_report(kinds: list[str], seeds: list[int], refs: dict) -> None:
+    """``pc.tune`` at its defaults (Ms <= 1.6) per kind and seed: worst IAE, gap to the reference, CPU seconds."""
+    print(f"  {'kind':20s} {'seed':>4s} {'worst IAE':>10s} {'reference':>10s} {'gap %':>7s} {'evals':>6s} "
+          f"{'CPU s':>6s}")
+    for kind in kinds:
+        for seed in seeds:
+            c0 = time.process_time()
+            res = pc.tune(kind, PAPER_PLANT, seed=seed)
+            cpu = time.process_time() - c0
+            ref = refs[(kind, 1.6)]
+            gap = 100 * (res.report.worst_iae / ref - 1) if res.feasible else np.inf
+            print(f"  {kind:20s} {seed:4d} {res.report.worst_iae:10.4f} {ref:10.4f} {gap:7.2f} "
+                  f"{res.report.evaluations:6d} {cpu:6.1f}", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("kinds", nargs="*", default=["pi", "mpadrc"])
     ap.add_argument("--de-iter", type=int, default=40)
     ap.add_argument("--nm-starts", type=int, default=8)
     ap.add_argument("--nm-fev", type=int, default=300)
+    ap.add_argument("--seeds", type=int, nargs="*", default=None,
+                    help="instead of the peers: pc.tune at its defaults at these seeds, gap to the reference")
     args = ap.parse_args()
     refs = {(e["kind"], e["ms_max"]): e["objective"] for e in json.loads(REF.read_text())["entries"]}
+    if args.seeds is not None:
+        seeds_report(args.kinds, args.seeds, refs)
+        return
     # warm-up: imports and the compiled kernels' first calls are nobody's cost
     pc.tune("pi", PAPER_PLANT, budget=16, restarts=1)
     for kind in args.kinds:

@@ -133,6 +133,13 @@ def main() -> None:
         for ms in args.ms:
             new = search(kind, ms, args)
             old = entries.get((kind, ms))
+            if old is not None:
+                # a reference made before a change of the controller's arithmetic no longer re-simulates
+                # to its objective: it is stale, whatever its value
+                ver = verify(kind, old["params"], ms, old["tv_max"])
+                if not (ver["feasible"] and abs(ver["worst_iae"] - old["objective"]) <= 1e-9 * old["objective"]):
+                    print(f"  the earlier reference {old['objective']:.4f} is stale (now {ver}): replaced")
+                    old = None
             # a reference only improves: a later, different search that finds less keeps the earlier point
             if old is None or new["objective"] < old["objective"] or old.get("search_box") != new["search_box"]:
                 entries[(kind, ms)] = new

@@ -360,14 +360,22 @@ def test_a_large_batch_streams_its_table_and_plots_a_sample(tmp_path):
 # ------------------------------------------------------------- tune
 def test_tune_progress_prints_a_line_only_when_something_changed(capsys):
     pc.tune("pi", pc.FOPDT(1.14, 2.43, 8.0), budget=120, seed=1, progress=True, t_end=40.0, t_load=20.0)
-    lines = [ln for ln in capsys.readouterr().out.splitlines() if " generation " in ln]
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if " DE generation " in ln]
     # was: one line per generation, the same best and feasible count over and over
-    states = [ln.split(" evaluations, ", 1)[1].split(" (unchanged", 1)[0] for ln in lines]
-    assert all(a != b for a, b in zip(states, states[1:-1]))
-    generations = [int(ln.split(" generation ", 1)[1].split(":", 1)[0]) for ln in lines]
-    assert generations == sorted(set(generations)) and generations[-1] == 120 // 12 - 1  # the last one is shown
-    # the last generation is always shown, marked when it repeats the line before
-    assert (states[-1] == states[-2]) == ("(unchanged since generation" in lines[-1])
+    runs: list[list[tuple[int, str, str]]] = []
+    for ln in lines:
+        gen = int(ln.split(" generation ", 1)[1].split(":", 1)[0])
+        state = ln.split(" evaluations, ", 1)[1].split(" (unchanged", 1)[0]
+        if gen == 1:  # a restart's differential evolution begins (its first line is always shown)
+            runs.append([])
+        runs[-1].append((gen, state, ln))
+    assert len(runs) == 2  # tune()'s default restarts, each 60 of the 120 candidates: 12 per generation
+    for run in runs:
+        gens, states = [g for g, _, _ in run], [s for _, s, _ in run]
+        assert all(a != b for a, b in zip(states, states[1:-1]))
+        assert gens == sorted(set(gens)) and gens[-1] == 120 // 2 // 12 - 1  # the last one is shown
+        # the last generation is always shown, marked when it repeats the line before
+        assert gens[0] == 1 and (states[-1] == states[-2]) == ("(unchanged since DE generation" in run[-1][2])
 
 
 def test_tuned_toml_says_what_was_tuned(tmp_path, runner):

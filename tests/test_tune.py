@@ -170,15 +170,19 @@ def test_actuator_limits_run_inside_the_tuned_loops():
 
 
 def test_warm_start_from_an_optimum_keeps_it_and_from_a_looser_bound_restores_feasibility():
-    a = pc.tune("pi", NOMINAL, ms_max=1.7, budget=400, seed=0)
-    assert a.feasible, a.message
-    start = {k: v for k, v in a.params.items()}
+    import json
+    from pathlib import Path
+
+    # the optimum: the cached reference of a far larger search (tests/data/reference_optima.json)
+    ref = next(e for e in json.loads((Path(__file__).parent / "data" / "reference_optima.json").read_text())[
+        "entries"] if e["kind"] == "pi" and e["ms_max"] == 1.7)
+    start = dict(ref["params"])
     same = pc.tune("pi", NOMINAL, ms_max=1.7, restarts=1, generations=0, start=start, budget=80)
-    assert same.report.worst_iae <= a.report.worst_iae * (1 + 1e-12)
+    assert same.feasible and same.report.worst_iae <= ref["objective"] * (1 + 1e-9)
     # the same start is infeasible for Ms <= 1.5: the polish must restore feasibility first
     strict = pc.tune("pi", NOMINAL, ms_max=1.5, restarts=1, generations=0, start=start, budget=200)
     assert strict.feasible, strict.message
-    assert np.max(strict.report.ms) <= 1.5 and strict.report.worst_iae > a.report.worst_iae
+    assert np.max(strict.report.ms) <= 1.5 and strict.report.worst_iae > ref["objective"]
 
 
 def test_screened_check_never_rejects_a_feasible_candidate():
@@ -226,7 +230,6 @@ def test_bad_options_are_refused_naming_them():
 def test_default_budget_grows_with_the_dimension():
     from papercd.tuning import default_budget
 
+    # (tests/test_tune_reference.py checks that a default tune uses and keeps to it)
     assert default_budget(5) > default_budget(3) > default_budget(2)
-    res = pc.tune("pi", NOMINAL, ms_max=1.7, seed=1)
-    assert res.settings["budget"] == default_budget(2)
-    assert res.report.evaluations <= default_budget(2)
+    assert default_budget(5) == 5 * default_budget(1)

@@ -17,7 +17,7 @@ import papercd as pc
 from papercd.control.registry import make_controller
 from papercd.plant.disturbances import Step
 from papercd.tuning import uncertainty_set
-from papercd.tuning.robust import search_box
+from papercd.tuning.robust import default_budget, search_box
 
 NOMINAL = pc.FOPDT(1.14, 2.43, 8.0)
 REF = {(e["kind"], e["ms_max"]): e
@@ -37,8 +37,10 @@ def _worst_iae(kind, params):
     return worst
 
 
-@pytest.mark.parametrize("kind", ["pi", "mpadrc"])
-@pytest.mark.parametrize("seed", [0, 1, 2])
+# PI at three seeds; M-PADRC (about 15 s of CPU per default tune) at one here: its seed-0 tune is the
+# published reproduction's, checked against the same references by tests/test_reproduction_published.py,
+# and `python benchmarks/bench_tune.py --seeds 0 1 2` prints the gap of every kind at three seeds
+@pytest.mark.parametrize(("kind", "seed"), [("pi", 0), ("pi", 1), ("pi", 2), ("mpadrc", 1)])
 def test_defaults_reach_the_reference_optimum(kind, seed):
     ref = REF[(kind, 1.6)]
     # the reference is for today's search box: a changed box needs a new reference
@@ -46,6 +48,7 @@ def test_defaults_reach_the_reference_optimum(kind, seed):
         {n: [lo, hi] for n, lo, hi in search_box(kind, NOMINAL)}
     res = pc.tune(kind, NOMINAL, seed=seed)  # ms_max 1.6, the default TV bound: tune's defaults
     assert res.feasible, res.message
+    assert res.settings["budget"] == default_budget(len(ref["search_box"])) >= res.report.evaluations
     assert res.report.worst_iae <= ref["objective"] * 1.02, (res.report.worst_iae, ref["objective"])
     # and the reference is a real bound: the tuner never beats it by more than rounding
     assert res.report.worst_iae >= ref["objective"] * (1 - 1e-3)

@@ -17,8 +17,15 @@ _STYLE = {"M-PADRC": ("C3", "o"), "PADRC": ("C1", "s"), "FuzzyPID-FSmith": ("C2"
           "PI (tuned)": ("C0", "D"), "Filtered Smith PI": ("C5", "P")}
 
 
+#: colours and markers for controllers added to the comparison later (in the order they are first drawn)
+_MORE = (("C6", "X"), ("C7", "*"), ("C8", "h"), ("C9", "<"), ("k", ">"), ("C0", "x"))
+
+
 def _style(label: str) -> tuple[str, str]:
-    return _STYLE.get(label, ("k", "x"))
+    """The label's colour and marker: fixed for the report's controllers, the next free pair for a new one."""
+    if label not in _STYLE:
+        _STYLE[label] = _MORE[sum(1 for k in _STYLE if _STYLE[k] in _MORE) % len(_MORE)]
+    return _STYLE[label]
 
 
 def fig_fronts(fronts: pd.DataFrame, path: Path) -> None:

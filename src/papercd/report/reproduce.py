@@ -225,6 +225,9 @@ def _margin_rows(set_name: str, spec: ControllerSpec, cases: dict[str, Any],
 
 
 # ------------------------------------------------------------------ fair tuning
+#: The fairly tuned comparison: report label -> registered kind. Every row is tuned by the same ``pc.tune`` call,
+#: gets its two fronts, its limited variant, its Monte Carlo run and its rows in every table and figure; a new kind
+#: (one with a ``search_space``) is compared by adding its row here, nothing else.
 FAIR_KINDS = {"M-PADRC": "mpadrc", "PADRC": "padrc", "FuzzyPID-FSmith": "fuzzy_pid_smith", "ADRC": "ladrc",
               "PI (tuned)": "pi", "Filtered Smith PI": "filtered_smith_pi"}
 
@@ -267,8 +270,14 @@ MS_FRONT = {"quick": (1.5, 1.7, 2.0), "full": (1.3, 1.4, 1.5, 1.6, 1.7, 1.8, 2.0
 TV_FRONT = {"quick": (3.0,), "full": (1.6, 2.0, 3.0, 4.5)}
 #: actuator limits of the "limited" tuning (illustrative: the paper gives none), see the report
 ACTUATOR = {"u_min": -2.0, "u_max": 2.0, "rate_limit": 0.5}
-#: the order the kinds are tuned in: longest first, so two processes finish together
-_COST_ORDER = ("mpadrc", "padrc", "ladrc", "filtered_smith_pi", "fuzzy_pid_smith", "pi")
+
+
+def _cost_order(items: list[tuple[str, str]]) -> list[tuple[str, str]]:
+    """The order the kinds are tuned in: longest first (most searched parameters: the budget grows with them),
+    so that the processes of the pool finish together; ties keep FAIR_KINDS' order."""
+    from ..tuning.robust import search_box
+
+    return sorted(items, key=lambda kv: -len(search_box(kv[1], PAPER_PLANT)))
 
 
 def _tune_kind(label: str, kind: str, quick: bool) -> tuple[str, dict[str, Any]]:
@@ -283,16 +292,23 @@ def _tune_kind(label: str, kind: str, quick: bool) -> tuple[str, dict[str, Any]]
     res = tune(kind, PAPER_PLANT, ms_max=MS_MAX, **kw)
     size = "quick" if quick else "full"
     cont = {"budget": 40} if quick else None
-    ms_front = tune_front(kind, PAPER_PLANT, "ms_max", MS_FRONT[size], anchor=res, continuation=cont, **kw)
+    # the headline point is on both fronts; a front polishes a point again from a stricter neighbour that beats
+    # it (feasible there too), so the headline is what the second front leaves, and the first front shows it
     tv_default = float(res.settings["tv_max"])
     tv_front = tune_front(kind, PAPER_PLANT, "tv_max", TV_FRONT[size] + (tv_default,), anchor=res,
                           continuation=cont, ms_max=MS_MAX, **kw)
+    ms_front = tune_front(kind, PAPER_PLANT, "ms_max", MS_FRONT[size], anchor=tv_front.results[tv_front.anchor],
+                          continuation=cont, **kw)
+    res = ms_front.results[ms_front.anchor]
+    tv_front.results[tv_front.anchor] = res
     start = [{k: float(v) for k, v in res.params.items() if isinstance(v, float)}] if res.feasible else None
     lim_kw = {**kw, **(cont or {}), "restarts": 1, "generations": 0 if start else 3}
     limited = tune(kind, PAPER_PLANT, ms_max=MS_MAX, start=start, **lim_kw, **ACTUATOR)
     fronts = pd.concat([ms_front.table(), tv_front.table()], ignore_index=True)
     fronts.insert(0, "controller", label)
     return label, dict(kind=kind, result=_result_dict(res), limited=_result_dict(limited), fronts=fronts,
+                       repaired={"ms_max": [float(ms_front.values[i]) for i in ms_front.repaired],
+                                 "tv_max": [float(tv_front.values[i]) for i in tv_front.repaired]},
                        seconds=time.perf_counter() - t0, cpu_seconds=time.process_time() - c0)
 
 
@@ -324,7 +340,7 @@ def _fair_specs(quick: bool, log: Callable[[str], None]) -> tuple[dict[str, Cont
     from ..control.registry import controller_class
     from ..tuning import simc_params
 
-    items = sorted(FAIR_KINDS.items(), key=lambda kv: _COST_ORDER.index(kv[1]))
+    items = _cost_order(list(FAIR_KINDS.items()))
     tasks = [(label, kind, quick) for label, kind in items]
     done = dict(_pool_map(_tune_kind, tasks, _workers(quick, len(tasks)), lambda r: log(f"tuned {r[0]}")))
     m = {k: float(v) for k, v in PAPER_PLANT.to_dict().items()}

@@ -219,8 +219,12 @@ def write_report(tmp: Path, rep: Any, *, quick: bool, dt: float, timings: dict[s
     if rep.tune_details:
         doc.text("The fair tuning per kind (the headline tune, its two fronts and the limited variant; the kinds "
                  "run in parallel processes, longest first), wall and CPU seconds of each task:")
-        doc.table([dict(controller=k, wall_seconds=d["seconds"], cpu_seconds=d.get("cpu_seconds", np.nan))
+        doc.table([dict(controller=k, wall_seconds=d["seconds"], cpu_seconds=d.get("cpu_seconds", np.nan),
+                        front_points_polished_again=", ".join(
+                            f"{b} {v:g}" for b, vs in d.get("repaired", {}).items() for v in vs) or "none")
                    for k, d in rep.tune_details.items()])
+        doc.text("(A front point that came out worse than its stricter neighbour, whose parameters are feasible "
+                 "for the looser bound too, is polished again from it: `papercd.tuning.tune_front`.)")
     doc.table([dict(item=k, value=str(v)) for k, v in env.items()])
     doc.write(tmp)
 
@@ -272,8 +276,8 @@ def _discussion(rep: Any, claims: pd.DataFrame) -> list[str]:
     fair = g[g["set"] == "fairly tuned"]
     if len(fair):
         out.append("At fairly tuned parameters the comparison is at matched robustness (Ms bound on every plant of "
-                   "the set), which is the only fair footing (Grimholt & Skogestad); see claims C10-C18 for which "
-                   "of the paper's rankings survive.")
+                   "the set) and matched effort (one TV bound), the fair footing (Grimholt & Skogestad), and it is "
+                   "repeated at every point of the two Pareto fronts: " + _fair_verdict(claims) + ".")
     out.append("What matches independently of the parameter table: eq. (15) (C1), eq. (22) (C5) and the tuning "
                "rules' arithmetic (C7). The section 3.2 argument (C6) reasons from open-loop pole positions, "
                "which do not decide closed-loop stability of a loop with a dead time.")
@@ -370,7 +374,9 @@ def _fronts_section(doc: Document, rep: Any) -> None:
              "Skogestad): the best worst-case IAE each kind reaches at each Ms bound (the TV bound at the tuner's "
              "default), and at each TV bound (Ms <= 1.7). Every point is tuned by the same `pc.tune`: the "
              "headline point in full, the others by continuation from their neighbour (`papercd.tuning."
-             "tune_front`); the test suite checks that a front is monotone (a looser bound never costs IAE). "
+             "tune_front`); a point that came out worse than its stricter neighbour is polished again from it "
+             "(that neighbour's parameters are feasible for the looser bound too), so a front is monotone: a "
+             "looser bound never costs IAE (the run table at the end lists the points polished again). "
              "The bottom row shows what the robustness front costs in actuator effort: the kick grows with the "
              "Ms bound, and for the predictor controllers it is several times the steady command.")
     doc.figure("figures/fronts.png", "Worst-case IAE against the Ms bound and against TV; the kick and TV along "
@@ -421,8 +427,7 @@ def _effort_section(doc: Document, rep: Any) -> None:
         if fs:
             doc.text(f"The Filtered Smith PI commands u = {fs[0]['kick']:.3g} at the setpoint step, "
                      f"{fs[0]['kick_over_steady']:.2g} times its steady value: a dilution valve asked for that "
-                     f"would saturate or slew. Its IAE advantage at the default TV bound is this kick, which is "
-                     f"why the effort front and the limited tuning below belong to the verdict.")
+                     f"would saturate or slew. " + _effort_cost(rep, "Filtered Smith PI"))
     doc.figure("figures/kicks.png", "The command at the start of the setpoint step, tuned controllers, nominal plant")
     lim = [dict(controller=label, worst_iae_free=d["result"]["worst_iae"], worst_iae_limited=d["limited"]["worst_iae"]
                 if d["limited"]["feasible"] else np.nan, feasible=d["limited"]["feasible"],
@@ -437,6 +442,51 @@ def _effort_section(doc: Document, rep: Any) -> None:
                  f"its simulation (`pc.tune(..., u_min=, u_max=, rate_limit=)`, warm-started from its unlimited "
                  f"optimum; the Ms check is of the linear loop):")
         doc.table(sorted(lim, key=lambda r: r["worst_iae_limited"] if np.isfinite(r["worst_iae_limited"]) else 1e9))
+
+
+def _fair_verdict(claims: pd.DataFrame) -> str:
+    """The comparison claims C10-C18 in one sentence: which hold at the headline point, and where on the fronts."""
+    c = claims.set_index("id")
+    groups = (("tracking (C10, C12, C14)", ("C10", "C12", "C14")),
+              ("load recovery (C11, C13, C15)", ("C11", "C13", "C15")),
+              ("the smoothest command (C16, C17, C18)", ("C16", "C17", "C18")))
+    parts = []
+    for name, ids in groups:
+        ids = [i for i in ids if i in c.index]
+        if not ids:
+            continue
+        held = [i for i in ids if c.loc[i, "verdict"] in (HOLDS, RETUNE)]
+        nowhere = [i for i in ids if str(c.loc[i, "fronts"]).count("at no point") == 2]
+        parts.append(f"M-PADRC's claimed lead in {name} holds at the headline point in {len(held)} of {len(ids)} "
+                     f"plant cases" + (f", and at no point of either front in {len(nowhere)}" if nowhere else ""))
+    return ("; ".join(parts) + " (the claims table's `fronts` column names every point)") if parts else \
+        "see claims C10-C18"
+
+
+def _effort_cost(rep: Any, label: str) -> str:
+    """What bounding the effort costs ``label`` in IAE and in rank: the strictest TV bound, and the limited tuning."""
+    from .fronts import ranking
+
+    fr, det = rep.fronts, rep.tune_details
+    if fr is None or label not in det:
+        return ""
+    free = det[label]["result"]["worst_iae"]
+    tv = fr.loc[(fr.bound == "tv_max") & fr.feasible, "value"]
+    parts = []
+    if len(tv):
+        r = ranking(fr, "tv_max", float(tv.min())).set_index("controller")
+        if label in r.index:
+            parts.append(f"at TV <= {float(tv.min()):.3g} its worst IAE is {r.loc[label, 'worst_iae']:.4g} "
+                         f"(rank {int(r.loc[label, 'rank'])} of {len(r)}; {free:.4g} at the default bound)")
+    lim = {k: d["limited"]["worst_iae"] for k, d in det.items() if d["limited"]["feasible"]}
+    if label in lim:
+        order = sorted(lim, key=lim.get)
+        parts.append(f"with the range and rate limits below, {lim[label]:.4g} (rank {order.index(label) + 1} of "
+                     f"{len(order)})")
+    if not parts:
+        return ""
+    return ("Bounding the effort costs it IAE, which is why the effort front and the limited tuning belong to "
+            "the verdict: " + "; ".join(parts) + ".")
 
 
 def _misreadings_section(doc: Document, rep: Any) -> None:
@@ -483,11 +533,12 @@ def _front_findings(rep: Any) -> list[str]:
     if fr is None or not len(fr) or tt is None or not len(tt):
         return out
     order = tt.sort_values("worst_iae").controller.tolist()
-    conv = [f"{k} {100 * d['result']['spread']:.2g} %" for k, d in det.items()]
-    out.append(f"Every kind tuned by the same converged `pc.tune` (its restarts agree: spread of the best "
-               f"objective over restarts {', '.join(conv)}; the test suite holds the tuner within 2 % of reference "
-               f"optima from a far larger search). At Ms <= {rep.ms_max:g} and the default TV bound the ranking is "
-               f"{' > '.join(order)}: M-PADRC ranks {order.index('M-PADRC') + 1} of {len(order)}.")
+    conv = [f"{k} {100 * d['result']['spread']:.2g} %" if len(d["result"]["restart_best"]) > 1 else
+            f"{k} - (one restart)" for k, d in det.items()]
+    out.append(f"Every kind tuned by the same `pc.tune` at its defaults (spread of the best objective over its "
+               f"restarts: {', '.join(conv)}; the test suite holds the tuner within 2 % of reference optima from "
+               f"a far larger search). At Ms <= {rep.ms_max:g} and the default TV bound the ranking by worst-case "
+               f"IAE is {' > '.join(order)}: M-PADRC ranks {order.index('M-PADRC') + 1} of {len(order)}.")
     parts = []
     for bound, vals, name in (("ms_max", (1.3, 1.4, 1.6, 1.8, 2.0), "Ms <= {:g}"),
                               ("tv_max", tuple(sorted(fr.loc[fr.bound == "tv_max", "value"].unique())),
@@ -501,11 +552,19 @@ def _front_findings(rep: Any) -> list[str]:
         out.append("A ranking holds at one point of a trade-off only. M-PADRC's rank along the Pareto fronts: "
                    + "; ".join(parts) + " (section 'Pareto fronts').")
     m = det.get("M-PADRC", {}).get("result", {})
-    if m.get("on_bound"):
-        out.append(f"The tuned M-PADRC sits on its search box ({_fmt_bound('mpadrc', m['on_bound'])}): at "
-                   f"p_m -> inf its weighted feedback is the delay-free model alone, so the best M-PADRC is PADRC "
-                   f"with the T_f filter on the model mismatch, a filtered Smith predictor; the ADRC kinds without "
-                   f"that filter reach their best as w_c grows beyond w_o (towards a PI), where the box stops them.")
+    pm = m.get("params", {}).get("pm")
+    if pm is not None and pm > 10 * 6.58:
+        hi = m.get("search_box", {}).get("pm", [np.nan, np.nan])[1]
+        out.append(f"The tuned M-PADRC has p_m = {pm:.4g} (Table 1: 6.58; the search box goes to {hi:.4g}"
+                   f"{', where it stops' if 'pm' in m.get('on_bound', {}) else ''}): its weighted feedback is then "
+                   f"all but the delay-free model alone (weight (p_m - 1)/p_m = {(pm - 1) / pm:.4f}), so the best "
+                   f"M-PADRC found is PADRC with the T_f filter on the model mismatch, a filtered Smith "
+                   f"predictor, not the paper's weighting.")
+    others = [f"{k} ({_fmt_bound(d['kind'], d['result']['on_bound'])})" for k, d in det.items()
+              if d["result"]["on_bound"] and k != "M-PADRC"]
+    if others:
+        out.append("On the search box at the headline point: " + "; ".join(others) + " (section 'Parameter set: "
+                   "fairly tuned' says why each box edge is where it is).")
     kicks = rep.claim_extras.get("kicks", {})
     steady = kicks.get("steady")
     rows = kicks.get("rows", {})

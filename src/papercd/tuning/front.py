@@ -16,9 +16,12 @@ its neighbour (and the anchor's restart optima, so that a front can change
 mode), with the global search reduced to those start points and the full
 local polish. Towards looser bounds the start is feasible, so the front
 cannot get worse there; towards stricter ones the polish first restores
-feasibility (:meth:`papercd.tuning.robust._Search.slp`). Whether the front is
-monotone (a looser bound never costs IAE) is then evidence that every point
-converged, which the tests check.
+feasibility (:meth:`papercd.tuning.robust._Search.slp`). A point that came
+out worse than its stricter neighbour (whose parameters are feasible for the
+looser bound too) is polished again from that neighbour, so a front is
+monotone (a looser bound never costs IAE); the repairs are counted in
+``TuneFront.repaired``, evidence of how often a single continuation stopped
+short.
 """
 
 from __future__ import annotations
@@ -53,6 +56,8 @@ class TuneFront:
         The tuned result at each value.
     anchor : int
         Index of the point tuned in full (the others by continuation).
+    repaired : list of int
+        Indices of the points polished again from their stricter neighbour.
     settings : dict
         The other arguments of :func:`papercd.tune` used at every point.
     """
@@ -63,6 +68,7 @@ class TuneFront:
     results: list
     anchor: int
     settings: dict = field(default_factory=dict)
+    repaired: list = field(default_factory=list)
 
     def table(self):
         """One row per point: the bound, the worst IAE and the achieved figures (max over plants).
@@ -178,8 +184,21 @@ def tune_front(kind: str, plant: FOPDT, bound: str, values: Sequence[float], *, 
             results[i] = res
             if res.feasible:
                 prev = res
+    # a point feasible at a stricter bound is feasible at every looser one: where a looser point came out
+    # worse than its stricter neighbour (a continuation that stopped in another local optimum), polish it
+    # again from that neighbour (and its own optimum), so the front is monotone by construction
+    repaired: list[int] = []
+    for i in range(1, vals.size):
+        prev, cur = results[i - 1], results[i]
+        if prev is not None and cur is not None and prev.feasible and (
+                not cur.feasible or prev.report.worst_iae < cur.report.worst_iae):
+            starts = [_searched(prev)] + ([_searched(cur)] if cur.feasible else [])
+            results[i] = tune(kind, plant, seed=seed, **{bound: float(vals[i])}, start=starts,
+                              **{**tune_kw, **cont})
+            repaired.append(i)
     settings = {k: v for k, v in tune_kw.items()}
-    return TuneFront(kind=kind, bound=bound, values=vals, results=list(results), anchor=ia, settings=settings)
+    return TuneFront(kind=kind, bound=bound, values=vals, results=list(results), anchor=ia, settings=settings,
+                     repaired=repaired)
 
 
 def _searched(res: TuneResult) -> dict[str, float]:
