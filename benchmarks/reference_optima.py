@@ -138,8 +138,11 @@ def main() -> None:
                 # to its objective: it is stale, whatever its value
                 ver = verify(kind, old["params"], ms, old["tv_max"])
                 if not (ver["feasible"] and abs(ver["worst_iae"] - old["objective"]) <= 1e-9 * old["objective"]):
-                    print(f"  the earlier reference {old['objective']:.4f} is stale (now {ver}): replaced")
-                    old = None
+                    print(f"  the earlier reference {old['objective']:.4f} is stale (now {ver})")
+                    # its point, re-verified, is still a candidate (when still feasible)
+                    old = dict(old, objective=ver["worst_iae"], verified=ver,
+                               how=old["how"] + " (re-verified after a change of the controller)") \
+                        if ver["feasible"] else None
             # a reference only improves: a later, different search that finds less keeps the earlier point
             if old is None or new["objective"] < old["objective"] or old.get("search_box") != new["search_box"]:
                 entries[(kind, ms)] = new
