@@ -299,14 +299,20 @@ def _tune_kind(label: str, kind: str, quick: bool) -> tuple[str, dict[str, Any]]
                           continuation=cont, ms_max=MS_MAX, **kw)
     ms_front = tune_front(kind, PAPER_PLANT, "ms_max", MS_FRONT[size], anchor=tv_front.results[tv_front.anchor],
                           continuation=cont, **kw)
-    res = ms_front.results[ms_front.anchor]
+    full, res = res, ms_front.results[ms_front.anchor]
     tv_front.results[tv_front.anchor] = res
     start = [{k: float(v) for k, v in res.params.items() if isinstance(v, float)}] if res.feasible else None
     lim_kw = {**kw, **(cont or {}), "restarts": 1, "generations": 0 if start else 3}
     limited = tune(kind, PAPER_PLANT, ms_max=MS_MAX, start=start, **lim_kw, **ACTUATOR)
     fronts = pd.concat([ms_front.table(), tv_front.table()], ignore_index=True)
     fronts.insert(0, "controller", label)
-    return label, dict(kind=kind, result=_result_dict(res), limited=_result_dict(limited), fronts=fronts,
+    out = _result_dict(res)
+    if res is not full:
+        # polished again from a front point: the convergence evidence is still the full tune's restarts
+        out.update(restart_best=_result_dict(full)["restart_best"], spread=float(full.convergence.spread),
+                   agree=int(full.convergence.agree), full_tune_iae=float(full.report.worst_iae),
+                   evaluations=int(full.report.evaluations) + out["evaluations"])
+    return label, dict(kind=kind, result=out, limited=_result_dict(limited), fronts=fronts,
                        repaired={"ms_max": [float(ms_front.values[i]) for i in ms_front.repaired],
                                  "tv_max": [float(tv_front.values[i]) for i in tv_front.repaired]},
                        seconds=time.perf_counter() - t0, cpu_seconds=time.process_time() - c0)
@@ -369,7 +375,7 @@ def _fair_specs(quick: bool, log: Callable[[str], None]) -> tuple[dict[str, Cont
 
 
 def _front_specs(fronts: pd.DataFrame) -> list[tuple[str, float, ControllerSpec]]:
-    """A specification per feasible front point: ``(bound, value, spec)`` (the spec's label is the controller)."""
+    """A specification per feasible front point: ``(bound, value, ControllerSpec)``, labelled by its controller."""
     from ..control.registry import controller_class
 
     m = {k: float(v) for k, v in PAPER_PLANT.to_dict().items()}

@@ -343,7 +343,9 @@ def _tuning_section(doc: Document, rep: Any) -> None:
     for label, d in det.items():
         r = d["result"]
         rows.append(dict(controller=label, worst_iae=r["worst_iae"],
-                         restarts=", ".join(f"{v:.4g}" for v in r["restart_best"]),
+                         restarts=", ".join(f"{v:.4g}" for v in r["restart_best"]) + (
+                             f" -> {r['worst_iae']:.4g} (polished again from a front point)"
+                             if "full_tune_iae" in r else ""),
                          spread_pct=100 * r["spread"], on_bound=_fmt_bound(d["kind"], r["on_bound"]),
                          binding=_fmt_binding(r["binding"]), evaluations=r["evaluations"],
                          checks=r["checks"], seconds=r["wall_time"]))
@@ -351,7 +353,7 @@ def _tuning_section(doc: Document, rep: Any) -> None:
     notes = [note for label, d in det.items() for (k, p, side), note in _BOUND_NOTES.items()
              if k == d["kind"] and p in d["result"]["on_bound"] and d["result"]["on_bound"][p][0] == side]
     if notes:
-        doc.bullets([n[0].upper() + n[1:] + "." for n in dict.fromkeys(notes)])
+        doc.bullets([n + "." for n in dict.fromkeys(notes)])
     doc.text("Achieved figures at the optimum (worst plant): IAE in the tuner's scenario, Ms, TV of u, peak |u| "
              "and the kick (max |u| before the output can respond to the setpoint step):")
     doc.table(tt, columns=["controller", "kind", "feasible", "worst_iae", "mean_iae", "max_ms", "max_tv",
@@ -533,8 +535,10 @@ def _front_findings(rep: Any) -> list[str]:
     if fr is None or not len(fr) or tt is None or not len(tt):
         return out
     order = tt.sort_values("worst_iae").controller.tolist()
-    conv = [f"{k} {100 * d['result']['spread']:.2g} %" if len(d["result"]["restart_best"]) > 1 else
-            f"{k} - (one restart)" for k, d in det.items()]
+    conv = [(f"{k} {100 * d['result']['spread']:.2g} %" if len(d["result"]["restart_best"]) > 1 else
+             f"{k} - (one restart)") + (f", then {d['result']['full_tune_iae']:.4g} -> {d['result']['worst_iae']:.4g} "
+                                        f"polished again from its effort front" if "full_tune_iae" in d["result"]
+                                        else "") for k, d in det.items()]
     out.append(f"Every kind tuned by the same `pc.tune` at its defaults (spread of the best objective over its "
                f"restarts: {', '.join(conv)}; the test suite holds the tuner within 2 % of reference optima from "
                f"a far larger search). At Ms <= {rep.ms_max:g} and the default TV bound the ranking by worst-case "
