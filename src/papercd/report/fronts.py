@@ -31,6 +31,13 @@ def _style(label: str) -> tuple[str, str]:
 def fig_fronts(fronts: pd.DataFrame, path: Path) -> None:
     """Worst-case IAE against the Ms bound and against the TV bound, every kind; effort along the Ms front.
 
+    Parameters
+    ----------
+    fronts : pandas.DataFrame
+        The fronts of every kind (:meth:`papercd.tuning.TuneFront.table` rows with a ``controller`` column).
+    path : Path
+        Output file (PNG).
+
     Top row: the two fronts (worst IAE over the uncertainty set, tuner scenario).
     Bottom row, along the Ms front: the kick (``max |u|`` before the output can
     respond to the setpoint step) and the total variation of ``u``, worst plant.
@@ -70,6 +77,15 @@ def fig_fronts(fronts: pd.DataFrame, path: Path) -> None:
 def ranking(fronts: pd.DataFrame, bound: str, value: float) -> pd.DataFrame:
     """The controllers ranked by worst-case IAE at one point of one front (infeasible ones last).
 
+    Parameters
+    ----------
+    fronts : pandas.DataFrame
+        The fronts of every kind (as :func:`fig_fronts`).
+    bound : str
+        ``"ms_max"`` or ``"tv_max"``: which front.
+    value : float
+        The bound's value at the point (matched to rounding).
+
     Returns
     -------
     pandas.DataFrame
@@ -84,7 +100,15 @@ def ranking(fronts: pd.DataFrame, bound: str, value: float) -> pd.DataFrame:
 
 
 def rank_text(fronts: pd.DataFrame, bound: str, value: float, who: str = "M-PADRC") -> str:
-    """``"M-PADRC 2nd of 6 (best: X 25.97)"`` at one point of a front."""
+    """``"M-PADRC 2nd of 6 (best: X 25.97)"`` at one point of a front.
+
+    Parameters
+    ----------
+    fronts, bound, value
+        As :func:`ranking`.
+    who : str
+        The controller whose rank is told.
+    """
     r = ranking(fronts, bound, value)
     if not len(r):
         return "no point"

@@ -28,6 +28,15 @@ __all__ = ["controller_alone", "gain_crossings", "weighted_offset", "weighted_st
 def controller_alone(spec: ControllerSpec, t_end: float = 60.0, dt: float = 0.01, r: float = 1.0) -> dict[str, Any]:
     """The controller's command with the measurement held at 0 (the process disconnected), setpoint ``r``.
 
+    Parameters
+    ----------
+    spec : ControllerSpec
+        The controller.
+    t_end, dt : float
+        Length and step of the run in seconds.
+    r : float
+        Setpoint.
+
     Returns
     -------
     dict
@@ -48,7 +57,21 @@ def controller_alone(spec: ControllerSpec, t_end: float = 60.0, dt: float = 0.01
 
 
 def gain_crossings(spec: ControllerSpec, plant: FOPDT) -> dict[str, Any]:
-    """Every gain crossover of ``L`` (exact delay) with the phase margin there, and the stability verdict."""
+    """Every gain crossover of ``L`` (exact delay) with the phase margin there, and the stability verdict.
+
+    Parameters
+    ----------
+    spec : ControllerSpec
+        The controller.
+    plant : FOPDT
+        The process (one loop).
+
+    Returns
+    -------
+    dict
+        ``w`` (the crossover frequencies), ``pm`` (the phase margin at each), ``reported_pm`` (the one
+        :func:`papercd.analysis.margins` reports), ``stable``, ``n_unstable`` and ``dm``.
+    """
     from ..analysis import margins
     from ..analysis.loop import loop_response
 
@@ -64,6 +87,15 @@ def gain_crossings(spec: ControllerSpec, plant: FOPDT) -> dict[str, Any]:
 def weighted_steady_state(k: float, k_m: float, pm: float, r: float = 1.0, w: float = 0.0) -> float:
     """Steady output of the ``weighted`` reading: ``y = K (r p_m + (p_m - 1) K_m w) / (K + (p_m - 1) K_m)``.
 
+    Parameters
+    ----------
+    k, k_m : float
+        Process and model gains.
+    pm : float
+        The approximation parameter ``p_m``.
+    r, w : float
+        Setpoint, and the steady load at the process input.
+
     At rest the ESO's integral action makes ``y_fb = r`` with ``y_fb = y_p + W(0) (y_p' - y_p)``,
     ``W(0) = (p_m - 1) / p_m``, ``y_p = K (u + w)`` and ``y_p' = K_m u``; solving for ``u`` gives it.
     """
@@ -73,6 +105,17 @@ def weighted_steady_state(k: float, k_m: float, pm: float, r: float = 1.0, w: fl
 def weighted_offset(spec: ControllerSpec, plant: FOPDT, r: float = 1.0, w: float = -0.5, t_load: float = 80.0,
                     t_end: float = 3000.0) -> dict[str, Any]:
     """The ``weighted`` reading of a (tuned) M-PADRC on ``plant``: closed-form and simulated steady states.
+
+    Parameters
+    ----------
+    spec : ControllerSpec
+        An M-PADRC (its ``feedback`` is switched to ``"weighted"``).
+    plant : FOPDT
+        The process (one loop).
+    r, w : float
+        Setpoint, and the load step at the process input.
+    t_load, t_end : float
+        Time of the load step and length of the run in seconds.
 
     Returns
     -------
@@ -111,6 +154,15 @@ def eq18_check(b0: float, wc: float, wo: float, pm: float, model: FOPDT, s: comp
     with ``D = (s + wo)^2``, ``N = (2 k1 wo + wo^2) s + k1 wo^2``. Eq. (18)
     prints the same fraction times ``[k1 r - N / (D (P_m + 1)) y_p - ...]``:
     its bracket lacks the factor ``P_m + 1`` that its denominator carries.
+
+    Parameters
+    ----------
+    b0, wc, wo, pm : float
+        The M-PADRC's ``b0``, ``w_c = k1``, ``w_o`` and ``p_m``.
+    model : FOPDT
+        Its internal model (``G_m1`` is the delay-free part).
+    s : complex
+        The frequency at which both sides are evaluated.
 
     Returns
     -------
