@@ -48,6 +48,7 @@ PASS_THROUGH = {
     "papercd.control.base.Controller.set_params": "the controller's parameter names",
     "papercd.control.cd.base.design_cd": "the CD kind's options",
     "papercd.tuning.robust.tune": "constructor arguments held fixed",
+    "papercd.tuning.front.tune_front": "tune()'s arguments, the same at every point of the front",
     "papercd.plant.cd.CDProcess.replace": "the process's fields",
     "papercd.plant.cd.MultiBeamCDProcess.replace": "every beam's CDProcess.replace",
     "papercd.runtime.browse.browse_sync": "browse()'s options",
