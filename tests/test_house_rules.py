@@ -100,6 +100,8 @@ def _unknown_keyword_calls():
         "papercd.control.base.Controller.set_params": lambda: pc.PI(1.0, 0.1, ts=0.1).set_params(kq=1.0),
         "papercd.control.cd.base.design_cd": lambda: design_cd("qp", proc, None, 20.0, filter_factor=0.6, kq=1),
         "papercd.tuning.robust.tune": lambda: pc.tune("pi", plant, budget=8, kq=1.0),
+        "papercd.tuning.front.tune_front": lambda: __import__("papercd.tuning", fromlist=["tune_front"]).tune_front(
+            "pi", plant, "ms_max", [1.6], budget=8, kq=1.0),
         "papercd.plant.cd.CDProcess.replace": lambda: proc.replace(kq=1),
         "papercd.plant.cd.MultiBeamCDProcess.replace": lambda: pc.plant.cd.MultiBeamCDProcess([proc, proc]).replace(kq=1),
         "papercd.runtime.browse.browse_sync": lambda: importlib.import_module("papercd.runtime.browse").browse_sync(
