@@ -26,7 +26,10 @@ both forms.
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import math
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -34,6 +37,29 @@ import numpy as np
 __all__ = ["encode", "decode_array", "decode_float", "StateError"]
 
 _NONFINITE = {"nan": math.nan, "inf": math.inf, "-inf": -math.inf}
+
+# set only by engine_hand_back(): the compiled engines' own hand-back of a loop they ran
+_ENGINE_HAND_BACK: contextvars.ContextVar[bool] = contextvars.ContextVar("papercd_engine_hand_back", default=False)
+
+
+@contextlib.contextmanager
+def engine_hand_back() -> Iterator[None]:
+    """Internal to the compiled engines: inside, ``load_state`` takes non-finite values as they are.
+
+    A compiled runner hands the states of the loops it ran back through the
+    controller's and simulator's ``load_state`` (every entry's name, type and
+    shape still checked), so that the numpy engine continues from them. A loop
+    that diverged left NaN or inf in them, exactly as the numpy steps would
+    have: the result must show the divergence (the tuner scores such a
+    candidate as diverged), not fail on it. Outside this context (any state a
+    user loads) the finiteness check stays. A context variable, so a thread
+    or task running beside the engine is not affected.
+    """
+    token = _ENGINE_HAND_BACK.set(True)
+    try:
+        yield
+    finally:
+        _ENGINE_HAND_BACK.reset(token)
 
 
 class StateError(ValueError):
@@ -135,7 +161,7 @@ def decode_array(name: str, value: Any, shape: tuple[int, ...], dtype: str = "fl
     if arr.shape not in ok_shapes:
         raise StateError(f"state entry {name!r} must have shape {' or '.join(str(s) for s in ok_shapes)}, "
                          f"got {arr.shape}")
-    if finite and dtype == "float64" and not np.isfinite(arr).all():
+    if finite and dtype == "float64" and not np.isfinite(arr).all() and not _ENGINE_HAND_BACK.get():
         raise StateError(f"state entry {name!r} must be finite (a controller's states are)")
     return arr
 
@@ -148,6 +174,6 @@ def decode_float(name: str, value: Any, *, finite: bool = True) -> float:
         raise StateError(f"state entry {name!r} must be a number, got {value!r}")
     else:
         v = float(value)
-    if finite and not math.isfinite(v):
+    if finite and not math.isfinite(v) and not _ENGINE_HAND_BACK.get():
         raise StateError(f"state entry {name!r} must be finite, got {value!r}")
     return v

@@ -56,6 +56,7 @@ from .._jit import HAVE_NUMBA as _HAVE_NUMBA
 from .._jit import inline as _inline
 from .._jit import njit as _njit
 from .._jit import require_numba as _require_numba
+from .._state import engine_hand_back
 from ..control._model import delayed_input
 from ..control.base import measurement_ok
 from ..control.fuzzy_pid_smith import fuzzy_gains, pid_law, pid_rate, pid_track, table_args
@@ -1291,7 +1292,8 @@ def run_prefix(sim: Any, controller: Any, *, r: np.ndarray | None, d_in: np.ndar
         # r_last as step_array leaves it: the engine passes r[k]
         k_last = max(k for k in range(n_run - 1, max(-1, n_run - 1 - m), -1) if (k + phase0) % m == 0)
         st["_r_last"] = np.zeros(batch) if r is None else np.array(np.broadcast_to(r[k_last], (batch,)), dtype=float)
-    controller.load_state(st, copy=False)  # fresh arrays (the runners own them): no second copy
+    with engine_hand_back():  # a diverged loop's NaN/inf stay, as the numpy steps leave them
+        controller.load_state(st, copy=False)  # fresh arrays (the runners own them): no second copy
     if yr is not y_rec:
         y_rec[:n_run] = yr[:n_run]
         u_rec[:n_run] = ur[:n_run]

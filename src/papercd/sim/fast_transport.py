@@ -46,6 +46,7 @@ import numpy as np
 from .._jit import HAVE_NUMBA as _HAVE_NUMBA
 from .._jit import inline as _inline
 from .._jit import njit as _njit
+from .._state import engine_hand_back
 from ..control._model import delayed_input
 from ..control.base import measurement_ok
 from ..control.fuzzy_pid_smith import fuzzy_gains, pid_law, pid_rate, pid_track, table_args
@@ -713,7 +714,8 @@ def run_prefix(sim: Any, controller: Any, *, r: np.ndarray | None, d_in: np.ndar
         y_rec[:n_run] = yr[:n_run]
         u_rec[:n_run] = ur[:n_run]
     # --- the state the numpy steps would leave, back through load_state
-    sim.load_state(_line_state(plant_state, LP), copy=False)  # its own state() copies: no second copy
+    with engine_hand_back():  # a diverged loop's NaN/inf stay, as the numpy steps leave them
+        sim.load_state(_line_state(plant_state, LP), copy=False)  # its own state() copies: no second copy
     row = lambda i: S[i].copy()  # noqa: E731
     if ticks:
         st["_u_last"], st["_y_last"] = row(_U), row(_YL)
@@ -758,5 +760,6 @@ def run_prefix(sim: Any, controller: Any, *, r: np.ndarray | None, d_in: np.ndar
         # r_last as step_array leaves it: the engine passes r[k]
         k_last = int(tick_steps[-1])
         st["_r_last"] = np.zeros(batch) if r is None else np.array(np.broadcast_to(r[k_last], (batch,)), dtype=float)
-    c.load_state(st, copy=False)  # checks every entry, takes the fresh arrays over, recomputes W at the speed
+    with engine_hand_back():  # checks every entry (NaN/inf of a diverged loop kept), takes the fresh arrays
+        c.load_state(st, copy=False)  # over, recomputes W at the speed
     return S[_UH].copy()
