@@ -770,11 +770,18 @@ def _extras(printed: dict[str, ControllerSpec], fair: dict[str, ControllerSpec],
 
 
 def _map_one(spec: ControllerSpec, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """(stable, delay margin) on the n x n (gain, delay) factor grid (module-level for a process pool)."""
+    """(stable, delay margin) on the n x n (gain, delay) factor grid (module-level for a process pool).
+
+    The sampled loop the simulations run (``discrete=True``, as ``papercd analyze`` and the tuner's
+    checks). Its frequency grid ends at the Nyquist frequency; the continuous equivalent of a controller
+    with a fast observer costs far more (a 9 x 9 map of a tuned M-PADRC with w_o = 45 rad/s: 16 s of CPU
+    against 1.6 s sampled).
+    """
     from ..analysis.robustness import robustness_map
 
     grid = np.linspace(0.5, 2.5, n)
-    rm = robustness_map(PAPER_PLANT, spec.build(), gain=grid, time_constant=np.array([1.0]), delay=grid)
+    rm = robustness_map(PAPER_PLANT, spec.build(), gain=grid, time_constant=np.array([1.0]), delay=grid,
+                        discrete=True)
     return (np.asarray(rm.stable).reshape(n, 1, n)[:, 0, :], np.asarray(rm.dm).reshape(n, 1, n)[:, 0, :])
 
 

@@ -168,8 +168,9 @@ def write_report(tmp: Path, rep: Any, *, quick: bool, dt: float, timings: dict[s
     doc.text("Which plants each controller keeps stable over a grid of gain and delay factors (time constant "
              "nominal), with the delay margin in colour on one scale for every panel; unstable plants are hatched "
              "grey, + marks the nominal plant. The axes are those of `papercd analyze` (delay factor across, gain "
-             "factor up). Computed in the frequency domain with the exact delay; `tests/test_robustness_map.py` "
-             "checks it against batch simulation.")
+             "factor up). Computed in the frequency domain with the exact delay for the sampled loop the simulations "
+             "run (zero-order hold at the controller's sample time, as `papercd analyze` and the tuner's Ms check); "
+             "`tests/test_robustness_map.py` checks such maps against batch simulation.")
     doc.figure("figures/robustness_maps.png", "Robust-stability maps")
     if rep.maps is not None:
         doc.table(rep.maps)
