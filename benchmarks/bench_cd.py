@@ -19,8 +19,10 @@ Then the dynamic CD-MPC (``--part mpc``):
   14-zone beam of 470 mm, two beams in one controller; 20 s scans) and on
   the 300-zone, 2000-bin machine;
 * on the shipped examples (``cd_mpc_64.toml``, ``cd_two_beams.toml``) every
-  kind's CD 2-sigma against the best achievable (``ratio_to_best``) and the
-  CD-MPC's steady-state performance prediction against the simulated one.
+  kind's CD 2-sigma against the best achievable of a causal loop
+  (``ratio_to_best``) and against the static oracle (``ratio_to_best_static``),
+  and the CD-MPC's performance prediction against the simulated one
+  (``benchmarks/study_cd_mpc.py`` studies the gap).
 
 BLAS is pinned to one thread and the process to one CPU before numpy is
 imported. Run::
@@ -189,6 +191,8 @@ def _ratios(cfg: dict, kinds: list[str]) -> dict:
         out[kind] = {"after": met["two_sigma_after"], "after_measured": met["two_sigma_after_measured"],
                      "best": a["two_sigma_best_achievable"], "best_measured": a["two_sigma_best_achievable_measured"],
                      "ratio": a["ratio_to_best"], "ratio_measured": a["ratio_to_best_measured"],
+                     "static": a["two_sigma_best_static"], "ratio_static": a["ratio_to_best_static"],
+                     "unpred": a["two_sigma_best_unpredictable"],
                      "predicted": a.get("two_sigma_predicted"), "prediction_error": a.get("prediction_error"),
                      "steady": a.get("two_sigma_predicted_steady"), "error_meas": a["two_sigma_measurement_error"],
                      "violation": met["max_limit_violation"]}
@@ -226,7 +230,9 @@ def mpc_part(args) -> None:
                                                       f"({100 * r['prediction_error']:+.1f} %; steady state "
                                                       f"alone {r['steady']:.4f})")
             print(f"  {name:<18} {kind:<7} after {r['after']:.4f} g/m2 [{r['after_measured']:.4f}], best achievable "
-                  f"{r['best']:.4f} [{r['best_measured']:.4f}: measurement error {r['error_meas']:.4f}], ratio {r['ratio']:.3f} [{r['ratio_measured']:.3f}]"
+                  f"{r['best']:.4f} (static oracle {r['static']:.4f}, unpredictable {r['unpred']:.4f}) "
+                  f"[{r['best_measured']:.4f}: measurement error {r['error_meas']:.4f}], ratio {r['ratio']:.3f} "
+                  f"[{r['ratio_measured']:.3f}] (to the static oracle {r['ratio_static']:.3f})"
                   f"{pred}, limit violation {r['violation']:.1e}", flush=True)
         if len(rat) > 1:
             others = min(v["ratio"] for k, v in rat.items() if k != "mpc")

@@ -10,9 +10,13 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.optimize import lsq_linear
 
-from papercd.analysis.cd_performance import band_split, best_achievable, variance_partition
+import control as ct
+
+from papercd.analysis.cd_performance import (TemporalLimit, band_split, best_achievable, unpredictable_variance,
+                                             variance_partition)
 from papercd.app.cd import run_cd_config
 from papercd.control.cd import ActuatorLimits
+from papercd.plant.cd import CDDisturbance, CDProcess
 
 
 @settings(max_examples=50, deadline=None)
@@ -102,7 +106,12 @@ def test_every_cd_run_reports_the_best_achievable_beside_the_achieved(tmp_path):
         assert key in row, key
     assert row["ratio_to_best"] == pytest.approx(row["two_sigma_after"] / row["two_sigma_best_achievable"])
     # Whatever the controller, its (feasible) actuators cannot beat the best feasible profile of each scan.
-    assert row["ratio_to_best"] >= 1.0 - 1e-6
+    assert row["ratio_to_best_static"] >= 1.0 - 1e-6
+    # the causal limit adds what the loop cannot know (here: the noise it must average; no drift)
+    assert row["two_sigma_best_achievable"] == pytest.approx(
+        np.hypot(row["two_sigma_best_static"], row["two_sigma_best_unpredictable"]))
+    assert 0 < row["two_sigma_best_unpredictable"] < 0.2 * row["two_sigma_best_static"]
+    assert row["ratio_to_best"] >= 1.0
     assert m["scan_variance_md"] + m["scan_variance_cd"] + m["scan_variance_residual"] == pytest.approx(
         m["scan_variance_total"])
     assert (tmp_path / "best_achievable.png").stat().st_size > 10_000
@@ -115,3 +124,76 @@ def test_every_cd_run_reports_the_best_achievable_beside_the_achieved(tmp_path):
     # the fast predictions (the CD-MPC on its own model at the scan rate on the open-loop record; the
     # mode-by-mode linear one) against the simulated closed loop of this run
     assert abs(m["prediction_error"]) < 0.05 and abs(m["prediction_error_dynamic"]) < 0.05
+
+
+def _mean_free_projector(g):
+    """Projector onto range(J G) by the pseudo-inverse (independent of the SVD basis the library uses)."""
+    jg = g - g.mean(axis=0, keepdims=True)
+    return jg @ np.linalg.pinv(jg)
+
+
+def test_unpredictable_variance_meets_its_closed_forms():
+    """Averaging (no drift), Harris's minimum variance (no noise), the local-level model (phi = 1)."""
+    rng = np.random.default_rng(5)
+    m = 8
+    g = rng.normal(size=(m, 3))
+    proj = _mean_free_projector(g)
+    dims = np.trace(proj)
+    # no drift: each reachable direction known to noise^2 / n after n observations
+    t = TemporalLimit(None, 0.9, 0.2, lead=2, first_scan=1)
+    assert unpredictable_variance(g, t, [3, 6, 12]) == pytest.approx(0.04 * dims / m / np.array([1, 4, 10]))
+    a = rng.normal(size=(m, m))
+    q = 0.01 * a @ a.T  # a drift innovation not aligned with the reachable profiles
+    for lead in (1, 3):
+        # no noise, a long record: only the innovations over the lead are unknown
+        got = unpredictable_variance(g, TemporalLimit(q, 0.5, 0.0, lead=lead), [4000])[0]
+        assert got == pytest.approx(np.trace(proj @ q) * (1 - 0.25 ** lead) / 0.75 / m, rel=1e-3)
+    # a random walk seen through noise: the local level model's steady state, one direction
+    v = np.zeros(m)
+    v[:2] = [1.0, -1.0]
+    v /= np.linalg.norm(v)
+    qq, r = 0.02, 0.01
+    got = unpredictable_variance(np.outer(v, [1.0]) + 1.0, TemporalLimit(qq * np.outer(v, v), 1.0, 0.1), [3000])[0]
+    assert got * m == pytest.approx((qq + np.sqrt(qq * qq + 4 * qq * r)) / 2, rel=1e-6)
+
+
+def test_unpredictable_variance_is_the_kalman_predictor_of_python_control():
+    """Many bins at once: the decoupled filters against python-control's steady-state Kalman filter (dlqe)."""
+    rng = np.random.default_rng(6)
+    m, phi, noise = 7, 0.6, 0.15
+    g = rng.normal(size=(m, 3))
+    a = rng.normal(size=(m, m))
+    q = 0.02 * a @ a.T
+    _, p_prior, _ = ct.dlqe(phi * np.eye(m), np.eye(m), np.eye(m), q, noise ** 2 * np.eye(m))
+    got = unpredictable_variance(g, TemporalLimit(q, phi, noise), [6000])[0]
+    assert got == pytest.approx(np.trace(_mean_free_projector(g) @ p_prior) / m, rel=2e-3)
+    with pytest.raises(ValueError, match="lead=2"):
+        unpredictable_variance(g, TemporalLimit(q, phi, noise, lead=2), [1])
+    with pytest.raises(ValueError, match="phi must be in"):
+        TemporalLimit(q, 1.5, noise)
+
+
+def test_drift_covariance_is_the_drift_profiles_covariance():
+    proc = CDProcess(n_zones=8, n_bins=40)
+    dist = CDDisturbance(drift_std=0.3, smooth_correlation=1.5, drift_time_constant=1e-3, seed=2)
+    samples = dist.drift_profiles(proc.true_map, np.arange(3000.0))  # phi ~ 0: independent profiles
+    cov = dist.drift_covariance(proc.true_map)
+    assert np.mean(np.diag(cov)) == pytest.approx(0.09, rel=1e-12)
+    assert np.abs(np.cov(samples.T, bias=True) - cov).max() < 0.1 * np.abs(cov).max()
+    assert dist.drift_phi(20.0) == pytest.approx(np.exp(-20.0 / 1e-3))
+    assert CDDisturbance().drift_covariance(proc.true_map) is None
+
+
+def test_best_achievable_adds_the_unpredictable_part():
+    rng = np.random.default_rng(7)
+    m, n = 30, 6
+    g = np.maximum(0.0, 1.0 - np.abs(np.arange(m)[:, None] / 5.0 - np.arange(n)[None, :] - 0.5) / 1.2)
+    d = rng.normal(size=(4, m))
+    t = TemporalLimit(0.001 * np.eye(m), 0.95, 0.1)
+    best = best_achievable(d, g, 1.3, temporal=t, scans=np.arange(5, 9))
+    unpred = unpredictable_variance(g * 1.3, t, np.arange(5, 9))
+    assert best.two_sigma_static == pytest.approx(best_achievable(d, g, 1.3).two_sigma)
+    assert best.two_sigma == pytest.approx(2 * np.sqrt(best.two_sigma_static ** 2 / 4 + unpred.mean()))
+    assert best.two_sigma_unpredictable == pytest.approx(2 * np.sqrt(unpred.mean()))
+    with pytest.raises(ValueError, match="scans must give the record index"):
+        best_achievable(d, g, temporal=t)

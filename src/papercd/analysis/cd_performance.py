@@ -10,8 +10,12 @@
 * :func:`best_achievable` -- the best CD 2-sigma any controller can reach on a
   disturbance: what remains after the feasible actuator profile that removes
   most of it (a QP over the actuator limits on the true process,
-  :class:`~papercd.control.cd.SteadyStateProblem` with no penalties), plus
-  the scanner noise for the measured profile.
+  :class:`~papercd.control.cd.SteadyStateProblem` with no penalties: the
+  *static* limit, an oracle that knows each scan's disturbance), plus, with a
+  :class:`TemporalLimit`, what a causal controller cannot know when it must
+  act (:func:`unpredictable_variance`: the drift over the loop's delay and the
+  scanner noise it must average), plus the measurement error for the
+  measured profile.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ import numpy as np
 from .._validation import check_scalar_positive
 
 __all__ = ["VariancePartition", "variance_partition", "BandSplit", "band_split", "BestAchievable",
-           "best_achievable", "NominalPrediction", "predict_nominal_run"]
+           "best_achievable", "TemporalLimit", "unpredictable_variance", "NominalPrediction", "predict_nominal_run"]
 
 
 @dataclass
@@ -173,18 +177,175 @@ def band_split(profiles: Any, bin_width_mm: float, zone_spacing_mm: float) -> Ba
 
 
 @dataclass
+class TemporalLimit:
+    """What a causal controller cannot know when it acts: the disturbance's time statistics and the loop's delay.
+
+    The disturbance is taken as ``d_k = s + w_k``: ``s`` a static profile
+    about which nothing is known beforehand (a diffuse prior), ``w_k`` a
+    stationary first-order drift ``w_{k+1} = phi w_k + e_k`` with innovation
+    covariance ``Q`` per scan; the controller observes ``d_j + v_j``, ``v_j``
+    white scanner noise of ``noise_std`` per bin, from record
+    ``first_scan`` on, and what it decides after observing record ``j``
+    first shows in record ``j + lead``.
+
+    Attributes
+    ----------
+    innovation_covariance : numpy.ndarray (M, M) or None
+        ``Q`` (None: no drift, the disturbance is static).
+    phi : float
+        The drift's AR(1) coefficient per scan, in ``[0, 1]``.
+    noise_std : float
+        Scanner noise per bin (``>= 0``).
+    lead : int
+        Scans from the last observation a decision can use to the first
+        profile it changes (``>= 1``): ``1 + floor(dead time / scan time)``.
+    first_scan : int
+        Record index of the first observation.
+    """
+
+    innovation_covariance: np.ndarray | None
+    phi: float
+    noise_std: float
+    lead: int = 1
+    first_scan: int = 0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.phi) and 0.0 <= self.phi <= 1.0):
+            raise ValueError(f"phi must be in [0, 1], got {self.phi!r}")
+        if not (math.isfinite(self.noise_std) and self.noise_std >= 0):
+            raise ValueError(f"noise_std must be finite and >= 0, got {self.noise_std!r}")
+        if isinstance(self.lead, bool) or int(self.lead) != self.lead or self.lead < 1:
+            raise ValueError(f"lead must be an integer >= 1, got {self.lead!r}")
+        if isinstance(self.first_scan, bool) or int(self.first_scan) != self.first_scan or self.first_scan < 0:
+            raise ValueError(f"first_scan must be an integer >= 0, got {self.first_scan!r}")
+        if self.innovation_covariance is not None:
+            q = np.asarray(self.innovation_covariance, dtype=float)
+            if q.ndim != 2 or q.shape[0] != q.shape[1] or not np.all(np.isfinite(q)):
+                raise ValueError(f"innovation_covariance must be a finite square matrix, got shape {q.shape}")
+            self.innovation_covariance = 0.5 * (q + q.T)
+
+
+def _reachable_basis(g: np.ndarray) -> np.ndarray:
+    """Orthonormal basis of the mean-free profiles the actuators reach, ``range(J G)`` (M, r)."""
+    jg = g - g.mean(axis=0, keepdims=True)
+    u, sv, _ = np.linalg.svd(jg, full_matrices=False)
+    keep = sv > (sv[0] * 1e-9 if sv.size and sv[0] > 0 else np.inf)
+    return u[:, keep]
+
+
+def unpredictable_variance(G: Any, temporal: TemporalLimit, scans: Any) -> np.ndarray:
+    """The reachable part of the best causal controller's prediction error, per record (mean per bin).
+
+    With the disturbance model of :class:`TemporalLimit`, the minimum of
+    ``E ||J (d_k + G u_k)||^2`` over controllers whose ``u_k`` depends on
+    the observations up to record ``k - lead`` is, without actuator limits,
+    the static residual ``||(I - P) d_k||^2`` plus ``tr(P Sigma_k)``: ``P``
+    the orthogonal projector onto the mean-free reachable profiles
+    ``range(J G)``, ``Sigma_k`` the covariance of the error of the best
+    (Kalman) prediction of ``d_k`` from those observations (a minimum-variance
+    bound in the sense of Harris's performance index, for a whole profile).
+    ``Q = (1 - phi^2) Sigma_w`` and the white noise share eigenvectors, so the
+    Kalman filter splits into one two-state filter (``z = s + w`` and ``w``)
+    per eigenvector ``v_i`` of ``Q``; the diffuse prior of ``s`` is exact
+    (the first observation leaves ``Var z = noise^2``, ``Cov(z, w) = 0``).
+    This function returns ``tr(P Sigma_k) / M = sum_i ||P v_i||^2 e_i(k) / M``.
+
+    Closed forms it reduces to: no drift, ``n`` observations: ``e = noise^2 /
+    n`` (averaging); no noise, a long record: ``e = q (1 - phi^(2 lead)) /
+    (1 - phi^2)`` (the unpredictable innovations over the lead); ``phi = 1``,
+    a long record, lead 1: ``e = (q + sqrt(q^2 + 4 q noise^2)) / 2`` (the
+    local-level model).
+
+    Parameters
+    ----------
+    G : array_like (M, N)
+        The true process's gains times interaction matrix, every beam side by side.
+    temporal : TemporalLimit
+        The disturbance's time statistics and the loop's delay.
+    scans : array_like of int (K,)
+        Record indices, each ``>= first_scan + lead``.
+
+    Returns
+    -------
+    numpy.ndarray (K,)
+        Variance per bin of the unpredictable reachable part at each record.
+    """
+    g = np.asarray(G, dtype=float)
+    if g.ndim != 2 or not np.all(np.isfinite(g)):
+        raise ValueError(f"G must be a finite 2-D matrix, got shape {g.shape}")
+    m = g.shape[0]
+    ks = np.atleast_1d(np.asarray(scans))
+    if ks.size == 0:
+        return np.zeros(0)
+    if ks.dtype.kind not in "iu":
+        raise ValueError("scans must be integer record indices")
+    first, lead = int(temporal.first_scan), int(temporal.lead)
+    if ks.min() < first + lead:
+        raise ValueError(f"every record must come at least lead={lead} scans after the first observation "
+                         f"(record {first}); got record {int(ks.min())}")
+    basis = _reachable_basis(g)
+    r = temporal.noise_std ** 2
+    phi = float(temporal.phi)
+    if temporal.innovation_covariance is None:
+        q_i = np.zeros(1)
+        rho = np.array([float(basis.shape[1])])  # every reachable direction, averaging only
+    else:
+        qm = np.asarray(temporal.innovation_covariance, dtype=float)
+        if qm.shape != (m, m):
+            raise ValueError(f"innovation_covariance is {qm.shape}, G has {m} rows")
+        q_i, vec = np.linalg.eigh(qm)
+        q_i = np.maximum(q_i, 0.0)
+        rho = np.sum((basis.T @ vec) ** 2, axis=0)  # ||P v_i||^2
+    c_i = q_i / (1.0 - phi * phi) if phi < 1.0 else np.zeros_like(q_i)  # stationary; unused for phi = 1
+    n_last = int(ks.max()) - lead
+    # filtered covariance of (z, w) after each observation j = first .. n_last (diffuse s: exact start)
+    pzz, pzw, pww = np.full_like(q_i, r), np.zeros_like(q_i), c_i.copy()
+    filt = {}
+    a = phi - 1.0
+    for j in range(first, n_last + 1):
+        if j > first:
+            mzz = pzz + 2 * a * pzw + a * a * pww + q_i
+            mzw = phi * pzw + a * phi * pww + q_i
+            mww = phi * phi * pww + q_i
+            srr = mzz + r
+            with np.errstate(invalid="ignore", divide="ignore"):
+                gain_ok = srr > 0
+                pzz = np.where(gain_ok, mzz * r / np.where(gain_ok, srr, 1.0), 0.0)
+                pzw = np.where(gain_ok, mzw * r / np.where(gain_ok, srr, 1.0), 0.0)
+                pww = np.where(gain_ok, mww - mzw * mzw / np.where(gain_ok, srr, 1.0), mww)
+        filt[j] = (pzz, pzw, pww)
+    out = np.empty(ks.size)
+    for idx, k in enumerate(ks):
+        zz, zw, ww = filt[int(k) - lead]
+        for _ in range(lead):  # predict lead scans ahead, no observation
+            zz, zw, ww = (zz + 2 * a * zw + a * a * ww + q_i, phi * zw + a * phi * ww + q_i, phi * phi * ww + q_i)
+        out[idx] = float(np.sum(rho * zz)) / m
+    return out
+
+
+@dataclass
 class BestAchievable:
     """The best CD 2-sigma the actuators can reach on a disturbance, per scan and pooled.
 
     Attributes
     ----------
     two_sigma : float
-        Pooled over the profiles, ``2 sqrt(mean residual variance)`` (true profile).
+        The physical limit of a causal controller, pooled: ``2 sqrt(mean (static
+        residual variance + unpredictable variance))`` (true profile). Without
+        a :class:`TemporalLimit` it equals ``two_sigma_static``.
+    two_sigma_static : float
+        The static limit, pooled: ``2 sqrt(mean residual variance)`` of the
+        best feasible profile for each scan's disturbance known exactly (an
+        oracle; the strict bound of each realisation).
+    two_sigma_unpredictable : float
+        ``2 sqrt(mean unpredictable variance)`` (:func:`unpredictable_variance`; 0 without a temporal limit).
     two_sigma_measured : float
-        The same with the scanner's white noise added (what the gauge would
-        show): ``2 sqrt(mean residual variance + noise_std^2)``.
+        ``two_sigma`` with the measurement error added in quadrature:
+        ``2 sqrt(var + noise_std^2)``.
     per_profile : numpy.ndarray (K,)
-        2-sigma of each profile's residual.
+        2-sigma of each profile's static residual.
+    per_profile_causal : numpy.ndarray (K,)
+        2-sigma of each profile's static residual plus its unpredictable part.
     residual : numpy.ndarray (K, M)
         The profiles the best feasible actuator settings leave (mean removed).
     u : numpy.ndarray (K, N)
@@ -196,10 +357,14 @@ class BestAchievable:
     per_profile: np.ndarray
     residual: np.ndarray
     u: np.ndarray
+    two_sigma_static: float = float("nan")
+    two_sigma_unpredictable: float = 0.0
+    per_profile_causal: np.ndarray | None = None
 
 
 def best_achievable(disturbance: Any, G: Any, gains: Any = 1.0, limits: Any = None, *,
                     beam_sizes: Sequence[int] | None = None, noise_std: float = 0.0,
+                    temporal: TemporalLimit | None = None, scans: Any = None,
                     eps: float = 1e-9) -> BestAchievable:
     """The part of a disturbance no feasible actuator profile can remove (projection on the reachable set).
 
@@ -209,8 +374,13 @@ def best_achievable(disturbance: Any, G: Any, gains: Any = 1.0, limits: Any = No
     solved with OSQP (:class:`~papercd.control.cd.SteadyStateProblem` without
     penalties, warm-started from one profile to the next). ``mu`` is free:
     the mean is not CD's. Whatever a controller does, its profile's CD
-    variance is at least the residual's (on the same process and limits);
-    the measured profile adds the scanner noise on top.
+    variance is at least the residual's (on the same process and limits):
+    the static limit. With ``temporal``, the variance a causal controller
+    cannot remove either (:func:`unpredictable_variance`) is added to each
+    profile's: the drift over the loop's delay, the noise it must average.
+    That sum is exact in expectation for the unconstrained linear loop; where
+    limits bind it adds the two parts as if they were orthogonal. The
+    measured profile adds ``noise_std`` on top.
 
     Parameters
     ----------
@@ -226,7 +396,11 @@ def best_achievable(disturbance: Any, G: Any, gains: Any = 1.0, limits: Any = No
     beam_sizes : sequence of int, optional
         Zones per beam (default one beam).
     noise_std : float
-        Scanner noise per bin (for ``two_sigma_measured``).
+        Measurement error per bin (for ``two_sigma_measured``).
+    temporal : TemporalLimit, optional
+        The disturbance's time statistics and the loop's delay.
+    scans : array_like of int (K,), optional
+        Record index of each profile (needed with ``temporal``).
     eps : float
         OSQP tolerance.
 
@@ -247,14 +421,25 @@ def best_achievable(disturbance: Any, G: Any, gains: Any = 1.0, limits: Any = No
     slices = [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
     if not (math.isfinite(noise_std) and noise_std >= 0):
         raise ValueError(f"noise_std must be finite and >= 0, got {noise_std!r}")
-    prob = SteadyStateProblem(g * k[None, :], slices, limits, eps=eps)
+    gk = g * k[None, :]
+    prob = SteadyStateProblem(gk, slices, limits, eps=eps)
     res, us, sig = np.empty_like(d), np.empty((d.shape[0], n)), np.empty(d.shape[0])
     for i, row in enumerate(d):
         ss = prob.solve(row)
         res[i], us[i], sig[i] = ss.profile, ss.u, ss.two_sigma
     var = float(np.mean(np.var(res, axis=1)))
-    return BestAchievable(two_sigma=2.0 * math.sqrt(var), two_sigma_measured=2.0 * math.sqrt(var + noise_std ** 2),
-                          per_profile=sig, residual=res, u=us)
+    unpred_k = np.zeros(d.shape[0])
+    if temporal is not None:
+        if scans is None or np.size(scans) != d.shape[0]:
+            raise ValueError(f"scans must give the record index of each of the {d.shape[0]} profiles "
+                             "when a temporal limit is given")
+        unpred_k = unpredictable_variance(gk, temporal, scans)
+    unpred = float(np.mean(unpred_k))
+    total = var + unpred
+    return BestAchievable(two_sigma=2.0 * math.sqrt(total), two_sigma_measured=2.0 * math.sqrt(total + noise_std ** 2),
+                          per_profile=sig, residual=res, u=us, two_sigma_static=2.0 * math.sqrt(var),
+                          two_sigma_unpredictable=2.0 * math.sqrt(unpred),
+                          per_profile_causal=np.sqrt(sig ** 2 + 4.0 * unpred_k))
 
 
 @dataclass

@@ -865,20 +865,30 @@ def assess_cd(setup: CDSetup, open_run: Any, closed_run: Any, window_start: int)
     # The measured profile's floor: what the gauge shows that is not the sheet's CD profile (scanner noise and
     # the MD variation the separation leaves), as the open-loop run recorded it; no CD actuator removes it.
     meas_err = _pooled(open_run.cd_raw[w0:] - open_run.profile[w0:]) / 2.0
+    temporal = temporal_limit(setup)
+    if w0 < temporal.lead:  # a window that starts before any decision could show: the static limit only
+        temporal = None
     best = best_achievable(open_run.profile[w0:], proc.G_true, proc.zone_gains, setup.limits,
-                           beam_sizes=proc.beam_sizes, noise_std=meas_err)
+                           beam_sizes=proc.beam_sizes, noise_std=meas_err, temporal=temporal,
+                           scans=np.arange(w0, open_run.profile.shape[0]))
     bw = cfg.machine.grade_basis_weight
     m: dict[str, float] = {}
     after = _pooled(closed_run.profile[w0:])
     after_meas = _pooled(closed_run.cd_raw[w0:])
+    ratio = lambda a, b: a / b if b > 0 else float("inf")  # noqa: E731
+    # the physical limit of a causal loop (static residual + what it cannot know when it acts), and the
+    # static oracle's (each scan's disturbance known exactly) beside it
     m["two_sigma_best_achievable"] = best.two_sigma
     m["two_sigma_best_achievable_pct"] = 100.0 * best.two_sigma / bw
-    m["ratio_to_best"] = after / best.two_sigma if best.two_sigma > 0 else float("inf")
+    m["ratio_to_best"] = ratio(after, best.two_sigma)
+    m["two_sigma_best_static"] = best.two_sigma_static
+    m["ratio_to_best_static"] = ratio(after, best.two_sigma_static)
+    m["two_sigma_best_unpredictable"] = best.two_sigma_unpredictable
     m["two_sigma_measurement_error"] = 2.0 * meas_err
     m["two_sigma_scanner_noise"] = 2.0 * noise
     m["two_sigma_best_achievable_measured"] = best.two_sigma_measured
-    m["ratio_to_best_measured"] = (after_meas / best.two_sigma_measured if best.two_sigma_measured > 0
-                                   else float("inf"))
+    m["ratio_to_best_measured"] = ratio(after_meas, best.two_sigma_measured)
+    m["ratio_to_best_static_measured"] = ratio(after_meas, float(np.hypot(best.two_sigma_static, 2.0 * meas_err)))
     part = variance_partition(closed_run.scan[w0:])
     m.update({f"scan_{k}": v for k, v in part.to_dict().items()})
     for label, run in (("open", open_run), ("closed", closed_run)):
@@ -913,6 +923,30 @@ def assess_cd(setup: CDSetup, open_run: Any, closed_run: Any, window_start: int)
         m["two_sigma_predicted_steady"] = 2.0 * math.sqrt(var_ss)
         m.update({f"mpc_{k}": float(v) for k, v in ctrl.counts.items()})
     return {"metrics": m, "best": best, "spatial": spatial}
+
+
+def temporal_limit(setup: CDSetup) -> Any:
+    """The run's :class:`~papercd.analysis.cd_performance.TemporalLimit`: drift statistics, scanner noise, lead.
+
+    The drift's covariance and AR(1) coefficient per scan come from the
+    disturbance (:meth:`~papercd.plant.cd.CDDisturbance.drift_covariance`),
+    the noise is the scanner's nominal white noise, and the lead is ``1 +
+    floor(dead time / scan time)`` with the shortest dead time of the true
+    process's beams (a move decided at a scan's end first shows in the true
+    profile at the end of the next scan when the dead time is shorter than a
+    scan). Everything a real loop lacks besides (the MD variation in the
+    separated profile, the scan's sampling of each bin at its own time, the
+    transient of the zone dynamics) is left out, so the limit is optimistic.
+    """
+    from ..analysis.cd_performance import TemporalLimit
+
+    proc, ts = setup.process, setup.config.scanner.scan_time
+    dist = setup.disturbance
+    cov = dist.drift_covariance(proc.true_map)
+    phi = dist.drift_phi(ts)
+    dead = min(float(np.min(b.dynamics.delay)) for b in getattr(proc, "beams", (proc,)))
+    return TemporalLimit(None if cov is None else (1.0 - phi * phi) * cov, phi, setup.config.scanner.noise_std,
+                         lead=1 + int(math.floor(dead / ts + 1e-9)))
 
 
 def _pooled(rows: Any) -> float:

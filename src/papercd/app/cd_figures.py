@@ -83,7 +83,7 @@ def plot_best_achievable(open_loop: Any, closed_loop: Any, best: Any, window_sta
     window_start : int
         First scan of the window.
     predicted : float, optional
-        A predicted 2-sigma of the closed loop (the CD-MPC's steady state).
+        A predicted 2-sigma of the closed loop (the CD-MPC's fast prediction).
     basis_weight : float, optional
         Grade, for a second axis in percent.
 
@@ -99,19 +99,21 @@ def plot_best_achievable(open_loop: Any, closed_loop: Any, best: Any, window_sta
     t = closed_loop.t / 60.0
     ax_t.plot(t, open_loop.two_sigma(), color="0.5", label="open loop")
     ax_t.plot(t, closed_loop.two_sigma(), color="C0", label="closed loop")
-    ax_t.plot(t[window_start:], best.per_profile, color="C2", ls="--", label="best achievable")
+    causal = best.per_profile if best.per_profile_causal is None else best.per_profile_causal
+    ax_t.plot(t[window_start:], causal, color="C2", ls="--", label="best achievable (causal loop)")
+    ax_t.plot(t[window_start:], best.per_profile, color="C1", ls=":", label="static oracle")
     if predicted is not None:
-        ax_t.axhline(predicted, color="C3", ls=":", label="predicted (steady state)")
+        ax_t.axhline(predicted, color="C3", ls=":", label="predicted")
     ax_t.axvspan(t[window_start], t[-1], color="0.9", zorder=0, label="metrics window")
     ax_t.set_xlabel("time (min)")
     ax_t.set_ylabel("CD 2-sigma (g/m$^2$)")
     ax_t.set_ylim(bottom=0)
     ax_t.grid(alpha=0.3)
     ax_t.legend(fontsize=8)
-    labels = ["before", "after", "best\nachievable"]
+    labels = ["before", "after", "best\nachievable", "static\noracle"]
     vals = [_pooled_two_sigma(open_loop.profile[window_start:]), _pooled_two_sigma(closed_loop.profile[window_start:]),
-            best.two_sigma]
-    colors = ["0.5", "C0", "C2"]
+            best.two_sigma, best.two_sigma_static]
+    colors = ["0.5", "C0", "C2", "C1"]
     if predicted is not None:
         labels.append("predicted")
         vals.append(predicted)
@@ -121,7 +123,8 @@ def plot_best_achievable(open_loop: Any, closed_loop: Any, best: Any, window_sta
         ax_b.text(i, v, f"{v:.3g}", ha="center", va="bottom", fontsize=8)
     ax_b.set_ylabel("CD 2-sigma over the window (g/m$^2$)")
     ratio = vals[1] / vals[2] if vals[2] > 0 else float("inf")
-    ax_b.set_title(f"achieved / best achievable = {ratio:.2f}", fontsize=9)
+    ratio_s = vals[1] / vals[3] if vals[3] > 0 else float("inf")
+    ax_b.set_title(f"achieved / best achievable = {ratio:.2f} (/ static oracle = {ratio_s:.2f})", fontsize=9)
     if basis_weight:
         sec = ax_b.secondary_yaxis("right", functions=(lambda v: 100 * v / basis_weight,
                                                        lambda p: p * basis_weight / 100))

@@ -626,6 +626,48 @@ class CDDisturbance:
             out[k] = phi * out[k - 1] + math.sqrt(1.0 - phi * phi) * _smooth_random(rng, m, corr)
         return self.drift_std * out
 
+    def drift_covariance(self, zone_map: ZoneMap) -> np.ndarray | None:
+        """Stationary covariance of the drifting profile on the bins of ``zone_map`` (M, M), or None without drift.
+
+        Each drift innovation is white noise through the Gaussian kernel of
+        :meth:`drift_profiles` (reflected edges, matrix ``F``) with its mean
+        removed (``J = I - 1 1^T / M``): ``s ~ N(0, C)``, ``C = J F F^T J``,
+        then divided by its own spatial standard deviation. That division
+        keeps the eigenvectors of ``C`` but changes its eigenvalues: with
+        ``s = sum_i sqrt(lambda_i) xi_i v_i``, the covariance of
+        ``s / sqrt(s^T s / M)`` is ``sum_i d_i v_i v_i^T`` with ``d_i = M
+        E[lambda_i xi_i^2 / sum_j lambda_j xi_j^2] = M int_0^inf lambda_i /
+        (1 + 2 t lambda_i) prod_j (1 + 2 t lambda_j)^(-1/2) dt`` (from
+        ``1/x = int_0^inf exp(-t x) dt`` and the Gaussian moment generating
+        function), by the trapezoidal rule in ``log t`` (exponentially
+        convergent for this smooth, decaying integrand); ``sum_i d_i = M``
+        exactly. The stationary drift (:meth:`drift_profiles`) has
+        ``drift_std^2`` times this covariance at every scan.
+        """
+        if self.drift_std <= 0:
+            return None
+        from scipy.ndimage import gaussian_filter1d
+
+        m = zone_map.n_bins
+        corr = self.smooth_correlation * zone_map.mean_spacing
+        f = gaussian_filter1d(np.eye(m), sigma=max(corr, 1e-6), axis=0, mode="reflect") if corr > 0 else np.eye(m)
+        f = f - f.mean(axis=0, keepdims=True)
+        lam, vec = np.linalg.eigh(f @ f.T)
+        lam = np.maximum(lam, 0.0) / max(float(lam.max()), 1e-300)  # scale-free: the division removes the scale
+        # dt = t du on u = log t; the tails beyond are below 1e-9 of the integral (1e-20 with >= 3 modes)
+        t = np.exp(np.linspace(-40.0, 40.0, 801))[:, None]
+        big = lam > 1e-13  # the rest have d_i ~ 0 and change the product by less than rounding where it matters
+        tl = 2.0 * t * lam[None, big]
+        w = t[:, 0] * np.exp(-0.5 * np.log1p(tl).sum(axis=1) - t[:, 0] * float(lam[~big].sum()))
+        share = np.zeros(m)
+        share[big] = w @ (lam[None, big] / (1.0 + tl))
+        d = m * share / float(np.sum(share))  # sum_i d_i = M in theory; the normalisation removes rounding
+        return self.drift_std ** 2 * (vec * d[None, :]) @ vec.T
+
+    def drift_phi(self, interval: float) -> float:
+        """The drift's AR(1) coefficient over ``interval`` seconds, ``exp(-interval / drift_time_constant)``."""
+        return math.exp(-check_scalar_positive("interval", interval) / self.drift_time_constant)
+
     def md_samples(self, t: np.ndarray) -> np.ndarray | None:
         """MD variation on the (uniform) simulation grid ``t``, or None."""
         if self.md is None:
