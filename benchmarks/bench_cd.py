@@ -170,16 +170,24 @@ def _solve_times(cfg: dict, formulation: str, scans: int) -> dict:
             "iter_median": float(np.median(iters)), "qp": ctrl.qp_size, "counts": dict(ctrl.counts)}
 
 
+#: the Kalman disturbance model's settings in the comparison (benchmarks/study_cd_mpc.py's)
+KALMAN = {"disturbance_model": "kalman", "weight_move": 0.002, "weight_u": 1e-4, "weight_bend": 1e-3}
+
+
 def _ratios(cfg: dict, kinds: list[str]) -> dict:
     """Every kind's ratio to the best achievable on one configuration (true and measured profiles)."""
     from papercd.app.cd import assess_cd
 
     out = {}
-    for kind in kinds:
+    for label in kinds:
+        # "mpc+kalman": the CD-MPC with the Kalman disturbance model and light penalties (its filter averages)
+        kind, _, estimate = label.partition("+")
         c = {**cfg, "control": {k: v for k, v in cfg["control"].items()
                                 if kind == "mpc" or k not in ("horizon", "control_horizon", "weight_move",
                                                               "formulation")}}
         c["control"]["kind"] = kind
+        if estimate == "kalman":
+            c["control"].update(KALMAN if "beam" not in cfg else {k: v for k, v in KALMAN.items() if k != "weight_u"})
         setup = build_cd(c)
         common = dict(gauge=setup.gauge, separator=setup.separator, disturbance=setup.disturbance,
                       dt=c["run"]["dt"], speed=setup.speed)
@@ -188,7 +196,7 @@ def _ratios(cfg: dict, kinds: list[str]) -> dict:
                          control_start=c["control"]["start_scan"], **common)
         met = cd_metrics(ol, cl, window_start=c["run"].get("eval_start_scan"), limits=setup.limits)
         a = assess_cd(setup, ol, cl, int(met["window_start_scan"]))["metrics"]
-        out[kind] = {"after": met["two_sigma_after"], "after_measured": met["two_sigma_after_measured"],
+        out[label] = {"after": met["two_sigma_after"], "after_measured": met["two_sigma_after_measured"],
                      "best": a["two_sigma_best_achievable"], "best_measured": a["two_sigma_best_achievable_measured"],
                      "ratio": a["ratio_to_best"], "ratio_measured": a["ratio_to_best_measured"],
                      "static": a["two_sigma_best_static"], "ratio_static": a["ratio_to_best_static"],
@@ -222,25 +230,27 @@ def mpc_part(args) -> None:
               f"condensed / sparse, median step); slowest {fast} step {worst:.3f} s wall, {worst_cpu:.3f} s CPU "
               f"(target < 0.5 s: {'met' if worst < 0.5 else 'NOT met'})")
     print("\nShipped examples: CD 2-sigma (true profile; measured in brackets) against the best achievable")
-    for name, kinds in (("cd_mpc_64.toml", ["mpc", "qp", "pi", "mpadrc"]), ("cd_two_beams.toml", ["mpc"])):
+    for name, kinds in (("cd_mpc_64.toml", ["mpc", "mpc+kalman", "qp", "pi", "mpadrc"]),
+                        ("cd_two_beams.toml", ["mpc", "mpc+kalman"])):
         cfg = tomllib.loads((EXAMPLES / name).read_text())
         rat = _ratios(cfg, kinds)
         for kind, r in rat.items():
             pred = "" if r["predicted"] is None else (f", predicted {r['predicted']:.4f} "
                                                       f"({100 * r['prediction_error']:+.1f} %; steady state "
                                                       f"alone {r['steady']:.4f})")
-            print(f"  {name:<18} {kind:<7} after {r['after']:.4f} g/m2 [{r['after_measured']:.4f}], best achievable "
+            print(f"  {name:<18} {kind:<10} after {r['after']:.4f} g/m2 [{r['after_measured']:.4f}], best achievable "
                   f"{r['best']:.4f} (static oracle {r['static']:.4f}, unpredictable {r['unpred']:.4f}) "
                   f"[{r['best_measured']:.4f}: measurement error {r['error_meas']:.4f}], ratio {r['ratio']:.3f} "
                   f"[{r['ratio_measured']:.3f}] (to the static oracle {r['ratio_static']:.3f})"
                   f"{pred}, limit violation {r['violation']:.1e}", flush=True)
-        if len(rat) > 1:
-            others = min(v["ratio"] for k, v in rat.items() if k != "mpc")
-            m = rat["mpc"]
-            print(f"  -> CD-MPC within 10 % of the best achievable: true {'met' if m['ratio'] <= 1.1 else 'NOT met'}"
+        others = [v["ratio"] for k, v in rat.items() if not k.startswith("mpc")]
+        for label in (k for k in rat if k.startswith("mpc")):
+            m = rat[label]
+            closer = (f"; closer than every other kind: {'yes' if m['ratio'] < min(others) else 'no'} "
+                      f"(best other {min(others):.3f})") if others else ""
+            print(f"  -> {label} within 10 % of the best achievable: true {'met' if m['ratio'] <= 1.1 else 'NOT met'}"
                   f" ({m['ratio']:.3f}), measured {'met' if m['ratio_measured'] <= 1.1 else 'NOT met'} "
-                  f"({m['ratio_measured']:.3f}); closer than every other kind: "
-                  f"{'yes' if m['ratio'] < others else 'no'} (best other {others:.3f})")
+                  f"({m['ratio_measured']:.3f}){closer}")
 
 
 if __name__ == "__main__":

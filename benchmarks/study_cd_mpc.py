@@ -23,8 +23,13 @@ Sections (each prints a table):
    dead time longer than a scan (the lead of the loop is 2 scans).
 6. The robust tuner (``tuning = "robust"``): its choice and margins against
    the example's hand-picked tuning.
+7. Model error: the true process off the controller's model by the corners of
+   the example's uncertainty set (gain, width, misalignment).
 
-Run (about 3 minutes on one core)::
+Every section runs the CD-MPC with its default disturbance estimate (``step``)
+and with ``disturbance_model = "kalman"`` (light penalties, ``KALMAN``).
+
+Run (about 8 minutes on one core)::
 
     python3 benchmarks/study_cd_mpc.py [--section 1 2 ...]
 """
@@ -38,15 +43,17 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import copy  # noqa: E402
-import math  # noqa: E402
 import time  # noqa: E402
 import tomllib  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from papercd.analysis.cd_performance import _reachable_basis  # noqa: E402
+from papercd.analysis.cd_performance import ideal_causal  # noqa: E402
 from papercd.app.cd import assess_cd, build_cd, temporal_limit  # noqa: E402
+
+# the Kalman disturbance model with light penalties (its own filter does the averaging the move penalty did)
+from bench_cd import KALMAN  # noqa: E402
 from papercd.sim.cd_sim import cd_metrics, simulate_cd  # noqa: E402
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -88,165 +95,181 @@ def run(cfg: dict, kind: str) -> dict:
             "info": setup.info, "metrics": a, "setup": setup, "open": ol, "w0": w0}
 
 
-def ideal_causal(r: dict, seed: int = 0) -> float:
-    """2-sigma an ideal causal controller reaches on the run's record (unconstrained, knows the statistics).
+def ideal(r: dict, seed: int = 0, gauge: bool = False) -> float:
+    """2-sigma of the ideal causal controller (:func:`~papercd.analysis.cd_performance.ideal_causal`) on the run.
 
-    The open-loop record's true profiles ``d_k``, observed with white noise of
-    the scanner's ``noise_std``; per eigenvector of the drift's innovation the
-    two-state Kalman filter of :func:`~papercd.analysis.cd_performance.unpredictable_variance`
-    (static part with a diffuse prior, AR(1) drift) predicts ``d_k`` from the
-    observations up to ``k - lead``, and the actuators remove the prediction's
-    reachable part exactly (``G u = -P d_hat``). Superposition makes this the
-    closed loop of that controller on the linear process.
+    It observes the open-loop record's true profiles with white noise of the
+    scanner's ``noise_std`` (seeded), or (``gauge``) the open-loop run's
+    separated profiles (each bin sampled at its own time in the scan, the MD
+    variation the separation leaves, the noise).
     """
     setup, ol, w0 = r["setup"], r["open"], r["w0"]
     t = temporal_limit(setup)
     d = np.asarray(ol.profile, dtype=float)
-    k_all, m = d.shape
+    y = np.asarray(ol.cd_raw, dtype=float) if gauge else d + np.random.default_rng(seed).normal(0.0, t.noise_std,
+                                                                                                 d.shape)
     g = setup.process.G_true * np.asarray(setup.process.zone_gains)[None, :]
-    basis = _reachable_basis(g)
-    y = d + np.random.default_rng(seed).normal(0.0, t.noise_std, d.shape)
-    r_var, phi, a = t.noise_std ** 2, t.phi, t.phi - 1.0
-    if t.innovation_covariance is None:
-        q_i, vec = np.zeros(m), np.eye(m)
-    else:
-        q_i, vec = np.linalg.eigh(t.innovation_covariance)
-        q_i = np.maximum(q_i, 0.0)
-    c_i = q_i / (1.0 - phi * phi) if phi < 1 else np.zeros(m)
-    obs = y @ vec  # mode coordinates
-    zh, wh = obs[0].copy(), np.zeros(m)
-    pzz, pzw, pww = np.full(m, r_var), np.zeros(m), c_i.copy()
-    est = [(zh.copy(), wh.copy())]
-    for j in range(1, k_all):
-        zm, wm = zh + a * wh, phi * wh
-        mzz = pzz + 2 * a * pzw + a * a * pww + q_i
-        mzw = phi * pzw + a * phi * pww + q_i
-        mww = phi * phi * pww + q_i
-        s = mzz + r_var
-        kz, kw = mzz / s, mzw / s
-        nu = obs[j] - zm
-        zh, wh = zm + kz * nu, wm + kw * nu
-        pzz, pzw, pww = mzz * r_var / s, mzw * r_var / s, mww - mzw * mzw / s
-        est.append((zh.copy(), wh.copy()))
-    var = []
-    for k in range(w0, k_all):
-        zp, wp = est[k - t.lead]
-        for _ in range(t.lead):
-            zp, wp = zp + a * wp, phi * wp
-        dhat = vec @ zp
-        e = d[k] - basis @ (basis.T @ dhat)
-        var.append(np.var(e))
-    return 2.0 * math.sqrt(float(np.mean(var)))
+    return ideal_causal(d, y, g, t, w0)
 
 
 def fmt(r: dict) -> str:
     return f"{r['after']:.4f} ({r['ratio']:.3f} / {r['ratio_static']:.2f})"
 
 
+
+
+def kalman(cfg: dict, **control) -> dict:
+    """``cfg`` with the Kalman disturbance model; with several beams their ``weight_u`` is kept (it shares the
+    lowest modes between the beams, docs/cd-mpc.md)."""
+    preset = {k: v for k, v in KALMAN.items() if not ("beam" in cfg and k == "weight_u")}
+    return variant(cfg, control={**preset, **control})
+
+
 def section1() -> None:
-    print("\n1. The best achievable: static oracle, unpredictable part, causal limit; an ideal causal controller")
-    print("| example | static oracle | unpredictable | causal best | ideal causal controller | CD-MPC (ratio) |")
-    print("|---|---|---|---|---|---|")
+    print("\n1. The best achievable: static oracle, unpredictable part, causal limit; the ideal causal controller on "
+          "synthetic observations and on the gauge's separated profiles (mean of 4 noise seeds for the first)")
+    print("| example | static oracle | unpredictable | causal best | ideal, synthetic | ideal, gauge data | "
+          "CD-MPC step | CD-MPC kalman |")
+    print("|---|---|---|---|---|---|---|---|")
     for name in ("cd_mpc_64.toml", "cd_two_beams.toml"):
-        r = run(load(name), "mpc")
-        ideal = np.mean([ideal_causal(r, s) for s in range(4)])
+        base = load(name)
+        r = run(base, "mpc")
+        rk = run(kalman(base), "mpc")
+        ideal = np.mean([ideal(r, s) for s in range(4)])
+        gauge = ideal(r, gauge=True)
         print(f"| {name} | {r['static']:.4f} | {r['unpred']:.4f} | {r['best']:.4f} | {ideal:.4f} "
-              f"({ideal / r['best']:.3f}) | {r['after']:.4f} ({r['ratio']:.3f}) |", flush=True)
+              f"({ideal / r['best']:.3f}) | {gauge:.4f} ({gauge / r['best']:.3f}) | {r['after']:.4f} "
+              f"({r['ratio']:.3f}) | {rk['after']:.4f} ({rk['ratio']:.3f}) |", flush=True)
 
 
 def section2() -> None:
-    print("\n2. The shipped tuning's gap, part by part (cd_mpc_64.toml): achieved (ratio to causal / to static)")
+    print("\n2. The gap part by part (cd_mpc_64.toml): achieved (ratio to causal / to static)")
     base = load("cd_mpc_64.toml")
     quiet = {"md_amplitude": 0.0, "md_noise_std": 0.0}
-    cases = [("as shipped", base),
-             ("no scanner noise", variant(base, scanner={"noise_std": 0.0})),
-             ("no noise, no MD variation", variant(base, scanner={"noise_std": 0.0}, disturbance=quiet)),
-             ("no MD variation", variant(base, disturbance=quiet)),
+    cases = [("as shipped", base, {}),
+             ("no scanner noise", variant(base, scanner={"noise_std": 0.0}), {"model_noise_std": 0.02}),
+             ("no noise, no MD variation", variant(base, scanner={"noise_std": 0.0}, disturbance=quiet),
+              {"model_noise_std": 0.02}),
+             ("no MD variation", variant(base, disturbance=quiet), {}),
              ("static disturbance, no noise, no MD", variant(base, scanner={"noise_std": 0.0},
-                                                             disturbance={**quiet, "drift_std": 0.0})),
-             ("static disturbance with noise", variant(base, disturbance={**quiet, "drift_std": 0.0}))]
-    print("| run | causal best (static) | CD-MPC | QP | M-PADRC | PI |")
-    print("|---|---|---|---|---|---|")
-    for label, cfg in cases:
-        rs = {k: run(cfg, k) for k in ("mpc", "qp", "mpadrc", "pi")}
+                                                             disturbance={**quiet, "drift_std": 0.0}),
+              {"model_noise_std": 0.02}),
+             ("static disturbance with noise", variant(base, disturbance={**quiet, "drift_std": 0.0}), {})]
+    print("| run | causal best (static) | CD-MPC step | CD-MPC kalman | QP | M-PADRC | PI | ideal, gauge data |")
+    print("|---|---|---|---|---|---|---|---|")
+    for label, cfg, extra in cases:
+        rs = {"mpc": run(cfg, "mpc"), "kalman": run(kalman(cfg, **extra), "mpc")}
+        rs.update({k: run(cfg, k) for k in ("qp", "mpadrc", "pi")})
         r0 = rs["mpc"]
-        print(f"| {label} | {r0['best']:.4f} ({r0['static']:.4f}) | " + " | ".join(fmt(rs[k]) for k in rs) + " |",
-              flush=True)
+        gauge = ideal(r0, gauge=True) if r0["metrics"]["two_sigma_scanner_noise"] > 0 else float("nan")
+        print(f"| {label} | {r0['best']:.4f} ({r0['static']:.4f}) | " + " | ".join(fmt(rs[k]) for k in rs)
+              + f" | {gauge / r0['best']:.3f} |", flush=True)
 
 
 def section3() -> None:
     print("\n3. Horizons and penalties (cd_mpc_64.toml): CD-MPC achieved (ratio to causal / to static)")
     base = load("cd_mpc_64.toml")
-    print("| horizon | control horizon | weight_move | CD-MPC |")
-    print("|---|---|---|---|")
+    print("| horizon | control horizon | weight_move | CD-MPC step | CD-MPC kalman |")
+    print("|---|---|---|---|---|")
     for hp, hc in ((1, 1), (4, 1), (4, 2), (4, 4), (8, 4)):
         for wm in (0.002, 0.02, 0.2, 2.0):
-            r = run(variant(base, control={"horizon": hp, "control_horizon": hc, "weight_move": wm}), "mpc")
-            print(f"| {hp} | {hc} | {wm:g} | {fmt(r)} |", flush=True)
-    print("| QP move_filter | | | QP |")
+            c = {"horizon": hp, "control_horizon": hc, "weight_move": wm}
+            r = run(variant(base, control=c), "mpc")
+            rk = run(kalman(base, **c), "mpc")
+            print(f"| {hp} | {hc} | {wm:g} | {fmt(r)} | {fmt(rk)} |", flush=True)
+    print("| QP move_filter | | | QP | |")
     for mf in (0.2, 0.5, 1.0):
         r = run(variant(base, control={"move_filter": mf}), "qp")
-        print(f"| {mf:g} | | | {fmt(r)} |", flush=True)
-    print("| weight_u, weight_bend | | | CD-MPC |")
-    for wu, wb in ((1e-3, 0.01), (1e-4, 0.0), (1e-2, 0.1), (0.05, 0.01)):
-        r = run(variant(base, control={"weight_u": wu, "weight_bend": wb}), "mpc")
-        print(f"| {wu:g}, {wb:g} | | | {fmt(r)} |", flush=True)
-    print("| separation filter_factor | | | CD-MPC |")
+        print(f"| {mf:g} | | | {fmt(r)} | |", flush=True)
+    print("| weight_u, weight_bend | | | CD-MPC step | CD-MPC kalman |")
+    for wu, wb in ((1e-3, 0.01), (1e-4, 1e-3), (1e-4, 0.0), (1e-2, 0.1), (0.05, 0.01)):
+        c = {"weight_u": wu, "weight_bend": wb}
+        r = run(variant(base, control=c), "mpc")
+        rk = run(kalman(base, **c), "mpc")
+        print(f"| {wu:g}, {wb:g} | | | {fmt(r)} | {fmt(rk)} |", flush=True)
+    print("| separation filter_factor | | | CD-MPC step | CD-MPC kalman |")
     for ff in (0.3, 0.6, 1.0):
         r = run(variant(base, scanner={"filter_factor": ff}), "mpc")
-        print(f"| {ff:g} | | | {fmt(r)} |", flush=True)
+        rk = run(kalman(variant(base, scanner={"filter_factor": ff})), "mpc")
+        print(f"| {ff:g} | | | {fmt(r)} | {fmt(rk)} |", flush=True)
 
 
 def section4() -> None:
-    print("\n4. Drift speed (cd_mpc_64.toml, drift_time_constant): ratio to the causal best (to the static)")
+    print("\n4. Drift speed (cd_mpc_64.toml, drift_time_constant): achieved (ratio to causal / to static)")
     base = load("cd_mpc_64.toml")
-    print("| drift time constant | causal best (static, unpredictable) | CD-MPC Hc=1 | CD-MPC Hc=4 | QP |")
-    print("|---|---|---|---|---|")
+    print("| drift time constant | causal best (static, unpredictable) | CD-MPC step Hc=1 | CD-MPC step Hc=4 | QP | "
+          "CD-MPC kalman |")
+    print("|---|---|---|---|---|---|")
     for tau in (300.0, 900.0, 1800.0, 7200.0):
         cfg = variant(base, disturbance={"drift_time_constant": tau})
         r1 = run(cfg, "mpc")
         r4 = run(variant(cfg, control={"control_horizon": 4}), "mpc")
         rq = run(cfg, "qp")
+        rk = run(kalman(cfg), "mpc")
         print(f"| {tau:g} s | {r1['best']:.4f} ({r1['static']:.4f}, {r1['unpred']:.4f}) | {fmt(r1)} | {fmt(r4)} | "
-              f"{fmt(rq)} |", flush=True)
+              f"{fmt(rq)} | {fmt(rk)} |", flush=True)
 
 
 def section5() -> None:
     print("\n5. Binding move limits and a long dead time: achieved (ratio to causal / to static)")
     base = load("cd_mpc_64.toml")
-    # a stepped disturbance: the smooth profile appears at scan 0 and the loop starts late, so the move
-    # limit binds for many scans inside the window
-    print("| case | CD-MPC Hc=1 | CD-MPC Hc=4, horizon 8 | QP (move_filter 0.5) | QP (move_filter 1) |")
-    print("|---|---|---|---|---|")
+    print("| case | CD-MPC step Hc=1 | CD-MPC step Hc=4, horizon 8 | QP (move_filter 0.5) | QP (move_filter 1) | "
+          "CD-MPC kalman Hc=1 | CD-MPC kalman Hc=4, horizon 8 |")
+    print("|---|---|---|---|---|---|---|")
+    long_h = {"control_horizon": 4, "horizon": 8}
     cases = [("max_move 2 (shipped)", base),
              ("max_move 0.2", variant(base, limits={"max_move": 0.2})),
              ("max_move 0.05", variant(base, limits={"max_move": 0.05})),
              ("dead time 30 s (lead 2 scans)", variant(base, dynamics={"delay": 30.0})),
-             ("dead time 30 s, max_move 0.2", variant(base, dynamics={"delay": 30.0}, limits={"max_move": 0.2}))]
+             ("dead time 30 s, max_move 0.05", variant(base, dynamics={"delay": 30.0}, limits={"max_move": 0.05}))]
     for label, cfg in cases:
         r1 = run(cfg, "mpc")
-        r4 = run(variant(cfg, control={"control_horizon": 4, "horizon": 8}), "mpc")
+        r4 = run(variant(cfg, control=long_h), "mpc")
         q5 = run(cfg, "qp")
         q1 = run(variant(cfg, control={"move_filter": 1.0}), "qp")
-        print(f"| {label} | {fmt(r1)} | {fmt(r4)} | {fmt(q5)} | {fmt(q1)} |", flush=True)
+        k1 = run(kalman(cfg), "mpc")
+        k4 = run(kalman(cfg, **long_h), "mpc")
+        print(f"| {label} | {fmt(r1)} | {fmt(r4)} | {fmt(q5)} | {fmt(q1)} | {fmt(k1)} | {fmt(k4)} |", flush=True)
 
 
 def section6() -> None:
     print("\n6. The robust tuner (tuning = 'robust', the example's uncertainty and target) against the example's "
-          "own weights")
+          "own weights (step disturbance model; the analysis does not cover the Kalman estimator)")
     print("| example | tuning | weight_move, weight_bend | worst Ms | robust margin | achieved (ratio / static) |")
     print("|---|---|---|---|---|---|")
-    for name in ("cd_mpc_64.toml",):
-        base = load(name)
-        for tuning in ("design", "robust"):
-            r = run(variant(base, control={"tuning": tuning}), "mpc")
-            a = r["metrics"]
-            ctrl = r["setup"].controller
-            print(f"| {name} | {tuning} | {ctrl.weight_move[0]:g}, {ctrl.weight_bend[0]:g} | "
-                  f"{a['robust_ms_worst']:.2f} | {a['robust_rs_margin']:.2f} | {fmt(r)} |", flush=True)
+    base = load("cd_mpc_64.toml")
+    for tuning in ("design", "robust"):
+        r = run(variant(base, control={"tuning": tuning}), "mpc")
+        a = r["metrics"]
+        ctrl = r["setup"].controller
+        print(f"| cd_mpc_64.toml | {tuning} | {ctrl.weight_move[0]:g}, {ctrl.weight_bend[0]:g} | "
+              f"{a['robust_ms_worst']:.2f} | {a['robust_rs_margin']:.2f} | {fmt(r)} |", flush=True)
 
 
-SECTIONS = {1: section1, 2: section2, 3: section3, 4: section4, 5: section5, 6: section6}
+def section7() -> None:
+    print("\n7. Model error (cd_mpc_64.toml): the true process off the controller's nominal model by the corners of "
+          "the example's uncertainty set; achieved (ratio to causal / to static)")
+    base = load("cd_mpc_64.toml")
+    nominal = build_cd(base).process
+    mm = nominal.model_map
+    resp, dyn = base["response"], base["dynamics"]
+    model = {"boundaries": [float(b) for b in mm.boundaries], "width": resp["width"],
+             "attenuation": resp["attenuation"], "divergence": resp["divergence"], "gain": dyn["gain"],
+             "time_constant": dyn["time_constant"], "delay": dyn["delay"]}
+    spacing_mm = nominal.zone_spacing_mm
+    print("| true process | CD-MPC step | CD-MPC kalman | QP |")
+    print("|---|---|---|---|")
+    for label, g, w, sh in (("nominal", 1.0, 1.0, 0.0), ("gain +20 %, width +10 %, shift +0.2", 1.2, 1.1, 0.2),
+                            ("gain -20 %, width -10 %, shift -0.2", 0.8, 0.9, -0.2),
+                            ("gain +20 %, width -10 %, shift +0.2", 1.2, 0.9, 0.2),
+                            ("gain -20 %, width +10 %, shift -0.2", 0.8, 1.1, -0.2)):
+        cfg = variant(base, dynamics={"gain": dyn["gain"] * g}, response={"width": resp["width"] * w},
+                      misalignment={"shift_mm": sh * spacing_mm}, control={"model": model})
+        rs = [run(cfg, "mpc"), run(kalman(cfg), "mpc"), run(cfg, "qp")]
+        print(f"| {label} | " + " | ".join(fmt(r) for r in rs) + " |", flush=True)
+
+
+SECTIONS = {1: section1, 2: section2, 3: section3, 4: section4, 5: section5, 6: section6, 7: section7}
 
 
 def main() -> None:

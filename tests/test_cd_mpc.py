@@ -114,11 +114,13 @@ def _nominal_run(proc, ctrl, dist, n_scans, limits):
     return run
 
 
-def test_the_steady_state_prediction_is_the_simulated_closed_loop_steady_state():
+@pytest.mark.parametrize("estimate", [{}, {"disturbance_model": "kalman", "drift_std": 0.1, "model_noise_std": 0.05}],
+                         ids=["step", "kalman"])
+def test_the_steady_state_prediction_is_the_simulated_closed_loop_steady_state(estimate):
     proc = _small_process(16, 64, sheet_width_mm=930.0)
     lim = ActuatorLimits(-0.6, 0.6, 0.3, None, 0.5)
     dist = CDDisturbance(smooth_std=0.6, smooth_correlation=2.0, edge_amplitude=0.4, edge_width_mm=80.0, seed=4)
-    ctrl, _ = design_cd("mpc", proc, lim, TS, filter_factor=0.6, weight_move=0.05, weight_bend=0.02)
+    ctrl, _ = design_cd("mpc", proc, lim, TS, filter_factor=0.6, weight_move=0.05, weight_bend=0.02, **estimate)
     run = _nominal_run(proc, ctrl, dist, 40, lim)
     pred = ctrl.predict_steady_state(dist.static_profile(proc.true_map))
     sim = 2.0 * run.profile[-1].std()
@@ -152,13 +154,15 @@ def test_two_beams_on_one_profile_honour_their_own_limits_and_reach_the_predicte
         design_cd("qp", proc, lims, TS, filter_factor=0.6)
 
 
-def test_a_restored_controller_continues_bit_for_bit_and_manual_tracks():
+@pytest.mark.parametrize("estimate", [{}, {"disturbance_model": "kalman", "drift_std": 0.2, "model_noise_std": 0.1}],
+                         ids=["step", "kalman"])
+def test_a_restored_controller_continues_bit_for_bit_and_manual_tracks(estimate):
     proc = _small_process()
     lim = ActuatorLimits(-1.0, 1.0, 0.2, None, 0.5)
     rng = np.random.default_rng(5)
     ys = rng.normal(size=(8, proc.n_bins))
-    a, _ = design_cd("mpc", proc, lim, TS, filter_factor=0.6, control_horizon=2)
-    b, _ = design_cd("mpc", proc, lim, TS, filter_factor=0.6, control_horizon=2)
+    a, _ = design_cd("mpc", proc, lim, TS, filter_factor=0.6, control_horizon=2, **estimate)
+    b, _ = design_cd("mpc", proc, lim, TS, filter_factor=0.6, control_horizon=2, **estimate)
     for y in ys[:4]:
         a.step(y)
     b.load_state(a.state())
@@ -187,6 +191,42 @@ def test_bad_settings_are_refused_with_the_parameter_named():
         CDMPC(g, m, TS, beam_sizes=[4, 4])
     with pytest.raises(ValueError, match=r"average_min must be < average_max"):
         ActuatorLimits(average_min=0.5, average_max=0.1)
+    with pytest.raises(ValueError, match=r"disturbance_model must be one of step, kalman"):
+        CDMPC(g, m, TS, disturbance_model="ar")
+    with pytest.raises(ValueError, match=r"drift_time_constant must be"):
+        CDMPC(g, m, TS, disturbance_model="kalman", drift_time_constant=0.0)
+
+
+def test_the_modal_kalman_filter_is_the_full_kalman_filter_of_the_profile():
+    """Static part (diffuse: a huge prior) plus AR(1) drift, all bins at once, textbook matrices, against the
+    per-mode filters: the same predictions, a non-finite scan held alike."""
+    from papercd.control.cd.disturbance_model import ModalKalman
+
+    rng = np.random.default_rng(8)
+    m, phi, noise = 5, 0.8, 0.3
+    a = rng.normal(size=(m, m))
+    q = 0.05 * a @ a.T
+    kf = ModalKalman(q, phi, noise, m)
+    big = 1e9  # the diffuse prior of the static part (its rounding in (I - K H) P: about 1e-7 here)
+    f = np.block([[np.eye(m), np.zeros((m, m))], [np.zeros((m, m)), phi * np.eye(m)]])  # (s, w)
+    h = np.hstack([np.eye(m), np.eye(m)])
+    qq = np.block([[np.zeros((m, m)), np.zeros((m, m))], [np.zeros((m, m)), q]])
+    x = np.zeros(2 * m)
+    p = np.block([[big * np.eye(m), np.zeros((m, m))], [np.zeros((m, m)), q / (1 - phi ** 2)]])
+    ys = rng.normal(size=(12, m))
+    for j, y in enumerate(ys):
+        if j:
+            x, p = f @ x, f @ p @ f.T + qq
+        if j == 6:  # a held scan: time update only
+            kf.hold()
+        else:
+            s = h @ p @ h.T + noise ** 2 * np.eye(m)
+            k = p @ h.T @ np.linalg.inv(s)
+            x, p = x + k @ (y - h @ x), (np.eye(2 * m) - k @ h) @ p
+            kf.update(y)
+        for ahead in (1, 3):
+            xp = np.linalg.matrix_power(f, ahead) @ x
+            np.testing.assert_allclose(kf.predict([ahead])[0], h @ xp, rtol=1e-5, atol=1e-5)  # the 1e9 prior rounds
 
 
 def test_the_nominal_run_prediction_matches_the_simulated_loop_with_drift_md_variation_and_noise():

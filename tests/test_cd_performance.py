@@ -197,3 +197,36 @@ def test_best_achievable_adds_the_unpredictable_part():
     assert best.two_sigma_unpredictable == pytest.approx(2 * np.sqrt(unpred.mean()))
     with pytest.raises(ValueError, match="scans must give the record index"):
         best_achievable(d, g, temporal=t)
+
+
+def test_the_kalman_disturbance_model_takes_the_runs_statistics_unless_given():
+    from papercd.app.cd import build_cd
+    from papercd.app.config import ConfigError
+
+    cfg = {**SMALL, "disturbance": {**SMALL["disturbance"], "drift_std": 0.15, "drift_time_constant": 900.0},
+           "control": {**SMALL["control"], "kind": "mpc", "disturbance_model": "kalman", "drift_correlation": 2.0}}
+    info = build_cd(cfg).info
+    assert (info["disturbance_model"], info["drift_std"], info["drift_time_constant"]) == ("kalman", 0.15, 900.0)
+    assert (info["drift_correlation"], info["model_noise_std"]) == (2.0, 0.05)
+    with pytest.raises(ConfigError, match=r"control.tuning.*step disturbance model"):
+        build_cd({**cfg, "control": {**cfg["control"], "tuning": "robust"}})
+
+
+def test_the_ideal_causal_controller_reaches_the_limit_in_its_closed_forms():
+    """A static profile seen exactly: the unconstrained projection's residual; a random walk seen exactly one scan
+    late: the innovations (the profile moves by them between the observation and the record)."""
+    from papercd.analysis.cd_performance import ideal_causal
+
+    rng = np.random.default_rng(9)
+    m, n, k = 30, 6, 12
+    g = np.maximum(0.0, 1.0 - np.abs(np.arange(m)[:, None] / 5.0 - np.arange(n)[None, :] - 0.5) / 1.2)
+    d = np.tile(rng.normal(size=m), (k, 1))
+    static = ideal_causal(d, d, g, TemporalLimit(None, 1.0, 0.0), 4)
+    assert static == pytest.approx(best_achievable(d[4:], g).two_sigma, rel=1e-6)
+    steps = rng.normal(size=(k, m)) * 0.1
+    walk = d + np.cumsum(steps, axis=0)
+    q = 0.01 * np.eye(m)
+    got = ideal_causal(walk, walk, g, TemporalLimit(q, 1.0, 0.0), 4)
+    proj = _mean_free_projector(g)
+    resid = [(np.eye(m) - proj) @ walk[j] + proj @ steps[j] for j in range(4, k)]
+    assert got == pytest.approx(2 * np.sqrt(np.mean([np.var(e) for e in resid])), rel=1e-9)

@@ -29,7 +29,8 @@ import numpy as np
 from .._validation import check_scalar_positive
 
 __all__ = ["VariancePartition", "variance_partition", "BandSplit", "band_split", "BestAchievable",
-           "best_achievable", "TemporalLimit", "unpredictable_variance", "NominalPrediction", "predict_nominal_run"]
+           "best_achievable", "TemporalLimit", "unpredictable_variance", "ideal_causal", "NominalPrediction",
+           "predict_nominal_run"]
 
 
 @dataclass
@@ -223,6 +224,16 @@ class TemporalLimit:
             if q.ndim != 2 or q.shape[0] != q.shape[1] or not np.all(np.isfinite(q)):
                 raise ValueError(f"innovation_covariance must be a finite square matrix, got shape {q.shape}")
             self.innovation_covariance = 0.5 * (q + q.T)
+        self._modes: tuple[np.ndarray, np.ndarray] | None = None
+
+    def modes(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Eigenvalues (clipped at 0) and eigenvectors of ``Q``, computed once (None without drift)."""
+        if self.innovation_covariance is None:
+            return None
+        if self._modes is None:
+            q, v = np.linalg.eigh(self.innovation_covariance)
+            self._modes = (np.maximum(q, 0.0), v)
+        return self._modes
 
 
 def _reachable_basis(g: np.ndarray) -> np.ndarray:
@@ -270,6 +281,8 @@ def unpredictable_variance(G: Any, temporal: TemporalLimit, scans: Any) -> np.nd
     numpy.ndarray (K,)
         Variance per bin of the unpredictable reachable part at each record.
     """
+    from ..control.cd.disturbance_model import kalman_predict_cov, kalman_update_cov
+
     g = np.asarray(G, dtype=float)
     if g.ndim != 2 or not np.all(np.isfinite(g)):
         raise ValueError(f"G must be a finite 2-D matrix, got shape {g.shape}")
@@ -293,34 +306,79 @@ def unpredictable_variance(G: Any, temporal: TemporalLimit, scans: Any) -> np.nd
         qm = np.asarray(temporal.innovation_covariance, dtype=float)
         if qm.shape != (m, m):
             raise ValueError(f"innovation_covariance is {qm.shape}, G has {m} rows")
-        q_i, vec = np.linalg.eigh(qm)
-        q_i = np.maximum(q_i, 0.0)
+        q_i, vec = temporal.modes()
         rho = np.sum((basis.T @ vec) ** 2, axis=0)  # ||P v_i||^2
     c_i = q_i / (1.0 - phi * phi) if phi < 1.0 else np.zeros_like(q_i)  # stationary; unused for phi = 1
     n_last = int(ks.max()) - lead
-    # filtered covariance of (z, w) after each observation j = first .. n_last (diffuse s: exact start)
-    pzz, pzw, pww = np.full_like(q_i, r), np.zeros_like(q_i), c_i.copy()
-    filt = {}
-    a = phi - 1.0
-    for j in range(first, n_last + 1):
-        if j > first:
-            mzz = pzz + 2 * a * pzw + a * a * pww + q_i
-            mzw = phi * pzw + a * phi * pww + q_i
-            mww = phi * phi * pww + q_i
-            srr = mzz + r
-            with np.errstate(invalid="ignore", divide="ignore"):
-                gain_ok = srr > 0
-                pzz = np.where(gain_ok, mzz * r / np.where(gain_ok, srr, 1.0), 0.0)
-                pzw = np.where(gain_ok, mzw * r / np.where(gain_ok, srr, 1.0), 0.0)
-                pww = np.where(gain_ok, mww - mzw * mzw / np.where(gain_ok, srr, 1.0), mww)
-        filt[j] = (pzz, pzw, pww)
+    # filtered covariance of (z, w) after each observation j = first .. n_last (diffuse s: exact start), the
+    # covariance recursion of the CD-MPC's estimator (papercd.control.cd.disturbance_model)
+    p = (np.full_like(q_i, r), np.zeros_like(q_i), c_i.copy())
+    filt = {first: p}
+    for j in range(first + 1, n_last + 1):
+        p, _, _ = kalman_update_cov(kalman_predict_cov(p, q_i, phi), r)
+        filt[j] = p
     out = np.empty(ks.size)
     for idx, k in enumerate(ks):
-        zz, zw, ww = filt[int(k) - lead]
+        pk = filt[int(k) - lead]
         for _ in range(lead):  # predict lead scans ahead, no observation
-            zz, zw, ww = (zz + 2 * a * zw + a * a * ww + q_i, phi * zw + a * phi * ww + q_i, phi * phi * ww + q_i)
+            pk = kalman_predict_cov(pk, q_i, phi)
+        zz = pk[0]
         out[idx] = float(np.sum(rho * zz)) / m
     return out
+
+
+def ideal_causal(disturbance: Any, observations: Any, G: Any, temporal: TemporalLimit, window_start: int) -> float:
+    """The 2-sigma the ideal causal controller reaches on a record: a reference for what a loop can do with its data.
+
+    The controller of :func:`unpredictable_variance`'s bound, run on a record:
+    the Kalman filter of the disturbance model
+    (:class:`~papercd.control.cd.disturbance_model.ModalKalman`, the
+    statistics of ``temporal``) takes in each observation; at record ``k`` the
+    actuators remove the reachable part of its prediction made ``lead``
+    scans before, exactly and without limits (by superposition, the closed
+    loop of that controller on the linear process). With observations that are
+    the true profiles plus white noise it reaches the bound (in expectation);
+    with what a gauge and separation gave (each bin sampled at its own time,
+    MD variation left in the CD profile), it shows what that information
+    allows. Not a bound: it knows the disturbance's statistics but not, for
+    example, the MD variation's.
+
+    Parameters
+    ----------
+    disturbance : array_like (K, M)
+        The true profiles with the actuators at 0, records ``0 .. K-1``.
+    observations : array_like (K, M)
+        What the controller observes at each record.
+    G : array_like (M, N)
+        The true process's gains times interaction matrix.
+    temporal : TemporalLimit
+        The disturbance's statistics and the loop's lead (``first_scan`` is taken as 0).
+    window_start : int
+        First record of the pooled window (``>= lead``).
+
+    Returns
+    -------
+    float
+        Pooled CD 2-sigma over the window.
+    """
+    from ..control.cd.disturbance_model import ModalKalman
+
+    d = np.atleast_2d(np.asarray(disturbance, dtype=float))
+    y = np.atleast_2d(np.asarray(observations, dtype=float))
+    if y.shape != d.shape:
+        raise ValueError(f"observations have shape {y.shape}, the disturbance {d.shape}")
+    k_all, m = d.shape
+    lead = int(temporal.lead)
+    if not lead <= window_start < k_all:
+        raise ValueError(f"window_start must be in [{lead}, {k_all - 1}], got {window_start!r}")
+    basis = _reachable_basis(np.asarray(G, dtype=float))
+    kf = ModalKalman(temporal.innovation_covariance, temporal.phi, temporal.noise_std, m, modes=temporal.modes())
+    pred = np.empty_like(d)  # made after observation j, for record j + lead
+    for j in range(k_all - lead):
+        kf.update(y[j])
+        pred[j] = kf.predict([lead])[0]
+    e = d[window_start:] - (pred[window_start - lead:k_all - lead] @ basis) @ basis.T
+    return 2.0 * math.sqrt(float(np.mean(np.var(e, axis=1))))
 
 
 @dataclass

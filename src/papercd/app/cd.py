@@ -241,6 +241,20 @@ class ControlConfig(Table):
     formulation: Literal["condensed", "sparse"] = "condensed"
     """[-] Dynamic CD-MPC: QP formulation, `condensed` (the plan's profiles are the variables) or `sparse` (the
     predicted zone outputs kept as variables with equality constraints)."""
+    disturbance_model: Literal["step", "kalman"] = "step"
+    """[-] Dynamic CD-MPC: the disturbance estimate, `step` (the filtered profile minus the model, held over the
+    horizon, as DMC) or `kalman` (a Kalman filter per spatial mode of the drift model below, on the unfiltered
+    profile; docs/cd-mpc.md)."""
+    drift_std: NonNegReal | None = None
+    """[g/m^2] Dynamic CD-MPC, `kalman`: the drift the filter assumes; none: `[disturbance] drift_std`."""
+    drift_correlation: PosReal | None = None
+    """[actuator spacings] Dynamic CD-MPC, `kalman`: the drift's correlation length; none: `[disturbance]
+    smooth_correlation`."""
+    drift_time_constant: PosReal | None = None
+    """[s] Dynamic CD-MPC, `kalman`: the drift's time constant; none: `[disturbance] drift_time_constant`."""
+    model_noise_std: NonNegReal | None = None
+    """[g/m^2] Dynamic CD-MPC, `kalman`: the measurement noise per bin the filter assumes; none: `[scanner]
+    noise_std`."""
     # two-dimensional robustness: the analysis of every run, and the robust tuning
     tuning: Literal["design", "robust"] = "design"
     """[-] `design`: the kind's own design from the keys above; `robust`: the two-dimensional robust tuning picks
@@ -303,6 +317,9 @@ class ControlConfig(Table):
                     check_number(v)
                 except ValueError as exc:
                     raise field_error(key, str(exc)) from None
+        if self.disturbance_model == "kalman" and self.tuning == "robust":
+            raise field_error("tuning", "the robust tuning analyses the CD-MPC with the step disturbance model; "
+                                        "with disturbance_model = \"kalman\" use tuning = \"design\"")
         given = [getattr(self, k) is not None for k in ("wc_ts", "wo_wc", "pm", "tf_ts", "b0_factor")]
         if any(given) and not all(given):
             raise ValueError("give all of wc_ts, wo_wc, pm, tf_ts, b0_factor (explicit M-PADRC "
@@ -582,6 +599,13 @@ def build_cd(config: Any) -> CDSetup:
         view = _ControllerModel(G_model=g_model, model_map=model_map,
                                 dynamics=FOPDT(cm.gain, cm.time_constant, cm.delay), model_padding=proc.model_padding)
     options = cc.options()
+    # the Kalman disturbance model's statistics: the run's own drift and scanner noise unless given
+    for key, run_value in (("drift_std", cfg.disturbance.drift_std),
+                           ("drift_correlation", cfg.disturbance.smooth_correlation),
+                           ("drift_time_constant", cfg.disturbance.drift_time_constant),
+                           ("model_noise_std", sc.noise_std)):
+        if key in options and options[key] is None:
+            options[key] = run_value
     if cfg.beam:
         # per-beam MPC weights: a [[beam]] table's own, else [control]'s
         for key in ("weight_move", "weight_u", "weight_bend"):
@@ -855,7 +879,8 @@ def assess_cd(setup: CDSetup, open_run: Any, closed_run: Any, window_start: int)
         (:class:`~papercd.analysis.cd_spatial.SpatialAnalysis` or None: several beams,
         open loop, or a kind without one).
     """
-    from ..analysis.cd_performance import band_split, best_achievable, predict_nominal_run, variance_partition
+    from ..analysis.cd_performance import (band_split, best_achievable, ideal_causal, predict_nominal_run,
+                                           variance_partition)
     from ..analysis.cd_spatial import ModelUncertainty, modal_model, predicted_variance, spatial_analysis
     from ..control.cd import CDMPC, DecentralisedCD
 
@@ -889,6 +914,12 @@ def assess_cd(setup: CDSetup, open_run: Any, closed_run: Any, window_start: int)
     m["two_sigma_best_achievable_measured"] = best.two_sigma_measured
     m["ratio_to_best_measured"] = ratio(after_meas, best.two_sigma_measured)
     m["ratio_to_best_static_measured"] = ratio(after_meas, float(np.hypot(best.two_sigma_static, 2.0 * meas_err)))
+    if temporal is not None:
+        # a reference, not a bound: the ideal causal controller fed what the open-loop gauge and separation gave
+        ideal = ideal_causal(open_run.profile, open_run.cd_raw, proc.G_true * np.asarray(proc.zone_gains)[None, :],
+                             temporal, w0)
+        m["two_sigma_ideal_on_gauge"] = ideal
+        m["ratio_to_ideal_on_gauge"] = ratio(after, ideal)
     part = variance_partition(closed_run.scan[w0:])
     m.update({f"scan_{k}": v for k, v in part.to_dict().items()})
     for label, run in (("open", open_run), ("closed", closed_run)):
@@ -898,7 +929,9 @@ def assess_cd(setup: CDSetup, open_run: Any, closed_run: Any, window_start: int)
         m[f"{label}_controllable_fraction"] = sp.controllable_fraction
     spatial = modal = None
     alpha, ts = cfg.scanner.filter_factor, cfg.scanner.scan_time
-    if isinstance(ctrl, (CDMPC, DecentralisedCD)) and len(proc.beam_sizes) == 1:
+    # the linear analysis is of the step disturbance model's loop (the Kalman estimator is time-varying)
+    if (isinstance(ctrl, (CDMPC, DecentralisedCD)) and len(proc.beam_sizes) == 1
+            and getattr(ctrl, "estimator", None) is None):
         cc = cfg.control
         unc = ModelUncertainty(cc.gain_uncertainty, cc.width_uncertainty, cc.shift_uncertainty)
         spatial = spatial_analysis(ctrl, proc, unc, filter_factor=alpha)

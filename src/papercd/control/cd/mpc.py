@@ -9,7 +9,13 @@ the scan time. Every scan:
    measurement delay, exact at ``ts``, driven by the applied profile)
    passed through the separation's exponential filter is compared with the
    measured (filtered) profile: ``d = y_f - G x_f`` is the disturbance
-   estimate (an output step, as in DMC), which gives the integral action.
+   estimate (an output step, as in DMC, held over the horizon), which gives
+   the integral action. With ``disturbance_model = "kalman"`` the estimate
+   is instead the Kalman filter of a static-plus-drift disturbance model
+   (:class:`~papercd.control.cd.disturbance_model.ModalKalman`, one filter
+   per spatial mode of the drift) on the unfiltered profile (recovered from
+   the filtered one by inverting the separation's filter) minus the
+   unfiltered model, and its prediction for every scan of the horizon.
 2. The zone outputs are predicted over ``Hp`` scans: the *free* response of
    the internal model (the moves still in transit), plus the effect of the
    ``Hc`` future actuator profiles ``U_0 .. U_{Hc-1}`` (held after the
@@ -50,7 +56,9 @@ import numpy as np
 
 from ..._validation import as_param, check_scalar_positive
 from ...plant.fopdt import FOPDT
+from ._internal_model import InternalModelLoop
 from .base import cd_kind
+from .disturbance_model import ModalKalman
 from .limits import ActuatorLimits, ConstraintProjector, _copy_warm, _osqp_rho
 from .steady_state import SteadyState, SteadyStateProblem, _per_beam, beam_scales
 
@@ -58,6 +66,8 @@ __all__ = ["CDMPC", "design_cd_mpc", "FORMULATIONS", "step_response"]
 
 #: QP formulations of :class:`CDMPC`.
 FORMULATIONS = ("condensed", "sparse")
+#: Disturbance estimates of :class:`CDMPC`.
+DISTURBANCE_MODELS = ("step", "kalman")
 
 
 def step_response(model: FOPDT, ts: float, n: int) -> np.ndarray:
@@ -92,7 +102,7 @@ def _int_option(name: str, value: Any, lo: int, hi: int) -> int:
     return int(value)
 
 
-class CDMPC:
+class CDMPC(InternalModelLoop):
     """Dynamic CD model predictive controller over one or several actuator beams (module docstring).
 
     Parameters
@@ -134,6 +144,16 @@ class CDMPC:
     max_iter : int
         OSQP's iteration limit per scan; a solve that stops there still returns
         the best plan found (``counts["inaccurate"]``).
+    disturbance_model : {"step", "kalman"}
+        The disturbance estimate (module docstring).
+    drift_covariance : array_like (M, M), optional
+        ``"kalman"``: the stationary covariance of the drift on the bins
+        (e.g. :meth:`papercd.plant.cd.CDDisturbance.drift_covariance` on the
+        model map); None: a static disturbance.
+    drift_time_constant : float
+        ``"kalman"``: the drift's time constant in seconds (``> 0``).
+    noise_std : float
+        ``"kalman"``: the measurement noise per bin the filter assumes (``>= 0``).
     """
 
     #: The robust tuning's search space (:func:`papercd.tuning.cd_tuning.tune_cd`): move weights (temporal
@@ -144,7 +164,9 @@ class CDMPC:
     def __init__(self, G: Any, model: FOPDT, ts: float, limits: Any = None, *, beam_sizes: Any = None,
                  horizon: int = 4, control_horizon: int = 1, weight_move: Any = 0.02, weight_u: Any = 1e-3,
                  weight_bend: Any = 1e-2, filter_factor: float = 1.0, u_ref: Any = None, target: Any = None,
-                 formulation: str = "condensed", eps: float = 1e-5, max_iter: int = 4000) -> None:
+                 formulation: str = "condensed", eps: float = 1e-5, max_iter: int = 4000,
+                 disturbance_model: str = "step", drift_covariance: Any = None, drift_time_constant: float = 1800.0,
+                 noise_std: float = 0.0) -> None:
         from scipy import sparse
 
         g = np.asarray(G.toarray() if sparse.issparse(G) else G, dtype=float)
@@ -185,6 +207,17 @@ class CDMPC:
         if formulation not in FORMULATIONS:
             raise ValueError(f"formulation must be one of {', '.join(FORMULATIONS)}, got {formulation!r}")
         self.formulation = formulation
+        if disturbance_model not in DISTURBANCE_MODELS:
+            raise ValueError(f"disturbance_model must be one of {', '.join(DISTURBANCE_MODELS)}, "
+                             f"got {disturbance_model!r}")
+        self.disturbance_model = disturbance_model
+        self.estimator: ModalKalman | None = None
+        if disturbance_model == "kalman":
+            tau = check_scalar_positive("drift_time_constant", drift_time_constant)
+            phi = float(np.exp(-self.ts / tau))
+            cov = None if drift_covariance is None else (1.0 - phi * phi) * np.asarray(drift_covariance, dtype=float)
+            noise = float(as_param("noise_std", noise_std, lo=0.0)[0])
+            self.estimator = ModalKalman(cov, phi, noise, m)
         self.eps = float(as_param("eps", eps, lo=0.0, lo_open=True)[0])
         self.max_iter = _int_option("max_iter", max_iter, 1, 10_000_000)
         self.target = np.zeros(m) if target is None else np.asarray(target, dtype=float)
@@ -372,11 +405,17 @@ class CDMPC:
         self._dual: np.ndarray | None = None
         self._rho: float | None = None
         self._u_manual: np.ndarray | None = None
+        self._yf_prev: np.ndarray | None = None
+        if self.estimator is not None:
+            self.estimator.reset()
 
     @property
-    def last_u(self) -> np.ndarray:
-        """The actuator profile applied last (``u0`` before the first step)."""
-        return self._u.copy()
+    def _projectors(self) -> list[ConstraintProjector]:
+        return self.projectors
+
+    @property
+    def _slices(self) -> list[slice]:
+        return self.slices
 
     def _free_response(self) -> np.ndarray:
         """Zone outputs at scans ``k + 1 .. k + Hp`` with the profile held (the moves in transit), (Hp, N)."""
@@ -399,18 +438,18 @@ class CDMPC:
         y = np.asarray(cd_profile, dtype=float)
         xm = self._sim.output()
         xf = xm.copy() if self._xf is None else self._xf + self.filter_factor * (xm - self._xf)
-        return self._q(y, xf)
+        return self._q(y - self.G @ xf)
 
-    def _q(self, y: np.ndarray, xf: np.ndarray) -> np.ndarray:
+    def _q(self, dhat: np.ndarray) -> np.ndarray:
+        """The linear term for a disturbance estimate: one profile (held) or one per predicted scan (Hp, M)."""
         n, hp, hc = self.n_zones, self.hp, self.control_horizon
         bz = self._beam_of
-        dhat = y - self.G @ xf  # the disturbance estimate (the target is subtracted below)
         xfree = self._free_response()
-        base = dhat - self.target
+        base = np.atleast_2d(dhat - self.target)
         # c_p = G x_free(p) + d - r - G K S(p) u_prev, one row per p
         gx = xfree @ self.G.T  # (hp, m)
         gku = self._gk @ (self._u[None, :] * self._sfree[:, bz]).T  # (m, hp)
-        cp = gx + base[None, :] - gku.T
+        cp = gx + base - gku.T
         q = np.zeros(self._n_var)
         if self.formulation == "condensed":
             gtc = (self._gk_t @ cp.T).T  # (hp, n): K G^T c_p
@@ -435,23 +474,22 @@ class CDMPC:
         if y.shape != (self.n_bins,):
             raise ValueError(f"cd_profile must have shape ({self.n_bins},), got {y.shape}")
         n, hc = self.n_zones, self.control_horizon
-        xm = self._sim.output()
-        self._xf = xm.copy() if self._xf is None else self._xf + self.filter_factor * (xm - self._xf)
+        xm = self._filter_model()
+        finite = bool(np.all(np.isfinite(y)))
+        if not finite and self.estimator is not None:
+            self.estimator.hold()
         if self._u_manual is not None:
-            # manual: the operator's profile through the limits; the internal model follows it
-            u_new = self._u.copy()
-            for pr, sl in zip(self.projectors, self.slices):
-                u_new[sl] = pr.project(self._u_manual[sl], self._u[sl])
-            self._u = u_new
-            self._sim.advance(u_new)
+            # manual: the operator's profile through the limits; the internal model (and the Kalman
+            # estimate) follow, so the return to automatic is bumpless
+            if finite and self.estimator is not None:
+                self._disturbance_estimate(y, xm)
             self.last_plan = None
-            return u_new.copy()
-        if not np.all(np.isfinite(y)):
+            return self._manual_step()
+        if not finite:
             # a non-finite measurement: hold the profile (the model still follows what is applied)
             self.counts["held"] += 1
-            self._sim.advance(self._u)
-            return self._u.copy()
-        q = self._q(y, self._xf)
+            return self._apply(self._u.copy())
+        q = self._q(self._disturbance_estimate(y, xm))
         lo, hi = self._qp_lo.copy(), self._qp_hi.copy()
         box_lo = np.maximum(self._rng_lo, self._u - self._mv)
         box_hi = np.minimum(self._rng_hi, self._u + self._mv)
@@ -482,31 +520,28 @@ class CDMPC:
             self._rho = _osqp_rho(self._solver)
             u_new = x[:n].copy()
             # The solver's tolerance can leave a limit a hair outside: the exact projection mends it.
-            for pr, sl in zip(self.projectors, self.slices):
-                u_new[sl] = pr.project(u_new[sl], self._u[sl])
-        self._u = u_new
-        self._sim.advance(u_new)
-        return u_new.copy()
+            u_new = self._project(u_new)
+        return self._apply(u_new)
 
-    def set_manual(self, u: Any) -> None:
-        """Manual: the applied profile follows ``u`` (through each beam's limits); the internal model follows it."""
-        self._u_manual = np.broadcast_to(as_param("u", u), (self.n_zones,)).astype(float)
-
-    def set_auto(self) -> None:
-        """Back to automatic: the QP starts from the applied profile (the move limit bounds the first move)."""
-        self._u_manual = None
-
-    @property
-    def manual(self) -> bool:
-        """Whether the beams are in manual."""
-        return self._u_manual is not None
+    def _disturbance_estimate(self, y: np.ndarray, xm: np.ndarray) -> np.ndarray:
+        """The disturbance the QP plans against: held (step model) or predicted for each scan (Kalman)."""
+        if self.estimator is None:
+            return y - self.G @ self._xf
+        # the separation's filter inverted: y_f,k = y_f,k-1 + alpha (raw_k - y_f,k-1); before the first
+        # call the filter has run alone, so the first profile is taken as it is
+        a = self.filter_factor
+        raw = y if self._yf_prev is None else self._yf_prev + (y - self._yf_prev) / a
+        self._yf_prev = y.copy()
+        self.estimator.update(raw - self.G @ xm)
+        return self.estimator.predict(np.arange(1, self.hp + 1))
 
     def state(self) -> dict[str, Any]:
         """Everything needed to continue exactly: applied profile, internal model, filter, the QP's warm start."""
         cp = lambda a: None if a is None else np.array(a, dtype=float)  # noqa: E731
         return {"u": self._u.copy(), "u_ref": self.u_ref.copy(), "sim": self._sim.state(), "xf": cp(self._xf),
                 "plan": cp(self.last_plan), "dual": cp(self._dual), "rho": self._rho,
-                "u_manual": cp(self._u_manual), "counts": dict(self.counts),
+                "u_manual": cp(self._u_manual), "counts": dict(self.counts), "yf_prev": cp(self._yf_prev),
+                "estimator": None if self.estimator is None else self.estimator.state(),
                 "projectors": [pr.state() for pr in self.projectors], "cls": type(self).__name__,
                 "n_zones": self.n_zones}
 
@@ -526,6 +561,9 @@ class CDMPC:
         self.counts = dict(state["counts"])
         for pr, st in zip(self.projectors, state["projectors"]):
             pr.load_state(st)
+        self._yf_prev = cp(state.get("yf_prev"))
+        if self.estimator is not None and state.get("estimator") is not None:
+            self.estimator.load_state(state["estimator"])
 
     def _shifted(self, x: np.ndarray) -> np.ndarray:
         """The previous plan one scan on: ``U_1 .. U_{Hc-1}, U_{Hc-1}`` (and the rest as it was)."""
@@ -574,7 +612,7 @@ class CDMPC:
         return {"kind": "dynamic CD-MPC (OSQP)", "horizon": self.horizon, "control_horizon": self.control_horizon,
                 "prediction_scans": self.hp, "dead_time_scans": self.n_dead, "beam_sizes": list(self.beam_sizes),
                 "weight_move": self.weight_move, "weight_u": self.weight_u, "weight_bend": self.weight_bend,
-                "formulation": self.formulation, "qp": self.qp_size,
+                "formulation": self.formulation, "qp": self.qp_size, "disturbance_model": self.disturbance_model,
                 "limits": [lim.to_dict() for lim in self.limits], "model": repr(self.model)}
 
 
@@ -614,7 +652,9 @@ def mpc_zone_model(process: Any, scan_time: float, *, scan_delay: str = "per_zon
 def design_cd_mpc(process: Any, limits: Any, scan_time: float, *, filter_factor: float,
                   scan_delay: str = "per_zone", horizon: int = 4, control_horizon: int = 1,
                   weight_move: Any = 0.02, weight_u: Any = 1e-3, weight_bend: Any = 1e-2,
-                  formulation: str = "condensed") -> tuple[CDMPC, dict[str, Any]]:
+                  formulation: str = "condensed", disturbance_model: str = "step", drift_std: float = 0.0,
+                  drift_correlation: float = 3.0, drift_time_constant: float = 1800.0,
+                  model_noise_std: float = 0.0) -> tuple[CDMPC, dict[str, Any]]:
     """The dynamic CD-MPC on the process model (every beam), with the scan path's measurement delay.
 
     Parameters
@@ -641,15 +681,36 @@ def design_cd_mpc(process: Any, limits: Any, scan_time: float, *, filter_factor:
         Penalty on picketing (the actuator profile's second differences).
     formulation : {"condensed", "sparse"}
         QP formulation (see :mod:`papercd.control.cd.mpc`).
+    disturbance_model : {"step", "kalman"}
+        The disturbance estimate (see :mod:`papercd.control.cd.mpc`).
+    drift_std, drift_correlation, drift_time_constant : float
+        ``"kalman"``: the drift the filter assumes (g/m^2; actuator spacings;
+        seconds), the statistics of :class:`~papercd.plant.cd.CDDisturbance`'s
+        drift on the model map; ``drift_std = 0``: a static disturbance.
+    model_noise_std : float
+        ``"kalman"``: the measurement noise per bin the filter assumes.
+
     Returns
     -------
     CDMPC, dict
     """
+    from ...plant.cd import CDDisturbance
+
     model = mpc_zone_model(process, scan_time, scan_delay=scan_delay)
     sizes = getattr(process, "beam_sizes", (np.asarray(process.G_model).shape[1],))
+    cov = None
+    if disturbance_model == "kalman":
+        cov = CDDisturbance(drift_std=drift_std, smooth_correlation=drift_correlation,
+                            drift_time_constant=drift_time_constant).drift_covariance(process.model_map)
     ctrl = CDMPC(process.G_model, model, scan_time, limits, beam_sizes=sizes, horizon=horizon,
                  control_horizon=control_horizon, weight_move=weight_move, weight_u=weight_u,
-                 weight_bend=weight_bend, filter_factor=filter_factor, formulation=formulation)
-    return ctrl, dict(horizon=ctrl.horizon, control_horizon=ctrl.control_horizon, prediction_scans=ctrl.hp,
-                      weight_move=ctrl.weight_move, weight_u=ctrl.weight_u, weight_bend=ctrl.weight_bend,
-                      formulation=formulation, qp=ctrl.qp_size)
+                 weight_bend=weight_bend, filter_factor=filter_factor, formulation=formulation,
+                 disturbance_model=disturbance_model, drift_covariance=cov, drift_time_constant=drift_time_constant,
+                 noise_std=model_noise_std)
+    info = dict(horizon=ctrl.horizon, control_horizon=ctrl.control_horizon, prediction_scans=ctrl.hp,
+                weight_move=ctrl.weight_move, weight_u=ctrl.weight_u, weight_bend=ctrl.weight_bend,
+                formulation=formulation, qp=ctrl.qp_size, disturbance_model=disturbance_model)
+    if disturbance_model == "kalman":
+        info.update(drift_std=drift_std, drift_correlation=drift_correlation,
+                    drift_time_constant=drift_time_constant, model_noise_std=model_noise_std)
+    return ctrl, info

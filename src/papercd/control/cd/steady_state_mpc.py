@@ -13,13 +13,14 @@ import numpy as np
 
 from ..._validation import as_param, check_scalar_positive
 from ...plant.fopdt import FOPDT
+from ._internal_model import InternalModelLoop
 from .base import cd_kind
 from .limits import ActuatorLimits, ConstraintProjector, _copy_warm, _solve_warm
 
 __all__ = ["SteadyStateCDMPC", "design_steady_state_mpc"]
 
 
-class SteadyStateCDMPC:
+class SteadyStateCDMPC(InternalModelLoop):
     """Steady-state constrained QP controller in the style of industrial CD-MPC.
 
     Every interval (scan):
@@ -153,22 +154,21 @@ class SteadyStateCDMPC:
         self._u_manual: np.ndarray | None = None
 
     @property
-    def last_u(self) -> np.ndarray:
-        """The actuator profile applied last (``u0`` before the first step)."""
-        return self._u.copy()
+    def _projectors(self) -> list[ConstraintProjector]:
+        return [self.projector]
+
+    @property
+    def _slices(self) -> list[slice]:
+        return [slice(None)]
 
     def step(self, cd_profile: Any) -> np.ndarray:
         """One scan: the separated CD profile (M,) in, the applied actuator profile (N,) out."""
         y = np.asarray(cd_profile, dtype=float)
         n = self.n_zones
-        xm = self._sim.output()
-        self._xf = xm.copy() if self._xf is None else self._xf + self.filter_factor * (xm - self._xf)
+        self._filter_model()
         if self._u_manual is not None:
             # manual: the operator's profile through the limits; the internal model follows it
-            u_new = self.projector.project(self._u_manual, self._u)
-            self._u = u_new
-            self._sim.advance(u_new)
-            return u_new.copy()
+            return self._manual_step()
         c = y - self.target - self.G @ self._xf
         q = np.zeros(n + 1)
         q[:n] = 2.0 * (self._gk.T @ c - self._lam_u * self.u_ref)
@@ -189,23 +189,7 @@ class SteadyStateCDMPC:
             self.counts["solved"] += 1
             u_new = self._u + self.move_filter * (x - self._u)
         # Numerical safety net: the filtered QP solution is feasible in exact arithmetic.
-        u_new = self.projector.project(u_new, self._u)
-        self._u = u_new
-        self._sim.advance(u_new)
-        return u_new.copy()
-
-    def set_manual(self, u: Any) -> None:
-        """Manual: the applied profile follows ``u`` (through the limits); the internal model follows it."""
-        self._u_manual = np.broadcast_to(as_param("u", u), (self.n_zones,)).astype(float)
-
-    def set_auto(self) -> None:
-        """Back to automatic: the QP starts from the applied profile and the move filter limits the move."""
-        self._u_manual = None
-
-    @property
-    def manual(self) -> bool:
-        """Whether the beam is in manual."""
-        return self._u_manual is not None
+        return self._apply(self._project(u_new))
 
     def state(self) -> dict[str, Any]:
         """Everything needed to continue exactly: applied profile, internal model, filter, QP warm start."""
