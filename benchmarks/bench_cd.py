@@ -22,7 +22,8 @@ Then the dynamic CD-MPC (``--part mpc``):
   kind's CD 2-sigma against the best achievable of a causal loop
   (``ratio_to_best``) and against the static oracle (``ratio_to_best_static``),
   and the CD-MPC's performance prediction against the simulated one
-  (``benchmarks/study_cd_mpc.py`` studies the gap).
+  (``benchmarks/study_cd_mpc.py`` studies the gap); ``mpc+kalman`` is the
+  CD-MPC with ``disturbance_model = "kalman"`` and light penalties (``KALMAN``).
 
 BLAS is pinned to one thread and the process to one CPU before numpy is
 imported. Run::

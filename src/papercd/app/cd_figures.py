@@ -124,7 +124,8 @@ def plot_best_achievable(open_loop: Any, closed_loop: Any, best: Any, window_sta
     ax_b.set_ylabel("CD 2-sigma over the window (g/m$^2$)")
     ratio = vals[1] / vals[2] if vals[2] > 0 else float("inf")
     ratio_s = vals[1] / vals[3] if vals[3] > 0 else float("inf")
-    ax_b.set_title(f"achieved / best achievable = {ratio:.2f} (/ static oracle = {ratio_s:.2f})", fontsize=9)
+    ax_b.set_title(f"achieved / best achievable = {ratio:.2f}\n(/ static oracle = {ratio_s:.2f})", fontsize=9)
+    ax_b.tick_params(axis="x", labelsize=8)
     if basis_weight:
         sec = ax_b.secondary_yaxis("right", functions=(lambda v: 100 * v / basis_weight,
                                                        lambda p: p * basis_weight / 100))
