@@ -47,7 +47,7 @@ def _controller(kind: str, model: pc.FOPDT, ts: float):
             "mpadrc": lambda: pc.MPADRC(0.47, 0.3, 1.2, model, 4.0, 3.0, ts, u_min=-2.0, u_max=2.0, u0=0.2),
             "pnladrc": lambda: pc.PNLADRC(0.47, 0.3, 1.2, model, ts, delta=0.2, u0=0.2),
             "filtered_smith_pi": lambda: pc.FilteredSmithPI(0.8, 0.3, model, ts, tf=1.0, u_max=2.0, u0=0.2),
-            "fuzzy_pid_smith": lambda: pc.FuzzyPIDSmith(0.8, 0.3, 0.0, model, ts, u0=0.2)}[kind]()
+            "fuzzy_pid_smith": lambda: pc.FuzzyPIDSmith(0.8, 0.3, 0.0, model, ts, u0=0.2, fuzzy="exact")}[kind]()
 
 
 def _delayed_model(c) -> np.ndarray:
@@ -84,8 +84,30 @@ def test_scan_rate_mpadrc_takes_an_8_s_delay_at_20_s_scans():
     us = np.array(us)
     assert np.max(np.abs(np.array(ym1) - _zoh_delayed_lag(us, 0.0, K, T, 8.0, 20.0))) < 1e-12
     # and it regulates the scan-rate zone (the plant sampled at the scans, the same delay)
-    res = pc.simulate(model, c, t_end=2000.0, dt=20.0)
+    res = pc.simulate(model, c, t_end=2000.0, dt=20.0, backend="numpy")
     assert abs(res.y[-1] - 1.0) < 1e-3
+
+
+def test_cd_zone_controller_on_fractional_zone_models():
+    # the CD zone models with their fractional delays (transport + scan path + filter, per zone; no
+    # rounding to whole scans) as a decentralised M-PADRC's internal models, through the public API:
+    # each zone's delayed model is the closed-form response to that zone's applied actuator moves
+    from papercd.control.cd import DecentralisedCD, ZoneMapper, zone_model
+    from papercd.plant.cd import CDProcess
+
+    s = 20.0
+    proc = CDProcess(n_zones=16, n_bins=64, zone_width_mm=60.0)
+    mapper = ZoneMapper(proc.G_model, proc.model_map, cutoff=0.8)
+    model = zone_model(proc.dynamics, mapper, proc.model_map, s, filter_factor=0.6)
+    frac = model.delay / s - np.floor(model.delay / s)
+    assert np.all(frac > 0.01)  # no zone a whole number of scans
+    beam = DecentralisedCD(pc.MPADRC(2 * model.gain / s, 0.5 / s, 1.5 / s, model, 2.0, 10.0, s), mapper)
+    rng = np.random.default_rng(5)
+    us = np.array([beam.step(rng.standard_normal(64)) for _ in range(10)])
+    got = beam.controller._sim_m.x
+    for i in (0, 7, 15):
+        ref = _zoh_delayed_lag(us[:, i], 0.0, float(model.gain[i]), T, float(model.delay[i]), s)
+        assert abs(got[i] - ref[-1]) < 1e-12
 
 
 @pytest.mark.parametrize("backend", ["numpy", "numba"])
@@ -172,7 +194,8 @@ def _linear_kinds(model, ts):
             "mpadrc": lambda: pc.MPADRC(0.47, 0.3, 1.2, model, 4.0, 3.0, ts),
             "pnladrc": lambda: pc.PNLADRC(0.47, 0.3, 1.2, model, ts, alpha=(1.0, 1.0), alpha_law=(1.0,)),
             "filtered_smith_pi": lambda: pc.FilteredSmithPI(0.8, 0.3, model, ts, tf=1.0),
-            "fuzzy_pid_smith": lambda: pc.FuzzyPIDSmith(0.8, 0.3, 0.1, model, ts, sp=0.0, si=0.0, sd=0.0),
+            "fuzzy_pid_smith": lambda: pc.FuzzyPIDSmith(0.8, 0.3, 0.1, model, ts, sp=0.0, si=0.0, sd=0.0,
+                                                                fuzzy="exact"),
             "delayed_input_adrc": lambda: pc.DelayedInputADRC(0.47, 0.3, 1.2, float(model.delay[0]), ts)}
 
 

@@ -575,21 +575,10 @@ def run_prefix(sim: Any, controller: Any, *, r: np.ndarray | None, d_in: np.ndar
 
     Parameters
     ----------
-    sim : DiscreteFOPDT
-        Plant simulator, constant speed or transport delay (advanced in place).
-    controller : Controller
-        Supported controller (see :func:`unsupported_reason`); its states are
-        written back so the numpy engine can continue from step ``n_run``.
-    r, d_in, d_out, noise : numpy.ndarray or None
-        The engine's sampled signals, shape ``(N,)`` or ``(N, B)``.
-    u : numpy.ndarray, shape (B,)
-        Command held before step 0.
-    phase0, m : int
-        Controller phase offset and sample-time ratio ``ts / dt``.
-    n_run : int
-        Steps to run (the engine does the remaining one).
-    y_rec, u_rec : numpy.ndarray, shape (N, B)
-        Records; rows ``0 .. n_run-1`` are filled.
+    sim, controller, r, d_in, d_out, noise, u, phase0, m, n_run, y_rec, u_rec
+        As :func:`papercd.sim.fast.run_prefix`; ``sim`` may also be a
+        transport-delay plant, and ``controller`` is one this module supports
+        (see :func:`unsupported_reason`).
     speed : numpy.ndarray or None
         The engine's sampled relative speed ``(N,)`` or ``(N, B)`` (``None``:
         constant speed, the controller then reads 1.0).
