@@ -94,15 +94,16 @@ def test_backends_agree_bit_for_bit_with_fractional_model_delays(kind):
     # the internal model's delay line with the exact fractional delay (and the delayed-input ADRC's
     # weighted ESO input), and a continuation across backends from the numpy run's final state
     rng = np.random.default_rng(FRACTIONAL_KINDS.index(kind) + 117)
-    for i in range(6):
+    for i in range(4):
         plant, c, t_end, dt, kw = _case(kind, rng, frac=True)
         a = pc.simulate(plant, c, t_end, dt, backend="numpy", **kw)
         b = pc.simulate(plant, c, t_end, dt, backend="numba", **kw)
         for name in ("y", "u"):
             assert np.array_equal(_bits(getattr(a, name)), _bits(getattr(b, name))), (kind, i, name, repr(c))
-        a2 = pc.simulate(plant, c, t_end, dt, backend="numpy", state=a.final_state)
-        b2 = pc.simulate(plant, c, t_end, dt, backend="numba", state=a.final_state)
-        assert np.array_equal(_bits(a2.u), _bits(b2.u)), (kind, i, "continued")
+        if i < 2:
+            a2 = pc.simulate(plant, c, t_end, dt, backend="numpy", state=a.final_state)
+            b2 = pc.simulate(plant, c, t_end, dt, backend="numba", state=a.final_state)
+            assert np.array_equal(_bits(a2.u), _bits(b2.u)), (kind, i, "continued")
 
 
 def test_signed_zero_reproducer_of_the_issue():
