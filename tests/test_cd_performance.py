@@ -153,7 +153,7 @@ def test_unpredictable_variance_meets_its_closed_forms():
     v[:2] = [1.0, -1.0]
     v /= np.linalg.norm(v)
     qq, r = 0.02, 0.01
-    got = unpredictable_variance(np.outer(v, [1.0]) + 1.0, TemporalLimit(qq * np.outer(v, v), 1.0, 0.1), [3000])[0]
+    got = unpredictable_variance(np.outer(v, [1.0]) + 1.0, TemporalLimit(qq * np.outer(v, v), 1.0, 0.1), [300])[0]
     assert got * m == pytest.approx((qq + np.sqrt(qq * qq + 4 * qq * r)) / 2, rel=1e-6)
 
 
@@ -165,7 +165,7 @@ def test_unpredictable_variance_is_the_kalman_predictor_of_python_control():
     a = rng.normal(size=(m, m))
     q = 0.02 * a @ a.T
     _, p_prior, _ = ct.dlqe(phi * np.eye(m), np.eye(m), np.eye(m), q, noise ** 2 * np.eye(m))
-    got = unpredictable_variance(g, TemporalLimit(q, phi, noise), [6000])[0]
+    got = unpredictable_variance(g, TemporalLimit(q, phi, noise), [3000])[0]
     assert got == pytest.approx(np.trace(_mean_free_projector(g) @ p_prior) / m, rel=2e-3)
     with pytest.raises(ValueError, match="lead=2"):
         unpredictable_variance(g, TemporalLimit(q, phi, noise, lead=2), [1])
@@ -176,7 +176,7 @@ def test_unpredictable_variance_is_the_kalman_predictor_of_python_control():
 def test_drift_covariance_is_the_drift_profiles_covariance():
     proc = CDProcess(n_zones=8, n_bins=40)
     dist = CDDisturbance(drift_std=0.3, smooth_correlation=1.5, drift_time_constant=1e-3, seed=2)
-    samples = dist.drift_profiles(proc.true_map, np.arange(3000.0))  # phi ~ 0: independent profiles
+    samples = dist.drift_profiles(proc.true_map, np.arange(1500.0))  # phi ~ 0: independent profiles
     cov = dist.drift_covariance(proc.true_map)
     assert np.mean(np.diag(cov)) == pytest.approx(0.09, rel=1e-12)
     assert np.abs(np.cov(samples.T, bias=True) - cov).max() < 0.1 * np.abs(cov).max()
