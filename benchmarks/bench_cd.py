@@ -141,8 +141,12 @@ INDUSTRIAL = {
 
 
 def _solve_times(cfg: dict, formulation: str, scans: int) -> dict:
-    """Closed loop with the CD-MPC of ``cfg``; per-scan QP solve time (OSQP call), iterations."""
-    cfg = {**cfg, "control": {**cfg["control"], "kind": "mpc", "formulation": formulation},
+    """Closed loop with the CD-MPC of ``cfg``; per-scan QP solve time (OSQP call), iterations.
+
+    ``formulation`` may end in ``+kalman``: that formulation with the Kalman disturbance estimate."""
+    formulation, _, estimate = formulation.partition("+")
+    extra = {"disturbance_model": "kalman"} if estimate == "kalman" else {}
+    cfg = {**cfg, "control": {**cfg["control"], "kind": "mpc", "formulation": formulation, **extra},
            "run": {**cfg["run"], "n_scans": scans}}
     t0 = time.perf_counter()
     setup = build_cd(cfg)
@@ -216,20 +220,22 @@ def mpc_part(args) -> None:
     for label, cfg in (("industrial size, 2 beams (91 + 14 zones, 546 bins)", INDUSTRIAL),
                        ("300 zones, 2000 bins (cd_wide_300.toml)", wide)):
         res = {}
-        for form in ("condensed", "sparse"):
+        for form in ("condensed", "sparse", "condensed+kalman"):
             r = _solve_times(cfg, form, args.mpc_scans)
             res[form] = r
-            print(f"  {label:<52} {form:<9} QP {r['qp']['variables']} variables, {r['qp']['constraints']} "
+            print(f"  {label:<52} {form:<16} QP {r['qp']['variables']} variables, {r['qp']['constraints']} "
                   f"constraints, nnz(P) {r['qp']['nnz_P']}, nnz(A) {r['qp']['nnz_A']};  set-up {r['setup']:6.2f} s, "
                   f"solve median {r['solve_median'] * 1e3:7.1f} ms, max {r['solve_max'] * 1e3:7.1f} ms "
                   f"(whole step median {r['step_median'] * 1e3:7.1f} ms, max {r['step_max'] * 1e3:7.1f} ms wall; CPU "
                   f"median {r['cpu_median'] * 1e3:7.1f} ms, max {r['cpu_max'] * 1e3:7.1f} ms), "
                   f"{r['iter_median']:.0f} iterations, {r['counts']}", flush=True)
-        fast = min(res, key=lambda f: res[f]["step_median"])
+        fast = min(("condensed", "sparse"), key=lambda f: res[f]["step_median"])
         worst, worst_cpu = res[fast]["step_max"], res[fast]["cpu_max"]
         print(f"  -> {fast} is faster here ({res['condensed']['step_median'] / res['sparse']['step_median']:.2f}x "
               f"condensed / sparse, median step); slowest {fast} step {worst:.3f} s wall, {worst_cpu:.3f} s CPU "
-              f"(target < 0.5 s: {'met' if worst < 0.5 else 'NOT met'})")
+              f"(target < 0.5 s: {'met' if worst < 0.5 else 'NOT met'}); with the Kalman estimate: slowest "
+              f"condensed step {res['condensed+kalman']['step_max']:.3f} s wall, "
+              f"{res['condensed+kalman']['cpu_max']:.3f} s CPU, set-up {res['condensed+kalman']['setup']:.2f} s")
     print("\nShipped examples: CD 2-sigma (true profile; measured in brackets) against the best achievable")
     for name, kinds in (("cd_mpc_64.toml", ["mpc", "mpc+kalman", "qp", "pi", "mpadrc"]),
                         ("cd_two_beams.toml", ["mpc", "mpc+kalman"])):
