@@ -171,27 +171,25 @@ def section3() -> None:
     base = load("cd_mpc_64.toml")
     print("| horizon | control horizon | weight_move | CD-MPC step | CD-MPC kalman |")
     print("|---|---|---|---|---|")
+
+    def both(cells: str, cfg: dict, **control) -> None:
+        """One row: the step and the Kalman estimate on ``cfg`` with ``control`` changed."""
+        r, rk = run(variant(cfg, control=control), "mpc"), run(kalman(cfg, **control), "mpc")
+        print(f"| {cells} | {fmt(r)} | {fmt(rk)} |", flush=True)
+
     for hp, hc in ((1, 1), (4, 1), (4, 2), (4, 4), (8, 4)):
         for wm in (0.002, 0.02, 0.2, 2.0):
-            c = {"horizon": hp, "control_horizon": hc, "weight_move": wm}
-            r = run(variant(base, control=c), "mpc")
-            rk = run(kalman(base, **c), "mpc")
-            print(f"| {hp} | {hc} | {wm:g} | {fmt(r)} | {fmt(rk)} |", flush=True)
+            both(f"{hp} | {hc} | {wm:g}", base, horizon=hp, control_horizon=hc, weight_move=wm)
     print("| QP move_filter | | | QP | |")
     for mf in (0.2, 0.5, 1.0):
         r = run(variant(base, control={"move_filter": mf}), "qp")
         print(f"| {mf:g} | | | {fmt(r)} | |", flush=True)
     print("| weight_u, weight_bend | | | CD-MPC step | CD-MPC kalman |")
     for wu, wb in ((1e-3, 0.01), (1e-4, 1e-3), (1e-4, 0.0), (1e-2, 0.1), (0.05, 0.01)):
-        c = {"weight_u": wu, "weight_bend": wb}
-        r = run(variant(base, control=c), "mpc")
-        rk = run(kalman(base, **c), "mpc")
-        print(f"| {wu:g}, {wb:g} | | | {fmt(r)} | {fmt(rk)} |", flush=True)
+        both(f"{wu:g}, {wb:g} | |", base, weight_u=wu, weight_bend=wb)
     print("| separation filter_factor | | | CD-MPC step | CD-MPC kalman |")
     for ff in (0.3, 0.6, 1.0):
-        r = run(variant(base, scanner={"filter_factor": ff}), "mpc")
-        rk = run(kalman(variant(base, scanner={"filter_factor": ff})), "mpc")
-        print(f"| {ff:g} | | | {fmt(r)} | {fmt(rk)} |", flush=True)
+        both(f"{ff:g} | |", variant(base, scanner={"filter_factor": ff}))
 
 
 def section4() -> None:
