@@ -6,8 +6,13 @@ scan every 0.1 s by default) so that, like a plant, it is idle when the
 runtime reads; the runtime (this process) answers every sample. Per control interval the
 runtime records the time to read (one OPC UA Read of measurement, sequence,
 time, speed, heartbeat, readback), to compute (separation + controller), to
-checkpoint (the atomic write, fsynced as shipped) and to write (one OPC UA Write
-of the command and its sequence number); the cycle is read start to write end.
+journal the sample (the small atomic write before the command) and to write
+(one OPC UA Write of the command and its sequence number); the cycle is read
+start to write end. Off the cycle it records the checkpoint: the state copied
+after the write ("snap"), its encoding and atomic write in the checkpoint
+thread ("ckpt", durability as shipped: ``deferred``) and how long an interval
+waited for the previous one ("wait", normally zero). Both processes freeze
+their start-up heap (``gc.freeze``) as ``papercd run`` / ``papercd twin`` do.
 Over ``--cycles`` intervals (default 1000) it prints p50 / p99 of each, for
 
 * the single loop (PI, 0.1 s interval), plain and SignAndEncrypt;
@@ -52,6 +57,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
 from papercd.runtime import Runtime, Twin  # noqa: E402
+from papercd.runtime.twin import freeze_heap  # noqa: E402
 
 PW_ENV = "PAPERCD_BENCH_PASSWORD"
 os.environ.setdefault(PW_ENV, "bench-" + os.urandom(6).hex())
@@ -113,11 +119,13 @@ async def _latency(kind: str, security: str, cycles: int, tmp: Path, cd_dt: floa
     try:
         rt = Runtime(run_cfg, base_dir=tmp)
         await rt.start()
+        freeze_heap()  # as papercd run does after its start
         warm = 20
         await rt.run(max_intervals=cycles + warm)  # the first intervals connect and warm the caches
         loop = rt.loop
         n = slice(warm, None)
-        out = {"cycle": rt.cycle_times[n], "read": rt.read_times[n], "write": rt.write_times[n]}
+        out = {"cycle": rt.cycle_times[n], "read": rt.read_times[n], "write": rt.write_times[n],
+               "snap": rt.snapshot_times[n]}
         await rt.stop()
     finally:
         proc.send_signal(signal.SIGINT)
@@ -125,24 +133,33 @@ async def _latency(kind: str, security: str, cycles: int, tmp: Path, cd_dt: floa
             proc.wait(timeout=20)
         except subprocess.TimeoutExpired:
             proc.kill()
-    out["compute"] = loop._bench_compute[n]
-    out["checkpoint"] = loop._bench_checkpoint[n]
+    for k in ("compute", "journal", "wait"):
+        out[k] = loop.__dict__[f"_bench_{k}"][n]
+    # the checkpoint thread's writes: one per interval (and one per fault or command: none here)
+    out["ckpt"] = loop._writer.__dict__["_bench_ckpt"][n]
     return out
 
 
 def _instrument() -> None:
-    """Record every interval's compute and checkpoint time (the loop keeps only the last)."""
-    from papercd.runtime.loop import ControlLoop
+    """Record every interval's compute, journal and checkpoint times (the loop keeps only the last)."""
+    from papercd.runtime.loop import CheckpointWriter, ControlLoop
 
     orig = ControlLoop.step
 
     def step(self, sample):
         u = orig(self, sample)
-        self.__dict__.setdefault("_bench_compute", []).append(self.compute_time)
-        self.__dict__.setdefault("_bench_checkpoint", []).append(self.checkpoint_time)
+        for k, v in (("compute", self.compute_time), ("journal", self.journal_time), ("wait", self.checkpoint_wait)):
+            self.__dict__.setdefault(f"_bench_{k}", []).append(v)
         return u
 
     ControlLoop.step = step
+    orig_write = CheckpointWriter._write
+
+    def write(self, snapshot):
+        orig_write(self, snapshot)
+        self.__dict__.setdefault("_bench_ckpt", []).append(self.write_time)
+
+    CheckpointWriter._write = write
 
 
 def _compute_only(scans: int) -> dict:
@@ -193,8 +210,11 @@ def main() -> None:
     ap.add_argument("--cd-factor", type=float, default=200.0, help="CD twin: process s per wall s")
     args = ap.parse_args()
     _instrument()
-    print(f"control-cycle latency over OPC UA on 127.0.0.1, {args.cycles} cycles, ms (p50 p99)")
-    print(f"{'loop':<28} {'read':>15} {'compute':>15} {'checkpoint':>15} {'write':>15} {'cycle':>15}")
+    print(f"control-cycle latency over OPC UA on 127.0.0.1, {args.cycles} cycles, ms (p50 p99); load average "
+          f"{os.getloadavg()[0]:.1f} at the start")
+    cols = ("read", "compute", "journal", "write", "cycle", "snap", "ckpt", "wait")
+    print(f"{'':<24}" + "".join(f"{c:>15}" for c in cols[:5]) + "   | off the cycle:" +
+          "".join(f"{c:>15}" for c in cols[5:]))
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         res = {}
@@ -204,12 +224,16 @@ def main() -> None:
                                      args.loop_factor if kind == "loop" else args.cd_factor))
             res[(kind, sec)] = r
             name = ("PI" if kind == "loop" else "CD 300x2000 M-PADRC") + (" enc" if sec != "None" else "")
-            print(f"{name:<28} " + " ".join(f"{_pct(r[k]):>15}" for k in ("read", "compute", "checkpoint", "write",
-                                                                           "cycle")), flush=True)
-        cd_p99 = 1e3 * np.percentile(res[("cd", "Basic256Sha256_SignAndEncrypt")]["cycle"], 99)
-        pi_p99 = 1e3 * np.percentile(res[("loop", "None")]["cycle"], 99)
-        print(f"CD cycle p99 (encrypted) {cd_p99:.1f} ms: {'meets' if cd_p99 < 50 else 'MISSES'} the 50 ms target; "
-              f"{cd_p99 / pi_p99:.1f}x the single loop's p99")
+            print(f"{name:<24}" + "".join(f"{_pct(r[k]):>15}" for k in cols[:5]) + "   |               " +
+                  "".join(f"{_pct(r[k]):>15}" for k in cols[5:]) + f"   (load {os.getloadavg()[0]:.1f})",
+                  flush=True)
+        p99 = {key: 1e3 * np.percentile(r["cycle"], 99) for key, r in res.items()}
+        enc, plain = p99[("cd", "Basic256Sha256_SignAndEncrypt")], p99[("cd", "None")]
+        for what, v in (("plain", plain), ("encrypted", enc)):
+            print(f"CD cycle p99 ({what}) {v:.1f} ms: {'meets' if v < 50 else 'MISSES'} the 50 ms target")
+        print(f"CD cycle p99: {plain / p99[('loop', 'None')]:.1f}x the single loop's; encryption "
+              f"{enc / plain:.2f}x plain; the checkpoint off the cycle takes "
+              f"{1e3 * np.percentile(res[('cd', 'None')]['ckpt'], 99):.1f} ms p99 in its thread")
         comp = _compute_only(args.compute_scans)
         print(f"\nCD controller compute alone (separation + step), 300 zones x 2000 bins, ms (p50 p99), set-up s")
         for kind, (times, t_setup) in comp.items():

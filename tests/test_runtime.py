@@ -289,6 +289,13 @@ def test_manual_auto_bumpless_and_operator_commands_over_opcua(tmp_path):
                 with pytest.raises(ua.UaStatusCodeError):
                     await obj.call_method("2:SetMode", "turbo")
                 seen["status"] = await op.get_node("ns=2;s=Runtime.Status").read_value()
+                # what an overflow leaves in the controller (set directly, as tests/test_controller_faults.py
+                # does): the PI re-initialises bumplessly, counts it, and the runtime publishes the count
+                await at(300)
+                rt.loop.controller.integral[:] = np.inf
+                await at(310)
+                seen["recoveries"] = [await op.get_node(f"ns=2;s=Runtime.{n}").read_value()
+                                      for n in ("RecoveryCount", "RecoveryCounts", "NanCount")]
             anon = Client(cs)  # anonymous: may read, may not command
             async with anon:
                 seen["anon_mode"] = await anon.get_node("ns=2;s=Runtime.Mode").read_value()
@@ -321,6 +328,15 @@ def test_manual_auto_bumpless_and_operator_commands_over_opcua(tmp_path):
     assert params["new"] == {"kp": 0.15} and params["user"] == "opcua"
     assert hist.iloc[-1]["r"] == 1.2
     assert seen["anon_mode"] in ("auto", "manual")
+    # the controller's recovery: on the runtime's server, in the audit log (NE 107 maintenance required,
+    # the loop not held) and in the history from the interval it happened on
+    assert seen["recoveries"] == [1, [1], 0]
+    rec = [e for e in audit if e["event"] == "fault" and e["fault"] == "recovery"]
+    assert len(rec) == 1 and rec[0]["status"] == "maintenance_required" and rec[0]["loops"] == [0]
+    at = hist[hist["seq"] == rec[0]["seq"]].index[0]
+    assert hist.loc[at, "status"] == "maintenance_required" and hist.loc[at, "mode"] == "auto"
+    assert list(hist["recovery_count"]) == [0] * at + [1] * (len(hist) - at)
+    assert hist.loc[at + 1, "status"] == "good" and np.isfinite(hist["u"]).all()
 
 
 # --------------------------------------------------------------------------- security

@@ -8,7 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from papercd.runtime.codec import atomic_write_text, decode_state, dumps_state, encode_state, loads_state
+from papercd.runtime.codec import (RecordFile, atomic_write_text, decode_state, dumps_state, encode_state,
+                                  loads_state, read_record)
 from papercd.runtime.config import load_run_config
 from papercd.runtime.history import History, load_history, to_cd_result, to_sim_result
 from papercd.runtime.loop import CheckpointError, Sample
@@ -52,6 +53,25 @@ def test_atomic_write_replaces_whole_or_leaves_the_old_file(tmp_path):
         atomic_write_text(p, 12345)  # the write fails half-way: the old file stays, no temporary remains
     assert p.read_text() == "new"
     assert sorted(x.name for x in p.parent.iterdir()) == ["state.json"]
+
+
+def test_record_file_gives_the_newest_whole_record_or_none(tmp_path):
+    p = tmp_path / "j" / "rec"
+    assert read_record(p) is None
+    f = RecordFile(p)
+    f.write(b"first record, the longer one")
+    f.write(b"second", fsync=True)  # in place over a longer one: the length in front bounds it
+    assert read_record(p) == b"second"
+    f.close()
+    data = bytearray(p.read_bytes())
+    data[-1] ^= 1  # the old record's tail, beyond the new one: not read
+    p.write_bytes(bytes(data))
+    assert read_record(p) == b"second"
+    data[22] ^= 1  # a torn write: old and new bytes mixed in the record (its payload starts at byte 20)
+    p.write_bytes(bytes(data))
+    assert read_record(p) is None
+    p.write_bytes(bytes(data[:10]))
+    assert read_record(p) is None
 
 
 # --------------------------------------------------------------------------- loop logic
@@ -137,6 +157,47 @@ def test_checkpoint_restores_exactly_and_refuses_another_config(tmp_path):
     other = build_loop(load_run_config(cfg))
     with pytest.raises(CheckpointError, match="another runtime configuration"):
         other.restore_checkpoint()
+
+
+@pytest.mark.parametrize("kind", ["loop", "cd"])
+def test_killed_between_the_command_and_its_checkpoint_the_journal_replays_exactly(tmp_path, kind):
+    """The checkpoint of an interval is written after its command; a kill in between loses nothing.
+
+    ``a`` runs as the runtime does (step, command out, checkpoint queued), then steps once more and
+    is "killed" after the command, before that interval's checkpoint: the disk holds the checkpoint
+    of the interval before and the journal of the sample answered. ``b``, restored from those two
+    files, replays the journaled interval and continues bit for bit; ``c``, given the checkpoint
+    alone, does not (the journal is what makes the restart exact).
+    """
+    import shutil
+
+    rng = np.random.default_rng(4)
+    meas = (lambda k: _y(k)) if kind == "loop" else (lambda k: 66 + 0.3 * rng.standard_normal(64))
+    samples = [Sample(k, meas(k)) for k in range(40)]
+    a = _loop(tmp_path / "a", kind)
+    for s in samples[:20]:
+        a.step(s)
+        a.save_checkpoint(wait=False)
+    u20 = a.step(samples[20])
+    a._writer.barrier()  # the checkpoint of interval 19 is in place; 20's was never queued
+    copies = {}
+    for name, files in (("b", ("state.json", "state.json.journal")), ("c", ("state.json",))):
+        (tmp_path / name).mkdir()
+        for f in files:
+            shutil.copy(tmp_path / "a" / f, tmp_path / name / f)
+        copies[name] = _loop(tmp_path / name, kind)
+        assert copies[name].restore_checkpoint()
+    b, c = copies["b"], copies["c"]
+    assert b.last_seq == 20 and c.last_seq == 19
+    np.testing.assert_array_equal(b.pending["u"], u20)
+    restored = [e for e in b.audit.events if e["event"] == "restored"]
+    assert restored[-1]["replayed"] == 20
+    ua = []
+    for s in samples[21:]:
+        ua.append(a.step(s))
+        np.testing.assert_array_equal(b.step(s), ua[-1])
+    uc = [c.step(s) for s in samples[21:]]  # sample 20 missed: another trajectory
+    assert np.max(np.abs(np.array(uc) - np.array(ua))) > 1e-9
 
 
 # --------------------------------------------------------------------------- history replay

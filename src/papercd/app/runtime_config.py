@@ -362,9 +362,11 @@ class RuntimeTable(_Section):
     history_flush: int = Field(20, ge=1)
     """[control intervals] Between history writes."""
     durability: Literal["immediate", "deferred", "none"] = "deferred"
-    """When the checkpoint and history reach the disk: `"immediate"` fsyncs the checkpoint before the command
-    is written; `"deferred"` renames it into place before (a killed process loses nothing) and fsyncs it in a
-    worker thread right after (a power loss may lose the last interval); `"none"` never fsyncs."""
+    """When the journal, checkpoint and history reach the disk. The journal of an interval's sample is written
+    before its command, the checkpoint after it in a worker thread; a killed process loses nothing either way.
+    `"immediate"` fsyncs the journal before the command and each checkpoint before the next interval, so a
+    power loss loses nothing either; `"deferred"` fsyncs the checkpoint in the worker thread right after it
+    (a power loss may lose the last intervals); `"none"` never fsyncs."""
     max_intervals: int | None = Field(None, ge=1)
     """Stop after this many control intervals; none: run until stopped."""
 
@@ -440,6 +442,12 @@ def _kind_of(data: dict[str, Any], table: str) -> str:
     return t["kind"]
 
 
+def _load(source: str | Path | dict[str, Any], table: str, loop_model: Any, cd_model: Any) -> Any:
+    """Read ``source`` and validate it with the model its ``[table] kind`` names."""
+    data = source if isinstance(source, dict) else _read(source)
+    return _schema.validate(cd_model if _kind_of(data, table) == "cd" else loop_model, data)
+
+
 def load_twin_config(source: str | Path | dict[str, Any]) -> LoopTwinConfig | CDTwinConfig:
     """Read and validate a twin configuration (a TOML path or a parsed dict).
 
@@ -457,8 +465,7 @@ def load_twin_config(source: str | Path | dict[str, Any]) -> LoopTwinConfig | CD
     ConfigError
         One line naming the field (``papercd.app._schema.ConfigError``).
     """
-    data = source if isinstance(source, dict) else _read(source)
-    return _schema.validate(CDTwinConfig if _kind_of(data, "twin") == "cd" else LoopTwinConfig, data)
+    return _load(source, "twin", LoopTwinConfig, CDTwinConfig)
 
 
 def load_run_config(source: str | Path | dict[str, Any]) -> LoopRunConfig | CDRunConfig:
@@ -478,5 +485,4 @@ def load_run_config(source: str | Path | dict[str, Any]) -> LoopRunConfig | CDRu
     ConfigError
         One line naming the field (``papercd.app._schema.ConfigError``).
     """
-    data = source if isinstance(source, dict) else _read(source)
-    return _schema.validate(CDRunConfig if _kind_of(data, "runtime") == "cd" else LoopRunConfig, data)
+    return _load(source, "runtime", LoopRunConfig, CDRunConfig)

@@ -8,6 +8,12 @@ Python floats as the hex form of :meth:`float.hex` (exact, and readable enough
 to diff). Tuples, NumPy scalars and the ``bit_generator.state`` dicts of NumPy
 random generators are handled; anything else is refused with its type named,
 so a state that cannot be restored exactly is never written.
+
+:class:`RecordFile` is the other way to a crash-safe file: one record
+rewritten in place, with its length and CRC-32 in front, for the runtime's
+journal (written before every command, so it must cost microseconds, not
+the rename of :func:`atomic_write_text`, which a busy ext4 file system makes
+milliseconds long).
 """
 
 from __future__ import annotations
@@ -15,13 +21,19 @@ from __future__ import annotations
 import base64
 import json
 import os
+import struct
 import tempfile
+import zlib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-__all__ = ["encode_state", "decode_state", "dumps_state", "loads_state", "atomic_write_text", "fsync_path"]
+__all__ = ["encode_state", "decode_state", "dumps_state", "loads_state", "atomic_write_text", "fsync_path",
+           "RecordFile", "read_record"]
+
+_MAGIC = b"PCDREC01"
+_HEAD = struct.Struct("<8sQI")  # magic, payload length, CRC-32 of the payload
 
 
 def encode_state(obj: Any) -> Any:
@@ -176,3 +188,69 @@ def fsync_path(path: str | Path) -> None:
         os.fsync(dfd)
     finally:
         os.close(dfd)
+
+
+class RecordFile:
+    """A file that holds one record, rewritten in place: a crash leaves the new record, the old one or an
+    invalid one, never a wrong one (:func:`read_record` checks the length and CRC-32).
+
+    Parameters
+    ----------
+    path : str or Path
+        The file (created, with its directory, if missing).
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._fd: int | None = None
+
+    def write(self, payload: bytes, *, fsync: bool = False) -> None:
+        """Replace the record with ``payload`` (one ``pwrite`` at offset 0; ``fsync``: flushed to the disk).
+
+        A process killed during the write can leave a mix of the old and the new bytes, which
+        :func:`read_record` refuses; a caller must treat "no valid record" as "the newest record
+        was never written" (the runtime writes its command only after this returns).
+        """
+        if self._fd is None:
+            new = not self.path.exists()
+            self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o600)
+            if new and fsync:
+                fsync_path(self.path)  # the directory entry of a new file
+        data = _HEAD.pack(_MAGIC, len(payload), zlib.crc32(payload)) + payload
+        view, done = memoryview(data), 0
+        while done < len(data):
+            done += os.pwrite(self._fd, view[done:], done)
+        if fsync:
+            os.fdatasync(self._fd)
+
+    def close(self) -> None:
+        """Close the file (a later :meth:`write` opens it again)."""
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
+def read_record(path: str | Path) -> bytes | None:
+    """The record of a :class:`RecordFile`, or None when the file is missing, torn or not one.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file.
+
+    Returns
+    -------
+    bytes or None
+    """
+    try:
+        data = Path(path).read_bytes()
+    except FileNotFoundError:
+        return None
+    if len(data) < _HEAD.size:
+        return None
+    magic, n, crc = _HEAD.unpack_from(data)
+    payload = data[_HEAD.size:_HEAD.size + n]
+    if magic != _MAGIC or len(payload) != n or zlib.crc32(payload) != crc:
+        return None
+    return payload

@@ -22,8 +22,10 @@ import numpy as np
 
 __all__ = ["History", "load_history", "to_sim_result", "to_cd_result"]
 
-_LOOP_COLS = ["seq", "t", "mode", "status", "faults", "r", "y", "u"]
-_CD_COLS = ["seq", "t", "mode", "status", "faults", "two_sigma", "md", "scan", "cd", "u"]
+# nan_count / recovery_count: the controller's totals so far (invalid measurements held, states re-initialised)
+_LOOP_COLS = ["seq", "t", "mode", "status", "faults", "nan_count", "recovery_count", "r", "y", "u"]
+_CD_COLS = ["seq", "t", "mode", "status", "faults", "nan_count", "recovery_count", "two_sigma", "md", "scan", "cd",
+            "u"]
 
 
 class History:
@@ -63,7 +65,8 @@ class History:
     def append(self, loop: Any, sample: Any) -> None:
         """Add the row of the interval ``loop`` just ran on ``sample``."""
         base = {"seq": int(sample.seq), "t": float(sample.t) if math.isfinite(sample.t) else float(sample.seq) * loop.ts,
-                "mode": loop.mode.value, "status": loop.status.value, "faults": ",".join(sorted(loop.faults))}
+                "mode": loop.mode.value, "status": loop.status.value, "faults": ",".join(sorted(loop.faults)),
+                "nan_count": int(loop.nan_count.sum()), "recovery_count": int(loop.recovery_count.sum())}
         if self.kind == "loop":
             base.update(r=float(loop.r), y=float(sample.value[0]), u=float(loop.u[0]))
         else:

@@ -16,7 +16,13 @@ controller it keeps
   the configuration, the runtime's OPC UA methods and an operator view use,
   each one checkpointed and written to the audit log;
 * a **checkpoint** of everything needed to continue exactly, written
-  atomically every interval (:mod:`papercd.runtime.codec`);
+  atomically every interval (:mod:`papercd.runtime.codec`) in a worker
+  thread after the command is out, and a small **journal** of the sample
+  each interval answers, written before the command: a runtime killed at any
+  point continues exactly (see :meth:`ControlLoop.restore_checkpoint`);
+* the controllers' own **diagnostics** -- invalid measurements held
+  (``nan_count``) and faulted states re-initialised (``recovery_count``) --
+  counted per interval, audited and given an NE 107 status;
 * the **audit log** (JSON lines) and the loop's **history** (CSV or Parquet,
   :mod:`papercd.runtime.history`).
 """
@@ -25,9 +31,11 @@ from __future__ import annotations
 
 import copy
 import hashlib
+import inspect
 import json
 import math
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from enum import Enum
@@ -36,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from .codec import atomic_write_text, dumps_state, loads_state
+from .codec import RecordFile, atomic_write_text, dumps_state, fsync_path, loads_state, read_record
 
 __all__ = ["NE107", "Mode", "Sample", "ControlLoop", "FAULT_STATUS", "AuditLog", "CheckpointError"]
 
@@ -73,6 +81,7 @@ FAULT_STATUS: dict[str, tuple[NE107, bool]] = {
     "nan": (NE107.OUT_OF_SPECIFICATION, True),  # NaN in the measurement beyond the tolerated fraction
     "actuator": (NE107.MAINTENANCE_REQUIRED, True),  # the actuator does not follow its command (stuck)
     "speed": (NE107.OUT_OF_SPECIFICATION, False),  # machine speed outside the configured range
+    "recovery": (NE107.MAINTENANCE_REQUIRED, False),  # the controller re-initialised faulted states
     "latched": (NE107.FUNCTION_CHECK, True),   # a cleared fault whose hold waits for an operator release
     "operator": (NE107.FUNCTION_CHECK, True),  # an operator put the loop in hold
 }
@@ -117,12 +126,15 @@ class AuditLog:
         self.path = None if path is None else Path(path)
         self.fsync = fsync
         self.events: list[dict[str, Any]] = []  # kept in memory too (the operator view's fault history)
+        self.muted = False  # a replayed interval's events are in the log already
         if self.path is not None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
 
     def write(self, event: str, **data: Any) -> dict[str, Any]:
         """Record an event with a UTC timestamp."""
         rec = {"time": datetime.now(timezone.utc).isoformat(timespec="microseconds"), "event": event, **data}
+        if self.muted:
+            return rec
         self.events.append(rec)
         del self.events[:-1000]
         if self.path is not None:
@@ -134,6 +146,66 @@ class AuditLog:
                 if self.fsync:
                     os.fsync(f.fileno())
         return rec
+
+
+class CheckpointWriter:
+    """The checkpoint's disk writes, in order, in one worker thread: off the control path.
+
+    Parameters
+    ----------
+    path : str or Path
+        The checkpoint file.
+    durability : {"immediate", "deferred", "none"}
+        ``immediate``: each write is fsynced before it counts as done;
+        ``deferred``: fsynced by a second job right after the rename (a power
+        loss may cost the last intervals, a killed process nothing);
+        ``none``: never fsynced.
+    """
+
+    def __init__(self, path: str | Path, durability: str) -> None:
+        self.path = Path(path)
+        self.durability = durability
+        self._ex: ThreadPoolExecutor | None = None
+        self._last: Future | None = None  # the newest write (its rename)
+        self._jobs: list[Future] = []
+        self.write_time = 0.0  # wall s of the last write (encode, write, rename; fsync if immediate)
+
+    def _write(self, snapshot: dict[str, Any]) -> None:
+        t0 = time.perf_counter()
+        atomic_write_text(self.path, dumps_state(snapshot), fsync=self.durability == "immediate")
+        self.write_time = time.perf_counter() - t0
+
+    def submit(self, snapshot: dict[str, Any], *, wait: bool) -> None:
+        """Queue the write of ``snapshot`` (a state nobody mutates any more); ``wait`` until it is in place."""
+        if self._ex is None:
+            self._ex = ThreadPoolExecutor(max_workers=1, thread_name_prefix="papercd-checkpoint")
+        self._check()
+        self._last = self._ex.submit(self._write, snapshot)
+        self._jobs.append(self._last)
+        if self.durability == "deferred":
+            self._jobs.append(self._ex.submit(fsync_path, self.path))
+        if wait:
+            self._last.result()
+
+    def _check(self) -> None:
+        """Raise what a finished job raised (a full disk is not ignored); forget the finished ones."""
+        done = [f for f in self._jobs if f.done()]
+        self._jobs = [f for f in self._jobs if not f.done()]
+        for f in done:
+            f.result()
+
+    def barrier(self) -> None:
+        """Wait until the newest checkpoint is in place (its deferred fsync may still run)."""
+        if self._last is not None:
+            self._last.result()
+        self._check()
+
+    def close(self) -> None:
+        """Finish every queued job (fsyncs included) and stop the thread (a new write starts another)."""
+        if self._ex is not None:
+            self._ex.shutdown(wait=True)
+            self._ex = None
+        self._check()
 
 
 def _plain(x: Any) -> Any:
@@ -217,7 +289,19 @@ class ControlLoop:
         self.last_sample: Sample | None = None
         self.history: Any = None
         self.compute_time = 0.0  # controller (and separation) time of the last interval, s
-        self.checkpoint_time = 0.0
+        self.checkpoint_wait = 0.0  # wall s the last interval waited for the previous checkpoint (normally 0)
+        self.journal_time = 0.0  # wall s of the last interval's journal write (before the command)
+        self.nan_count, self.recovery_count = self._controller_counts()
+        self._writer = None if not settings.checkpoint else CheckpointWriter(settings.checkpoint,
+                                                                              settings.durability)
+        self._journal = None if not settings.checkpoint else RecordFile(self.journal_path)
+        self._gen = 0  # checkpoints taken (the journal names the one it continues)
+        self._dirty = True  # the state differs from the newest checkpoint
+        self._replaying = False
+        st = controller.state
+        # the checkpoint takes numpy copies of a controller's arrays where it offers them (far faster to
+        # encode than the JSON lists of Controller.state())
+        self._state_arrays = "arrays" in inspect.signature(st).parameters
         if self.mode is Mode.MANUAL:
             self._controller_manual(self.u)
         self.audit.write("start", mode=self.mode.value, kind=kind, controller=type(controller).__name__)
@@ -262,6 +346,7 @@ class ControlLoop:
         if name in self.faults:
             return
         self.faults[name] = detail
+        self._dirty = True
         self.audit.write("fault", fault=name, status=FAULT_STATUS[name][0].value, **detail)
         if FAULT_STATUS[name][1] and self.mode is not Mode.HOLD:
             self.prev_mode = self.mode
@@ -273,6 +358,7 @@ class ControlLoop:
         """Mark fault ``name`` cleared (the loop returns at the next valid sample)."""
         if name in self.faults:
             del self.faults[name]
+            self._dirty = True
             self.audit.write("fault_cleared", fault=name)
             if FAULT_STATUS[name][1] and name not in ("latched", "operator") and not self.settings.auto_recover:
                 self.latched = True
@@ -328,7 +414,13 @@ class ControlLoop:
         return ok
 
     def step(self, sample: Sample) -> np.ndarray:
-        """One control interval: check the sample, run the controller (or hold), checkpoint, log.
+        """One control interval: check the sample, run the controller (or hold), journal, log.
+
+        The state this interval starts from is on the disk first (normally the checkpoint written
+        after the previous command is long in place; a fault seen between samples is checkpointed
+        here); the sample is journaled before the command is returned. The caller writes the command
+        and then calls :meth:`save_checkpoint` with ``wait=False``; a caller that does not leaves it to
+        the next interval.
 
         Parameters
         ----------
@@ -341,6 +433,10 @@ class ControlLoop:
             The command to write (the held output in hold).
         """
         t0 = time.perf_counter()
+        self._checkpoint_barrier()
+        t_start = time.perf_counter()
+        self.checkpoint_wait = t_start - t0
+        self._dirty = True
         self.clear_fault("stale")
         self.clear_fault("connection")
         if self.last_seq is not None and sample.seq > self.last_seq + 1:
@@ -356,17 +452,44 @@ class ControlLoop:
             self.u = self._controller_step(sample)
         elif self.kind == "cd" and usable is False and self.separator is not None:
             pass  # a bad scan is not separated: the filter keeps its state
+        self._diagnostics(sample.seq)
         self.last_seq = sample.seq
         self.last_sample = sample
         self.intervals += 1
-        self.compute_time = time.perf_counter() - t0
         self.pending = {"seq": sample.seq, "u": self.u.copy()}
         t1 = time.perf_counter()
-        self.save_checkpoint()
-        self.checkpoint_time = time.perf_counter() - t1
+        self.compute_time = t1 - t_start
+        if not self._replaying:
+            self._write_journal(sample)
+        self.journal_time = time.perf_counter() - t1
         if self.history is not None:
             self.history.append(self, sample)
         return self.u.copy()
+
+    def _controller_counts(self) -> tuple[np.ndarray, np.ndarray]:
+        """The controller's ``nan_count`` and ``recovery_count`` per loop or zone (zeros where it keeps none)."""
+        c = self.controller
+        inner = getattr(c, "controller", None)  # a CD controller's per-zone Controller
+        src = c if hasattr(c, "recovery_count") else inner if hasattr(inner, "recovery_count") else None
+        if src is None:
+            z = np.zeros(self.n_out, dtype=np.int64)
+            return z, z.copy()
+        return (np.array(src.nan_count, dtype=np.int64, copy=True),
+                np.array(src.recovery_count, dtype=np.int64, copy=True))
+
+    def _diagnostics(self, seq: int) -> None:
+        """Take the controller's counts after an interval; a new recovery is audited and gives its status."""
+        nan, rec = self._controller_counts()
+        new_rec = rec - self.recovery_count
+        new_nan = nan - self.nan_count
+        if new_nan.any():
+            self.audit.write("nan_hold", seq=seq, loops=np.flatnonzero(new_nan).tolist(), total=int(nan.sum()))
+        if new_rec.any():
+            self.faults.pop("recovery", None)  # raised again: each recovery is one audited event
+            self.raise_fault("recovery", seq=seq, loops=np.flatnonzero(new_rec).tolist(), total=int(rec.sum()))
+        else:
+            self.clear_fault("recovery")
+        self.nan_count, self.recovery_count = nan, rec
 
     def _recover(self, sample: Sample) -> None:
         """Leave hold for the previous mode without a bump: track the held output once, then release."""
@@ -391,9 +514,9 @@ class ControlLoop:
     def idle(self, wall_since_new: float, wall_interval: float) -> None:
         """Called while no new sample has arrived: a stale measurement after ``stale_intervals`` intervals."""
         limit = max(self.settings.stale_intervals * wall_interval, self.settings.stale_min_wall)
-        if self.last_seq is not None and wall_since_new > limit:
+        if self.last_seq is not None and wall_since_new > limit and "stale" not in self.faults:
             self.raise_fault("stale", seq=self.last_seq, waited_s=round(wall_since_new, 3))
-            self.save_checkpoint()
+            self.save_checkpoint(wait=False)
 
     # ------------------------------------------------------------ operator commands
     def command(self, action: str, value: Any = None, *, user: str = "config") -> dict[str, Any]:
@@ -491,23 +614,27 @@ class ControlLoop:
         else:
             raise ValueError(f"unknown command {action!r} (allowed: mode, release_hold, setpoint, manual_output, "
                              "params)")
-        self.save_checkpoint()
+        self._dirty = True
+        self.save_checkpoint()  # waits: an acknowledged command is on the disk
         return rec
 
     # ------------------------------------------------------------ checkpoint
     def state(self) -> dict[str, Any]:
-        """Everything needed to continue exactly."""
+        """Everything needed to continue exactly: a snapshot that shares no mutable object with the loop."""
         sep = None
         if self.separator is not None:
             sep = {k: copy.deepcopy(getattr(self.separator, k, None)) for k in ("_prev_mean", "_filtered", "last_raw",
                                                                                  "last_mean")}
-        return {"version": 1, "digest": self.digest, "kind": self.kind, "controller": self.controller.state(),
-                "separator": sep, "mode": self.mode.value, "prev_mode": self.prev_mode.value, "u": self.u,
-                "u_manual": self.u_manual, "u_before": self._u_before, "r": self.r, "r_target": self.r_target, "faults": self.faults,
-                "latched": self.latched, "last_seq": self.last_seq, "last_value": self.last_value,
-                "repeat_count": self.repeat_count, "stuck_count": self.stuck_count, "intervals": self.intervals,
-                "pending": self.pending,
-                "target": None if self.kind == "loop" else self.controller.target}
+        cp = lambda a: None if a is None else np.array(a, copy=True)  # noqa: E731
+        ctrl = self.controller.state(arrays=True) if self._state_arrays else self.controller.state()
+        return {"version": 1, "digest": self.digest, "kind": self.kind, "generation": self._gen,
+                "controller": ctrl, "separator": sep, "mode": self.mode.value, "prev_mode": self.prev_mode.value,
+                "u": cp(self.u), "u_manual": cp(self.u_manual), "u_before": cp(self._u_before), "r": self.r,
+                "r_target": self.r_target, "faults": copy.deepcopy(self.faults), "latched": self.latched,
+                "last_seq": self.last_seq, "last_value": cp(self.last_value), "repeat_count": self.repeat_count,
+                "stuck_count": self.stuck_count, "intervals": self.intervals,
+                "pending": None if self.pending is None else {"seq": self.pending["seq"], "u": cp(self.pending["u"])},
+                "target": None if self.kind == "loop" else cp(self.controller.target)}
 
     def load_state(self, st: dict[str, Any]) -> None:
         """Restore :meth:`state` (refused when it comes from another configuration)."""
@@ -528,15 +655,71 @@ class ControlLoop:
         self.pending = st["pending"]
         if st["target"] is not None:
             self.controller.target = np.asarray(st["target"], dtype=float)
+        self._gen = int(st.get("generation", 0))
+        self.nan_count, self.recovery_count = self._controller_counts()
 
-    def save_checkpoint(self) -> None:
-        """Write the checkpoint (temporary file, rename; fsync first with ``durability = "immediate"``)."""
-        if self.settings.checkpoint:
-            atomic_write_text(self.settings.checkpoint, dumps_state(self.state()),
-                              fsync=self.settings.durability == "immediate")
+    @property
+    def journal_path(self) -> Path | None:
+        """The journal beside the checkpoint (``CHECKPOINT.journal``): the sample the newest interval answered."""
+        p = self.settings.checkpoint
+        return None if not p else Path(f"{p}.journal")
+
+    def save_checkpoint(self, *, wait: bool = True) -> None:
+        """Checkpoint the state now (temporary file, rename; fsynced as ``durability`` says).
+
+        Parameters
+        ----------
+        wait : bool
+            Return when the file is in place. ``False`` (after a command is written) queues the
+            write in the checkpoint thread with a snapshot of the state; the next :meth:`step`
+            waits for it if it has not finished by then.
+        """
+        if self._writer is None:
+            return
+        self._gen += 1
+        snap = self.state()
+        self._dirty = False
+        self._writer.submit(snap, wait=wait)
+
+    def _checkpoint_barrier(self) -> None:
+        """Before an interval changes the state: the state it starts from is the newest checkpoint, in place."""
+        if self._writer is None:
+            return
+        if self._dirty:
+            self.save_checkpoint()
+        else:
+            self._writer.barrier()
+
+    def _write_journal(self, sample: Sample) -> None:
+        """The sample this interval answered and the checkpoint it continued (written before the command)."""
+        if self._writer is None:
+            return
+        rec = {"version": 1, "digest": self.digest, "base": self._gen,
+               "sample": {"seq": int(sample.seq), "value": np.asarray(sample.value, dtype=float),
+                          "good": bool(sample.good), "speed": float(sample.speed),
+                          "readback": None if sample.readback is None else np.asarray(sample.readback, dtype=float),
+                          "t": float(sample.t)}}
+        self._journal.write(dumps_state(rec).encode("ascii"), fsync=self.settings.durability == "immediate")
+
+    def close(self) -> None:
+        """Finish the queued checkpoint writes (and their fsyncs); close the journal."""
+        if self._writer is not None:
+            self._writer.close()
+            self._journal.close()
 
     def restore_checkpoint(self) -> bool:
-        """Load the configured checkpoint if it exists; True when one was loaded."""
+        """Load the configured checkpoint if it exists, and replay the journaled interval after it; True when loaded.
+
+        The checkpoint of interval ``k`` is written after its command; the journal, written before
+        the command, holds the sample ``k`` answered and the checkpoint it started from. A runtime
+        killed after the command of ``k`` went out but before its checkpoint was in place restarts
+        from the checkpoint of ``k - 1`` and runs interval ``k`` again on the journaled sample --
+        the same arithmetic on the same state and input, so the same bits -- without writing its
+        audit events again (they were written before the journal). A journal older than the
+        checkpoint is ignored, and so is one torn by a kill during its own write: the command it
+        precedes was never written, and the restarted runtime computes that interval afresh from
+        the checkpoint -- again the same bits.
+        """
         p = self.settings.checkpoint
         if not p or not Path(p).exists():
             return False
@@ -545,7 +728,29 @@ class ControlLoop:
         except (OSError, ValueError) as exc:
             raise CheckpointError(f"cannot read checkpoint {p}: {exc}") from None
         self.load_state(st)
-        self.audit.write("restored", checkpoint=str(p), seq=self.last_seq, mode=self.mode.value)
+        self._dirty = False  # the state is the checkpoint's
+        jp = self.journal_path
+        try:
+            rec = read_record(jp)  # None: absent, or torn by a kill before its command was written
+            journal = None if rec is None else loads_state(rec.decode("ascii"))
+        except (OSError, ValueError) as exc:
+            raise CheckpointError(f"cannot read the checkpoint journal {jp}: {exc}") from None
+        replayed = None
+        if (journal is not None and journal.get("digest") == self.digest and journal.get("base") == self._gen
+                and (self.last_seq is None or journal["sample"]["seq"] > self.last_seq)):
+            self._replaying = True
+            self.audit.muted = True
+            try:
+                self.step(Sample(**journal["sample"]))
+            finally:
+                self._replaying = False
+                self.audit.muted = False
+            replayed = self.last_seq
+        self.audit.write("restored", checkpoint=str(p), seq=self.last_seq, mode=self.mode.value,
+                         replayed=replayed)
+        if replayed is not None:
+            self.save_checkpoint()
+        self._dirty = False
         return True
 
     def snapshot(self) -> dict[str, Any]:
@@ -553,7 +758,9 @@ class ControlLoop:
         s = self.last_sample
         out: dict[str, Any] = {"mode": self.mode.value, "prev_mode": self.prev_mode.value,
                                "status": self.status.value, "faults": sorted(self.faults), "seq": self.last_seq,
-                               "u": self.u.tolist(), "u_manual": self.u_manual.tolist(), "intervals": self.intervals}
+                               "u": self.u.tolist(), "u_manual": self.u_manual.tolist(), "intervals": self.intervals,
+                               "nan_count": int(self.nan_count.sum()),
+                               "recovery_count": int(self.recovery_count.sum())}
         if self.kind == "loop":
             out.update(setpoint=self.r, setpoint_target=self.r_target,
                        y=None if s is None else _finite_or_none(float(s.value[0])))

@@ -21,6 +21,10 @@ first, so a killed runtime continues exactly.
 ``Runtime.Output``         the command; ``Runtime.ManualOutput``; ``Runtime.Setpoint`` (loop) or ``Runtime.Target`` (CD)
 ``Runtime.Limits``         JSON of the actuator limits
 ``Runtime.ComputeTime``    controller time of the last interval, s
+``Runtime.RecoveryCount``  the controller's diagnostics (NE 107 ``maintenance_required`` on an interval
+                           with a recovery): faulted states re-initialised, Int64, total and per loop or
+                           zone (``Runtime.RecoveryCounts``, Int64[N]); ``Runtime.NanCount`` /
+                           ``Runtime.NanCounts`` the invalid measurements it held
 methods                    ``SetMode(mode)``, ``ReleaseHold()``, ``SetSetpoint(json)``, ``SetManualOutput(json)``,
                            ``SetParams(json)`` -- users only, each through :meth:`ControlLoop.command`; each takes
                            an optional last argument ``Operator``, the person the audit log records
@@ -42,11 +46,10 @@ from typing import Any
 import numpy as np
 
 from .config import CDRunConfig, LoopRunConfig, load_run_config
-from .codec import fsync_path
 from .history import History
 from .loop import ControlLoop, Sample, config_digest
 from .security import Credentials, apply_client_security, resolve_password
-from .twin import server_credentials, start_server
+from .twin import freeze_heap, server_credentials, start_server
 
 __all__ = ["Runtime", "build_loop", "run_runtime", "RUNTIME_NAMESPACE"]
 
@@ -141,11 +144,11 @@ class Runtime:
             rt = rt.model_copy(update=paths)
             self.config = self.config.model_copy(update={"runtime": rt})
         self.loop = build_loop(self.config)
-        self.restored = self.loop.restore_checkpoint()
-        if rt.history:
+        if rt.history:  # before the restore: an interval replayed from the journal has its row
             self.loop.history = History(rt.history, self.loop.kind, flush_every=rt.history_flush,
                                         fsync=rt.durability != "none", background=True)
-        # disk work off the control path, in order: deferred checkpoint fsyncs, history parts
+        self.restored = self.loop.restore_checkpoint()
+        # history parts off the control path (the checkpoint has its own thread: ControlLoop)
         self._io = ThreadPoolExecutor(max_workers=1, thread_name_prefix="papercd-io")
         self._io_pending: list[Any] = []
         self.client: Any = None
@@ -153,9 +156,10 @@ class Runtime:
         self._snodes: dict[str, Any] = {}
         self._stop = asyncio.Event()
         self._written_seq: int | None = None
-        self.cycle_times: list[float] = []  # read + compute + write, wall s, per interval
+        self.cycle_times: list[float] = []  # read + compute + journal + write, wall s, per interval
         self.read_times: list[float] = []
         self.write_times: list[float] = []
+        self.snapshot_times: list[float] = []  # after the write: the state copied for the checkpoint thread
         self.wall_interval = self.loop.ts / rt.time_factor
         self.poll = rt.poll_interval or min(max(self.wall_interval / 50, 2e-4), 0.2)
 
@@ -248,7 +252,7 @@ class Runtime:
                 t_read = time.perf_counter() - t0
             except errors as exc:
                 self.loop.raise_fault("connection", error=type(exc).__name__)
-                self.loop.save_checkpoint()
+                self.loop.save_checkpoint(wait=False)
                 await self._disconnect()
                 await asyncio.sleep(rt.reconnect_delay)
                 continue
@@ -277,10 +281,14 @@ class Runtime:
                     u = self.loop.step(sample)
                     t1 = time.perf_counter()
                     await self._write(u, seq)
-                    t_write = time.perf_counter() - t1
-                    self.cycle_times.append(time.perf_counter() - t0)
+                    t2 = time.perf_counter()
+                    # the command is out: now the checkpoint (its encoding and disk write in the loop's
+                    # checkpoint thread, overlapping the wait for the next sample)
+                    self.loop.save_checkpoint(wait=False)
+                    self.cycle_times.append(t2 - t0)
                     self.read_times.append(t_read)
-                    self.write_times.append(t_write)
+                    self.write_times.append(t2 - t1)
+                    self.snapshot_times.append(time.perf_counter() - t2)
                     self._background_io()
                     last_new = time.perf_counter()
                     await self._publish()
@@ -290,7 +298,7 @@ class Runtime:
                     continue
             except errors as exc:
                 self.loop.raise_fault("connection", error=type(exc).__name__)
-                self.loop.save_checkpoint()
+                self.loop.save_checkpoint(wait=False)
                 await self._disconnect()
                 await asyncio.sleep(rt.reconnect_delay)
                 continue
@@ -302,11 +310,8 @@ class Runtime:
         self._finish_io()
 
     def _background_io(self, force: bool = False) -> None:
-        """After the command is out: the deferred fsync of the checkpoint and due history rows, in order."""
+        """After the command is out: the due history rows, in a worker thread."""
         self._io_pending = [f for f in self._io_pending if not f.done()]
-        rt = self.config.runtime
-        if rt.durability == "deferred" and rt.checkpoint and len(self._io_pending) < 2:
-            self._io_pending.append(self._io.submit(fsync_path, rt.checkpoint))
         h = self.loop.history
         if h is not None:
             due = h.take_due(force)
@@ -318,6 +323,7 @@ class Runtime:
         for f in self._io_pending:
             f.result()
         self._io_pending = []
+        self.loop.close()
 
     def _sample(self, seq: int, dvs: list[Any]) -> Sample:
         dv = dvs[0]
@@ -363,7 +369,9 @@ class Runtime:
                 "Measurement": ([math.nan] if cd else math.nan, vt.Double),
                 "Output": ([0.0] * nout if cd else 0.0, vt.Double),
                 "ManualOutput": ([0.0] * nout if cd else 0.0, vt.Double), "ComputeTime": (0.0, vt.Double),
-                "Limits": (json.dumps(self._limits()), vt.String), "Kind": (self.loop.kind, vt.String)}
+                "Limits": (json.dumps(self._limits()), vt.String), "Kind": (self.loop.kind, vt.String),
+                "RecoveryCount": (0, vt.Int64), "NanCount": (0, vt.Int64),
+                "RecoveryCounts": ([0] * nout, vt.Int64), "NanCounts": ([0] * nout, vt.Int64)}
         if cd:
             init.update(CDProfile=([math.nan], vt.Double), Target=(self.loop.controller.target.tolist(), vt.Double))
         else:
@@ -425,7 +433,11 @@ class Runtime:
             "Sequence": ua.Variant(-1 if snap["seq"] is None else int(snap["seq"]), vt.Int64),
             "Output": ua.Variant(self.loop.u.tolist() if cd else float(self.loop.u[0]), vt.Double),
             "ManualOutput": ua.Variant(self.loop.u_manual.tolist() if cd else float(self.loop.u_manual[0]), vt.Double),
-            "ComputeTime": ua.Variant(float(self.loop.compute_time), vt.Double)}
+            "ComputeTime": ua.Variant(float(self.loop.compute_time), vt.Double),
+            "RecoveryCount": ua.Variant(int(self.loop.recovery_count.sum()), vt.Int64),
+            "NanCount": ua.Variant(int(self.loop.nan_count.sum()), vt.Int64),
+            "RecoveryCounts": ua.Variant(self.loop.recovery_count.tolist(), vt.Int64),
+            "NanCounts": ua.Variant(self.loop.nan_count.tolist(), vt.Int64)}
         if s is not None:
             vals["Measurement"] = ua.Variant(s.value.tolist() if cd else float(s.value[0]), vt.Double)
             vals["Time"] = ua.Variant(float(s.t), vt.Double)
@@ -458,6 +470,7 @@ class Runtime:
 async def _main(config_path: Path, max_intervals: int | None) -> None:
     rt = Runtime(config_path)
     await rt.start()
+    freeze_heap()
     print(f"papercd run ({rt.loop.kind}, {type(rt.loop.controller).__name__}) -> {rt.config.server.endpoint}; mode "
           f"{rt.loop.mode.value}{', restored from the checkpoint' if rt.restored else ''}; Ctrl-C stops", flush=True)
     try:

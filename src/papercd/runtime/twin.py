@@ -51,12 +51,27 @@ from .config import FAULT_KINDS, CDTwinConfig, FaultTable, LoopTwinConfig, load_
 from .security import (Credentials, PasswordUserManager, ReadOnlyAnonymousRuleset, ensure_certificate,
                        resolve_password, server_policies)
 
-__all__ = ["Twin", "TWIN_NAMESPACE", "build_process", "server_credentials", "start_server", "run_twin"]
+__all__ = ["Twin", "TWIN_NAMESPACE", "build_process", "server_credentials", "start_server", "run_twin",
+           "freeze_heap"]
 
 #: the twin's namespace URI (index 2 on a twin server)
 TWIN_NAMESPACE = "urn:papercd:twin"
 
 _log = logging.getLogger("papercd.twin")
+
+
+def freeze_heap() -> None:
+    """Move everything allocated so far out of the garbage collector's sight (``gc.freeze``).
+
+    A long-running server's heap (asyncua, numpy, scipy, the built controller: some 10^5 objects)
+    would otherwise be traversed by every full collection -- a pause of tens to over a hundred
+    milliseconds at an arbitrary point of a control cycle (measured: 175 ms at a load average of 7).
+    What is allocated later is still collected as usual.
+    """
+    import gc
+
+    gc.collect()
+    gc.freeze()
 
 
 def server_credentials(security: Any, base: Path, what: str) -> list[Credentials]:
@@ -450,7 +465,9 @@ class Twin:
             if self.kind == "cd":
                 st.advance(u)
                 if st.step_in_scan == st.ns:
-                    rec = st.finish_scan()
+                    # the gauge's scan (2000 bins x 300 zones: milliseconds) off the event loop: the
+                    # server keeps answering reads meanwhile (of the previous scan), as a plant's would
+                    rec = await asyncio.to_thread(st.finish_scan)
                     await self._publish(rec.scan, rec.t_end)
                     if lock and not self.active("frozen_scan"):
                         await self._wait_command()
@@ -491,6 +508,7 @@ class Twin:
 async def _serve(config_path: Path, duration: float | None) -> None:
     twin = Twin(config_path)
     await twin.start()
+    freeze_heap()
     print(f"papercd twin ({twin.kind}) serving {twin.config.twin.endpoint} at {twin.config.twin.time_factor:g}x "
           "real time; Ctrl-C stops", flush=True)
     try:

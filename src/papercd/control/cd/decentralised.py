@@ -127,9 +127,13 @@ class DecentralisedCD:
         """Whether the beam is in manual."""
         return self.controller.manual
 
-    def state(self) -> dict[str, Any]:
-        """Everything needed to continue exactly: zone controller, applied profile, projector warm start."""
-        return {"controller": self.controller.state(), "u_prev": self._u_prev.copy(),
+    def state(self, *, arrays: bool = False) -> dict[str, Any]:
+        """Everything needed to continue exactly: zone controller, applied profile, projector warm start.
+
+        ``arrays`` is the zone controller's (:meth:`Controller.state`): its entries as numpy copies
+        rather than JSON data, which a checkpoint writer encodes far faster.
+        """
+        return {"controller": self.controller.state(arrays=arrays), "u_prev": self._u_prev.copy(),
                 "last_zone_measurement": self.last_zone_measurement.copy(), "projector": self.projector.state(),
                 "cls": type(self).__name__, "n_zones": self.n_zones}
 
