@@ -117,6 +117,44 @@ def test_exponential_filter_is_the_first_order_recursion():
         MDCDSeparator("median", 1.0, S)
 
 
+def test_invalid_bins_take_no_part_and_the_filter_holds_them():
+    """A scan with NaN bins separates as the scan of its valid bins alone; the filter keeps those bins' values.
+
+    Before, one NaN bin made the scan mean NaN and so every bin's filtered value NaN for good: a CD
+    controller then held every zone on every later scan.
+    """
+    rng = np.random.default_rng(2)
+    scans = 66 + rng.normal(size=(6, 40))
+    off = np.linspace(0, S, 40, endpoint=False)
+    bad = np.zeros(40, bool)
+    bad[[0, 1, 17]] = True
+    scans[3, bad] = np.nan
+    scans[3, 5] = np.inf
+    ok = np.isfinite(scans[3])
+    a = MDCDSeparator("trend", 0.5, S)
+    b = MDCDSeparator("trend", 0.5, S)  # the reference: the valid bins of scan 3 alone
+    outs = []
+    for k in range(6):
+        if k == 3:
+            cd_ref, md_ref, mean_ref = b.separate(scans[3, ok], off[ok])
+            cd, md, mean = a.separate(scans[3], off)
+            assert mean == mean_ref and np.array_equal(cd[ok], cd_ref) and np.isnan(cd[~ok]).all()
+            assert np.array_equal(md[ok], md_ref)
+        before = None if a._filtered is None else a._filtered.copy()
+        outs.append(a.update(scans[k], off)[0])
+        if k == 3:
+            np.testing.assert_array_equal(outs[-1][~ok], before[~ok])  # the missing bins hold their value
+            np.testing.assert_array_equal(outs[-1][ok], before[ok] + 0.5 * (cd_ref - before[ok]))
+        elif k < 3:
+            b.update(scans[k], off)  # the same trend as a's up to scan 3
+    assert np.isfinite(np.array(outs)).all()
+    none = MDCDSeparator("trend", 0.5, S)
+    none.update(scans[0], off)
+    kept = none._filtered.copy()
+    out = none.update(np.full(40, np.nan), off)[0]  # no valid bin: trend and filter untouched
+    assert none._prev_mean == float(np.mean(scans[0])) and np.array_equal(out, kept)
+
+
 # ----------------------------------------------------------------------------- bins to zones
 def test_zone_average_weights():
     mp = ZoneMap(boundaries=np.array([0.0, 4.0, 8.0, 10.5, 12.0]), n_bins=12, bin_width_mm=1.0)

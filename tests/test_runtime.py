@@ -175,11 +175,13 @@ def fault_run(tmp_path_factory):
                 await asyncio.sleep(0.005)
                 if task.done():
                     task.result()
-            # a lost network: connections dropped, new ones refused for 1 s, over three times the twin's
-            # lockstep timeout (0.3 s), so the twin runs on and samples are missed even when a loaded
-            # machine delays this event loop (0.4 s was not always enough at a load average of 17)
+            # a lost network: connections dropped and new ones refused until the twin, its lockstep wait
+            # (0.3 s) timed out, has run on by two samples the runtime never saw -- a condition, not a
+            # duration, so a loaded machine that delays this event loop cannot make it too short
             await proxy.cut()
-            await asyncio.sleep(1.0)
+            cut_seq = twin.seq
+            while twin.seq < cut_seq + 2:
+                await asyncio.sleep(0.01)
             await proxy.restore()
             await asyncio.wait_for(task, timeout=120)
         finally:
@@ -279,11 +281,15 @@ def test_manual_auto_bumpless_and_operator_commands_over_opcua(tmp_path):
                 await obj.call_method("2:SetMode", "manual")
                 seen["mode_after_manual"] = await mode.read_value()
                 u_switch = rt.loop.u[0]
+                # one sample answered in manual before the move (however slowly a loaded machine runs the
+                # runtime): the first manual row is the switch itself
+                await at(rt.loop.last_seq + 1)
                 await obj.call_method("2:SetManualOutput", json.dumps(u_switch + 0.4))
                 await at(200)
                 seen["u_manual"] = rt.loop.u[0]
                 seen["u_switch"] = u_switch
                 await obj.call_method("2:SetMode", "auto")
+                await at(rt.loop.last_seq + 1)  # the first automatic command before the setpoint moves
                 await obj.call_method("2:SetSetpoint", "1.2")
                 await obj.call_method("2:SetParams", json.dumps({"kp": 0.15}))
                 with pytest.raises(ua.UaStatusCodeError):

@@ -135,13 +135,17 @@ def test_cd_tolerates_a_few_nan_bins_and_holds_on_more(tmp_path):
     for k in range(6):
         loop.step(Sample(k, 66 + 0.3 * rng.standard_normal(64)))
     prof = 66 + 0.3 * rng.standard_normal(64)
-    prof[:4] = np.nan  # 6 %: tolerated, those bins held by the controller
+    prof[:4] = np.nan  # 6 %: tolerated, those bins held by the separator's filter
     u = loop.step(Sample(6, prof))
     assert loop.mode.value == "auto" and np.all(np.isfinite(u))
+    # no zone lost its measurement, then or later (one NaN bin used to make every zone's NaN for good)
+    u_clean = loop.step(Sample(7, 66 + 0.3 * rng.standard_normal(64)))
+    assert int(loop.nan_count.sum()) == 0 and not any(e["event"] == "nan_hold" for e in loop.audit.events)
+    assert np.all(np.isfinite(u_clean)) and np.isfinite(loop.separator._filtered).all()
     prof[:16] = np.nan  # 25 %
-    u2 = loop.step(Sample(7, prof))
+    u2 = loop.step(Sample(8, prof))
     assert loop.mode.value == "hold" and loop.status.value == "out_of_specification"
-    np.testing.assert_array_equal(u2, u)
+    np.testing.assert_array_equal(u2, u_clean)
 
 
 def test_checkpoint_restores_exactly_and_refuses_another_config(tmp_path):

@@ -119,6 +119,12 @@ class MDCDSeparator:
     -----
     The per-scan mean of the CD profile is indistinguishable from MD and is
     removed: CD control does not control the mean (MD control does).
+
+    Bins without a valid measurement (NaN, inf: a dropout of part of the
+    sheet) take no part: the scan's mean and mean sample time are those of the
+    valid bins, such a bin's CD value is NaN, and the filter keeps its last
+    value there (a bin with no value yet takes the first valid one). A scan
+    with no valid bin leaves the trend and the filter as they were.
     """
 
     method: str = "trend"
@@ -169,14 +175,24 @@ class MDCDSeparator:
         t = np.asarray(offsets, dtype=float)
         if y.ndim != 1 or t.shape != y.shape:
             raise ValueError(f"scan and offsets must be 1-D of the same length, got {y.shape} and {t.shape}")
-        mean = float(np.mean(y))
+        ok = np.isfinite(y)
+        whole = bool(ok.all())
+        if not whole:  # the valid bins alone (the same arithmetic, so the same bits, as a scan of just them)
+            if not ok.any():
+                return np.full(y.shape, np.nan), np.full(y.shape, np.nan), math.nan
+            y_ok, t_ok = y[ok], t[ok]
+        else:
+            y_ok, t_ok = y, t
+        mean = float(np.mean(y_ok))
         md = np.full(y.shape, mean)
         if self.method == "trend" and self._prev_mean is not None:
             slope = (mean - self._prev_mean) / self.scan_time
-            md = md + slope * (t - t.mean())
+            md = md + slope * (t - t_ok.mean())
         cd = y - md
+        if not whole:
+            cd[~ok] = np.nan
         # A trend over a bidirectional or uneven path can leave a small mean: CD stays zero-mean.
-        return cd - cd.mean(), md, mean
+        return cd - (cd.mean() if whole else np.mean(cd[ok])), md, mean
 
     def update(self, scan: Any, offsets: Any) -> tuple[np.ndarray, np.ndarray]:
         """Separate the next scan and advance the filter.
@@ -193,11 +209,15 @@ class MDCDSeparator:
         """
         cd, md, mean = self.separate(scan, offsets)
         self.last_raw, self.last_mean = cd, mean
-        self._prev_mean = mean
+        if math.isfinite(mean):
+            self._prev_mean = mean
         if self._filtered is None:
             self._filtered = cd.copy()
         else:
-            self._filtered = self._filtered + self.filter_factor * (cd - self._filtered)
+            new = self._filtered + self.filter_factor * (cd - self._filtered)
+            if not np.isfinite(new).all():  # a missing bin keeps its value; one without a value takes cd
+                new = np.where(np.isfinite(cd), np.where(np.isfinite(self._filtered), new, cd), self._filtered)
+            self._filtered = new
         return self._filtered.copy(), md
 
 
