@@ -10,8 +10,10 @@ journal the sample (the small atomic write before the command) and to write
 (one OPC UA Write of the command and its sequence number); the cycle is read
 start to write end. Off the cycle it records the checkpoint: the state copied
 after the write ("snap"), its encoding and atomic write in the checkpoint
-thread ("ckpt", durability as shipped: ``deferred``) and how long an interval
-waited for the previous one ("wait", normally zero). Both processes freeze
+thread ("ckpt", durability as shipped: ``deferred``; a newer state waiting
+replaces an older one, so there may be fewer writes than intervals) and the
+time an interval spent checkpointing a fault or command seen before it
+("wait", normally zero). Both processes freeze
 their start-up heap (``gc.freeze``) as ``papercd run`` / ``papercd twin`` do.
 Over ``--cycles`` intervals (default 1000) it prints p50 / p99 of each, for
 

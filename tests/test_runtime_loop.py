@@ -164,44 +164,57 @@ def test_checkpoint_restores_exactly_and_refuses_another_config(tmp_path):
 
 
 @pytest.mark.parametrize("kind", ["loop", "cd"])
-def test_killed_between_the_command_and_its_checkpoint_the_journal_replays_exactly(tmp_path, kind):
-    """The checkpoint of an interval is written after its command; a kill in between loses nothing.
+def test_killed_before_its_checkpoints_landed_the_journal_replays_exactly(tmp_path, monkeypatch, kind):
+    """An interval's checkpoint is written after its command, in a thread; a kill before it lands loses nothing.
 
-    ``a`` runs as the runtime does (step, command out, checkpoint queued), then steps once more and
-    is "killed" after the command, before that interval's checkpoint: the disk holds the checkpoint
-    of the interval before and the journal of the sample answered. ``b``, restored from those two
-    files, replays the journaled interval and continues bit for bit; ``c``, given the checkpoint
-    alone, does not (the journal is what makes the restart exact).
+    ``a`` runs as the runtime does (step, command out, checkpoint queued without waiting) while its
+    checkpoint thread is held up from interval 20 on (a slow disk), and is "killed" after the
+    command of interval 24: the disk holds the checkpoint of 19 and the journal of samples 20 to 24.
+    ``b``, restored from those two files, replays the five intervals and continues bit for bit;
+    ``c``, given the checkpoint alone, does not (the journal is what makes the restart exact).
     """
     import shutil
+    import threading
+
+    import papercd.runtime.loop as loop_mod
 
     rng = np.random.default_rng(4)
     meas = (lambda k: _y(k)) if kind == "loop" else (lambda k: 66 + 0.3 * rng.standard_normal(64))
-    samples = [Sample(k, meas(k)) for k in range(40)]
+    samples = [Sample(k, meas(k)) for k in range(45)]
     a = _loop(tmp_path / "a", kind)
     for s in samples[:20]:
         a.step(s)
+        a.save_checkpoint(wait=s.seq == 19)  # the checkpoint of 19 in place
+    gate = threading.Event()
+    write = loop_mod.atomic_write_text
+    monkeypatch.setattr(loop_mod, "atomic_write_text", lambda *x, **k: (gate.wait(30), write(*x, **k)))
+    for s in samples[20:25]:
+        a.step(s)
         a.save_checkpoint(wait=False)
-    u20 = a.step(samples[20])
-    a._writer.barrier()  # the checkpoint of interval 19 is in place; 20's was never queued
     copies = {}
     for name, files in (("b", ("state.json", "state.json.journal")), ("c", ("state.json",))):
         (tmp_path / name).mkdir()
         for f in files:
             shutil.copy(tmp_path / "a" / f, tmp_path / name / f)
         copies[name] = _loop(tmp_path / name, kind)
-        assert copies[name].restore_checkpoint()
+    gate.set()
     b, c = copies["b"], copies["c"]
-    assert b.last_seq == 20 and c.last_seq == 19
-    np.testing.assert_array_equal(b.pending["u"], u20)
+    assert b.restore_checkpoint() and c.restore_checkpoint()
+    assert b.last_seq == 24 and c.last_seq == 19
+    np.testing.assert_array_equal(b.pending["u"], a.pending["u"])
     restored = [e for e in b.audit.events if e["event"] == "restored"]
-    assert restored[-1]["replayed"] == 20
+    assert restored[-1]["replayed"] == [20, 21, 22, 23, 24]
     ua = []
-    for s in samples[21:]:
+    for s in samples[25:]:
         ua.append(a.step(s))
+        a.save_checkpoint(wait=False)
         np.testing.assert_array_equal(b.step(s), ua[-1])
-    uc = [c.step(s) for s in samples[21:]]  # sample 20 missed: another trajectory
+    uc = [c.step(s) for s in samples[25:]]  # samples 20 to 24 missed: another trajectory
     assert np.max(np.abs(np.array(uc) - np.array(ua))) > 1e-9
+    a.close()  # the held-up thread wrote the newest state: a restart from it needs no journal
+    d = _loop(tmp_path / "a", kind)
+    assert d.restore_checkpoint() and d.last_seq == 44
+    assert [e for e in d.audit.events if e["event"] == "restored"][-1]["replayed"] == []
 
 
 # --------------------------------------------------------------------------- history replay

@@ -362,11 +362,11 @@ class RuntimeTable(_Section):
     history_flush: int = Field(20, ge=1)
     """[control intervals] Between history writes."""
     durability: Literal["immediate", "deferred", "none"] = "deferred"
-    """When the journal, checkpoint and history reach the disk. The journal of an interval's sample is written
-    before its command, the checkpoint after it in a worker thread; a killed process loses nothing either way.
-    `"immediate"` fsyncs the journal before the command and each checkpoint before the next interval, so a
-    power loss loses nothing either; `"deferred"` fsyncs the checkpoint in the worker thread right after it
-    (a power loss may lose the last intervals); `"none"` never fsyncs."""
+    """When the journal, checkpoint and history reach the disk. The journal (the samples answered since the
+    newest checkpoint) is written before each command, the checkpoint after it in a worker thread; a killed
+    process loses nothing either way. `"immediate"` fsyncs the journal before the command and each checkpoint
+    before it counts as in place, so a power loss loses nothing either; `"deferred"` fsyncs the checkpoint in
+    its thread right after the rename (a power loss may lose the last intervals); `"none"` never fsyncs."""
     max_intervals: int | None = Field(None, ge=1)
     """Stop after this many control intervals; none: run until stopped."""
 

@@ -35,7 +35,7 @@ import inspect
 import json
 import math
 import time
-from concurrent.futures import Future, ThreadPoolExecutor
+import threading
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from enum import Enum
@@ -46,7 +46,8 @@ import numpy as np
 
 from .codec import RecordFile, atomic_write_text, dumps_state, fsync_path, loads_state, read_record
 
-__all__ = ["NE107", "Mode", "Sample", "ControlLoop", "FAULT_STATUS", "AuditLog", "CheckpointError"]
+__all__ = ["NE107", "Mode", "Sample", "ControlLoop", "FAULT_STATUS", "AuditLog", "CheckpointError",
+           "CheckpointWriter"]
 
 
 class NE107(str, Enum):
@@ -149,63 +150,108 @@ class AuditLog:
 
 
 class CheckpointWriter:
-    """The checkpoint's disk writes, in order, in one worker thread: off the control path.
+    """The checkpoint's disk writes in one worker thread, off the control path; the newest state wins.
+
+    A snapshot queued while the thread is still writing an older one replaces any snapshot waiting
+    behind it: the thread never falls behind by more than one write, however short the control
+    interval (the loop's journal covers the intervals whose checkpoint was skipped or is late).
 
     Parameters
     ----------
     path : str or Path
         The checkpoint file.
     durability : {"immediate", "deferred", "none"}
-        ``immediate``: each write is fsynced before it counts as done;
-        ``deferred``: fsynced by a second job right after the rename (a power
-        loss may cost the last intervals, a killed process nothing);
+        ``immediate``: a write is fsynced before it counts as in place;
+        ``deferred``: fsynced right after its rename, in the same thread (a
+        power loss may cost the last intervals, a killed process nothing);
         ``none``: never fsynced.
     """
 
     def __init__(self, path: str | Path, durability: str) -> None:
         self.path = Path(path)
         self.durability = durability
-        self._ex: ThreadPoolExecutor | None = None
-        self._last: Future | None = None  # the newest write (its rename)
-        self._jobs: list[Future] = []
+        self._cond = threading.Condition()
+        self._slot: tuple[int, int | None, dict[str, Any]] | None = None  # (generation, last_seq, snapshot)
+        self._done: tuple[int, int | None] = (0, None)  # newest (generation, last_seq) in place
+        self._error: BaseException | None = None
+        self._thread: threading.Thread | None = None
+        self._closing = False
         self.write_time = 0.0  # wall s of the last write (encode, write, rename; fsync if immediate)
 
-    def _write(self, snapshot: dict[str, Any]) -> None:
-        t0 = time.perf_counter()
-        atomic_write_text(self.path, dumps_state(snapshot), fsync=self.durability == "immediate")
-        self.write_time = time.perf_counter() - t0
+    @property
+    def done(self) -> tuple[int, int | None]:
+        """(generation, last sample number) of the newest checkpoint in place."""
+        with self._cond:
+            return self._done
 
-    def submit(self, snapshot: dict[str, Any], *, wait: bool) -> None:
-        """Queue the write of ``snapshot`` (a state nobody mutates any more); ``wait`` until it is in place."""
-        if self._ex is None:
-            self._ex = ThreadPoolExecutor(max_workers=1, thread_name_prefix="papercd-checkpoint")
-        self._check()
-        self._last = self._ex.submit(self._write, snapshot)
-        self._jobs.append(self._last)
-        if self.durability == "deferred":
-            self._jobs.append(self._ex.submit(fsync_path, self.path))
-        if wait:
-            self._last.result()
+    def submit(self, gen: int, last_seq: int | None, snapshot: dict[str, Any], *, wait: bool) -> None:
+        """Queue ``snapshot`` (a state nobody mutates any more) as generation ``gen``; ``wait`` until it is in place.
 
-    def _check(self) -> None:
-        """Raise what a finished job raised (a full disk is not ignored); forget the finished ones."""
-        done = [f for f in self._jobs if f.done()]
-        self._jobs = [f for f in self._jobs if not f.done()]
-        for f in done:
-            f.result()
+        Raises
+        ------
+        OSError
+            What a previous write raised (a full disk is not ignored).
+        """
+        with self._cond:
+            self._raise()
+            self._slot = (gen, last_seq, snapshot)
+            if self._thread is None:
+                self._closing = False
+                self._thread = threading.Thread(target=self._run, name="papercd-checkpoint", daemon=True)
+                self._thread.start()
+            self._cond.notify_all()
+            while wait and self._done[0] < gen and self._error is None:
+                self._cond.wait()
+            self._raise()
 
-    def barrier(self) -> None:
-        """Wait until the newest checkpoint is in place (its deferred fsync may still run)."""
-        if self._last is not None:
-            self._last.result()
-        self._check()
+    def _raise(self) -> None:
+        if self._error is not None:
+            err, self._error = self._error, None
+            raise err
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                while self._slot is None and not self._closing:
+                    self._cond.wait()
+                if self._slot is None:
+                    return
+                gen, seq, snap = self._slot
+                self._slot = None
+            try:
+                t0 = time.perf_counter()
+                atomic_write_text(self.path, dumps_state(snap), fsync=self.durability == "immediate")
+                self.write_time = time.perf_counter() - t0
+            except BaseException as exc:  # noqa: BLE001 - handed to the control thread
+                with self._cond:
+                    self._error = exc
+                    self._cond.notify_all()
+                continue
+            with self._cond:
+                self._done = (gen, seq)
+                self._cond.notify_all()
+            if self.durability == "deferred":
+                try:
+                    fsync_path(self.path)
+                except OSError as exc:
+                    with self._cond:
+                        self._error = exc
+
+    def assume_done(self, gen: int, last_seq: int | None) -> None:
+        """Record that checkpoint ``gen`` (after sample ``last_seq``) is in place (the one a restart loaded)."""
+        with self._cond:
+            self._done = (gen, last_seq)
 
     def close(self) -> None:
-        """Finish every queued job (fsyncs included) and stop the thread (a new write starts another)."""
-        if self._ex is not None:
-            self._ex.shutdown(wait=True)
-            self._ex = None
-        self._check()
+        """Write what is queued, then stop the thread (a later :meth:`submit` starts another)."""
+        with self._cond:
+            t, self._thread = self._thread, None
+            self._closing = True
+            self._cond.notify_all()
+        if t is not None:
+            t.join()
+        with self._cond:
+            self._raise()
 
 
 def _plain(x: Any) -> Any:
@@ -289,13 +335,14 @@ class ControlLoop:
         self.last_sample: Sample | None = None
         self.history: Any = None
         self.compute_time = 0.0  # controller (and separation) time of the last interval, s
-        self.checkpoint_wait = 0.0  # wall s the last interval waited for the previous checkpoint (normally 0)
+        self.checkpoint_wait = 0.0  # wall s the last interval spent checkpointing a change seen before it (normally 0)
         self.journal_time = 0.0  # wall s of the last interval's journal write (before the command)
         self.nan_count, self.recovery_count = self._controller_counts()
         self._writer = None if not settings.checkpoint else CheckpointWriter(settings.checkpoint,
                                                                               settings.durability)
         self._journal = None if not settings.checkpoint else RecordFile(self.journal_path)
-        self._gen = 0  # checkpoints taken (the journal names the one it continues)
+        self._gen = 0  # checkpoints taken
+        self._journal_samples: list[dict[str, Any]] = []  # answered since the newest checkpoint in place
         self._dirty = True  # the state differs from the newest checkpoint
         self._replaying = False
         st = controller.state
@@ -416,11 +463,11 @@ class ControlLoop:
     def step(self, sample: Sample) -> np.ndarray:
         """One control interval: check the sample, run the controller (or hold), journal, log.
 
-        The state this interval starts from is on the disk first (normally the checkpoint written
-        after the previous command is long in place; a fault seen between samples is checkpointed
-        here); the sample is journaled before the command is returned. The caller writes the command
-        and then calls :meth:`save_checkpoint` with ``wait=False``; a caller that does not leaves it to
-        the next interval.
+        A change of state since the last checkpoint other than an interval's (a fault seen between
+        samples) is checkpointed first; the sample is journaled before the command is returned. The
+        caller writes the command and then calls :meth:`save_checkpoint` with ``wait=False``; a caller
+        that does not is still exact after a kill: the journal keeps every sample since the newest
+        checkpoint.
 
         Parameters
         ----------
@@ -660,7 +707,7 @@ class ControlLoop:
 
     @property
     def journal_path(self) -> Path | None:
-        """The journal beside the checkpoint (``CHECKPOINT.journal``): the sample the newest interval answered."""
+        """The journal beside the checkpoint (``CHECKPOINT.journal``): the samples answered since it."""
         p = self.settings.checkpoint
         return None if not p else Path(f"{p}.journal")
 
@@ -670,35 +717,34 @@ class ControlLoop:
         Parameters
         ----------
         wait : bool
-            Return when the file is in place. ``False`` (after a command is written) queues the
-            write in the checkpoint thread with a snapshot of the state; the next :meth:`step`
-            waits for it if it has not finished by then.
+            Return when the file is in place. ``False`` (after a command is written) hands a
+            snapshot of the state to the checkpoint thread and returns at once.
         """
         if self._writer is None:
             return
         self._gen += 1
         snap = self.state()
         self._dirty = False
-        self._writer.submit(snap, wait=wait)
+        self._writer.submit(self._gen, self.last_seq, snap, wait=wait)
 
     def _checkpoint_barrier(self) -> None:
-        """Before an interval changes the state: the state it starts from is the newest checkpoint, in place."""
-        if self._writer is None:
-            return
-        if self._dirty:
+        """Before an interval: a change of state since the last snapshot (a fault seen between samples, a
+        command) is checkpointed and in place, so the journal's samples are all that follows a checkpoint."""
+        if self._writer is not None and self._dirty:
             self.save_checkpoint()
-        else:
-            self._writer.barrier()
 
     def _write_journal(self, sample: Sample) -> None:
-        """The sample this interval answered and the checkpoint it continued (written before the command)."""
+        """The samples answered since the newest checkpoint in place, this one included (before the command)."""
         if self._writer is None:
             return
-        rec = {"version": 1, "digest": self.digest, "base": self._gen,
-               "sample": {"seq": int(sample.seq), "value": np.asarray(sample.value, dtype=float),
-                          "good": bool(sample.good), "speed": float(sample.speed),
-                          "readback": None if sample.readback is None else np.asarray(sample.readback, dtype=float),
-                          "t": float(sample.t)}}
+        gen, seq = self._writer.done
+        if seq is not None:
+            self._journal_samples = [x for x in self._journal_samples if x["seq"] > seq]
+        self._journal_samples.append({
+            "seq": int(sample.seq), "value": np.asarray(sample.value, dtype=float), "good": bool(sample.good),
+            "speed": float(sample.speed), "t": float(sample.t),
+            "readback": None if sample.readback is None else np.asarray(sample.readback, dtype=float)})
+        rec = {"version": 2, "digest": self.digest, "base": gen, "samples": self._journal_samples}
         self._journal.write(dumps_state(rec).encode("ascii"), fsync=self.settings.durability == "immediate")
 
     def close(self) -> None:
@@ -708,20 +754,30 @@ class ControlLoop:
             self._journal.close()
 
     def restore_checkpoint(self) -> bool:
-        """Load the configured checkpoint if it exists, and replay the journaled interval after it; True when loaded.
+        """Load the configured checkpoint if it exists and replay the journaled intervals after it; True when loaded.
 
-        The checkpoint of interval ``k`` is written after its command; the journal, written before
-        the command, holds the sample ``k`` answered and the checkpoint it started from. A runtime
-        killed after the command of ``k`` went out but before its checkpoint was in place restarts
-        from the checkpoint of ``k - 1`` and runs interval ``k`` again on the journaled sample --
-        the same arithmetic on the same state and input, so the same bits -- without writing its
-        audit events again (they were written before the journal). A journal older than the
-        checkpoint is ignored, and so is one torn by a kill during its own write: the command it
-        precedes was never written, and the restarted runtime computes that interval afresh from
-        the checkpoint -- again the same bits.
+        Interval ``k``'s checkpoint is written after its command, by a thread that may skip a state
+        when a newer one is waiting; the journal, rewritten before every command, holds the samples
+        answered since the newest checkpoint in place (with no other change of state between them:
+        a fault seen between samples or a command is checkpointed, and waited for, before the next
+        interval). A restarted runtime loads the checkpoint and runs again the journaled intervals
+        after it -- the same arithmetic on the same state and inputs, so the same bits -- without
+        writing their audit events again (they were written before the journal). A journal torn by
+        a kill during its own write is ignored: the command it precedes was never written, and the
+        restarted runtime computes that interval afresh from the checkpoint, again the same bits.
+
+        Raises
+        ------
+        CheckpointError
+            The checkpoint or the journal cannot be read, belongs to another configuration, or the
+            journal follows a newer checkpoint than the one found (files mixed up by hand).
         """
         p = self.settings.checkpoint
-        if not p or not Path(p).exists():
+        if not p:
+            return False
+        jp = self.journal_path
+        if not Path(p).exists():
+            jp.unlink(missing_ok=True)  # the journal of a checkpoint moved away: it continues nothing
             return False
         try:
             st = loads_state(Path(p).read_text(encoding="utf-8"))
@@ -729,26 +785,31 @@ class ControlLoop:
             raise CheckpointError(f"cannot read checkpoint {p}: {exc}") from None
         self.load_state(st)
         self._dirty = False  # the state is the checkpoint's
-        jp = self.journal_path
         try:
             rec = read_record(jp)  # None: absent, or torn by a kill before its command was written
             journal = None if rec is None else loads_state(rec.decode("ascii"))
         except (OSError, ValueError) as exc:
             raise CheckpointError(f"cannot read the checkpoint journal {jp}: {exc}") from None
-        replayed = None
-        if (journal is not None and journal.get("digest") == self.digest and journal.get("base") == self._gen
-                and (self.last_seq is None or journal["sample"]["seq"] > self.last_seq)):
-            self._replaying = True
-            self.audit.muted = True
-            try:
-                self.step(Sample(**journal["sample"]))
-            finally:
-                self._replaying = False
-                self.audit.muted = False
-            replayed = self.last_seq
+        todo: list[dict[str, Any]] = []
+        if journal is not None:
+            if journal.get("version") != 2 or journal.get("digest") != self.digest:
+                raise CheckpointError(f"the checkpoint journal {jp} belongs to another runtime configuration")
+            if journal["base"] > self._gen:
+                raise CheckpointError(f"the checkpoint journal {jp} follows checkpoint {journal['base']}, newer "
+                                      f"than {p} ({self._gen})")
+            todo = [x for x in journal["samples"] if self.last_seq is None or x["seq"] > self.last_seq]
+        self._writer.assume_done(self._gen, self.last_seq)
+        self._replaying = True
+        self.audit.muted = True
+        try:
+            for x in todo:
+                self.step(Sample(**x))
+        finally:
+            self._replaying = False
+            self.audit.muted = False
         self.audit.write("restored", checkpoint=str(p), seq=self.last_seq, mode=self.mode.value,
-                         replayed=replayed)
-        if replayed is not None:
+                         replayed=[int(x["seq"]) for x in todo])
+        if todo:
             self.save_checkpoint()
         self._dirty = False
         return True
