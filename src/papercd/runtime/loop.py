@@ -209,6 +209,11 @@ class CheckpointWriter:
             err, self._error = self._error, None
             raise err
 
+    def _write(self, snapshot: dict[str, Any]) -> None:
+        t0 = time.perf_counter()
+        atomic_write_text(self.path, dumps_state(snapshot), fsync=self.durability == "immediate")
+        self.write_time = time.perf_counter() - t0
+
     def _run(self) -> None:
         while True:
             with self._cond:
@@ -219,9 +224,7 @@ class CheckpointWriter:
                 gen, seq, snap = self._slot
                 self._slot = None
             try:
-                t0 = time.perf_counter()
-                atomic_write_text(self.path, dumps_state(snap), fsync=self.durability == "immediate")
-                self.write_time = time.perf_counter() - t0
+                self._write(snap)
             except BaseException as exc:  # noqa: BLE001 - handed to the control thread
                 with self._cond:
                     self._error = exc
