@@ -152,9 +152,11 @@ class AuditLog:
 class CheckpointWriter:
     """The checkpoint's disk writes in one worker thread, off the control path; the newest state wins.
 
-    A snapshot queued while the thread is still writing an older one replaces any snapshot waiting
-    behind it: the thread never falls behind by more than one write, however short the control
-    interval (the loop's journal covers the intervals whose checkpoint was skipped or is late).
+    A snapshot queued while the thread is still writing an older one, or within :attr:`min_gap` of
+    the last write, replaces any snapshot waiting behind it: the thread never falls behind by more
+    than one write, and a loop of a few milliseconds does not keep it (and the interpreter lock it
+    takes to encode) busy all the time -- the loop's journal covers the intervals whose checkpoint
+    was skipped or is late. A waiting :meth:`submit` is written at once.
 
     Parameters
     ----------
@@ -167,10 +169,14 @@ class CheckpointWriter:
         ``none``: never fsynced.
     """
 
+    #: wall s between two writes at least (unless one is waited for)
+    min_gap = 0.05
+
     def __init__(self, path: str | Path, durability: str) -> None:
         self.path = Path(path)
         self.durability = durability
         self._cond = threading.Condition()
+        self._urgent = False
         self._slot: tuple[int, int | None, dict[str, Any]] | None = None  # (generation, last_seq, snapshot)
         self._done: tuple[int, int | None] = (0, None)  # newest (generation, last_seq) in place
         self._error: BaseException | None = None
@@ -195,6 +201,7 @@ class CheckpointWriter:
         with self._cond:
             self._raise()
             self._slot = (gen, last_seq, snapshot)
+            self._urgent = self._urgent or wait
             if self._thread is None:
                 self._closing = False
                 self._thread = threading.Thread(target=self._run, name="papercd-checkpoint", daemon=True)
@@ -215,14 +222,22 @@ class CheckpointWriter:
         self.write_time = time.perf_counter() - t0
 
     def _run(self) -> None:
+        next_ok = 0.0
         while True:
             with self._cond:
-                while self._slot is None and not self._closing:
-                    self._cond.wait()
-                if self._slot is None:
-                    return
+                while True:
+                    if self._slot is None:
+                        if self._closing:
+                            return
+                        self._cond.wait()
+                        continue
+                    left = next_ok - time.perf_counter()
+                    if left <= 0 or self._urgent or self._closing:
+                        break
+                    self._cond.wait(left)
                 gen, seq, snap = self._slot
                 self._slot = None
+                self._urgent = False
             try:
                 self._write(snap)
             except BaseException as exc:  # noqa: BLE001 - handed to the control thread
@@ -233,6 +248,7 @@ class CheckpointWriter:
             with self._cond:
                 self._done = (gen, seq)
                 self._cond.notify_all()
+            next_ok = time.perf_counter() + self.min_gap
             if self.durability == "deferred":
                 try:
                     fsync_path(self.path)
@@ -345,7 +361,7 @@ class ControlLoop:
                                                                               settings.durability)
         self._journal = None if not settings.checkpoint else RecordFile(self.journal_path)
         self._gen = 0  # checkpoints taken
-        self._journal_samples: list[dict[str, Any]] = []  # answered since the newest checkpoint in place
+        self._journal_samples: list[tuple[int, str]] = []  # (seq, encoded) answered since the newest checkpoint
         self._dirty = True  # the state differs from the newest checkpoint
         self._replaying = False
         st = controller.state
@@ -733,7 +749,7 @@ class ControlLoop:
     def _checkpoint_barrier(self) -> None:
         """Before an interval: a change of state since the last snapshot (a fault seen between samples, a
         command) is checkpointed and in place, so the journal's samples are all that follows a checkpoint."""
-        if self._writer is not None and self._dirty:
+        if self._writer is not None and self._dirty and not self._replaying:
             self.save_checkpoint()
 
     def _write_journal(self, sample: Sample) -> None:
@@ -742,13 +758,15 @@ class ControlLoop:
             return
         gen, seq = self._writer.done
         if seq is not None:
-            self._journal_samples = [x for x in self._journal_samples if x["seq"] > seq]
-        self._journal_samples.append({
+            self._journal_samples = [x for x in self._journal_samples if x[0] > seq]
+        # each sample encoded once: the record is their encodings joined (strict JSON, read by loads_state)
+        self._journal_samples.append((int(sample.seq), dumps_state({
             "seq": int(sample.seq), "value": np.asarray(sample.value, dtype=float), "good": bool(sample.good),
             "speed": float(sample.speed), "t": float(sample.t),
-            "readback": None if sample.readback is None else np.asarray(sample.readback, dtype=float)})
-        rec = {"version": 2, "digest": self.digest, "base": gen, "samples": self._journal_samples}
-        self._journal.write(dumps_state(rec).encode("ascii"), fsync=self.settings.durability == "immediate")
+            "readback": None if sample.readback is None else np.asarray(sample.readback, dtype=float)})))
+        head = dumps_state({"version": 2, "digest": self.digest, "base": gen})
+        text = f'{head[:-1]},"samples":[{",".join(e for _, e in self._journal_samples)}]}}'
+        self._journal.write(text.encode("ascii"), fsync=self.settings.durability == "immediate")
 
     def close(self) -> None:
         """Finish the queued checkpoint writes (and their fsyncs); close the journal."""
