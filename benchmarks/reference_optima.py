@@ -46,7 +46,8 @@ from papercd.tuning.robust import _Search, uncertainty_set  # noqa: E402
 from _objective import PAPER_PLANT, PenaltyObjective  # noqa: E402
 
 OUT = Path(__file__).resolve().parents[1] / "tests" / "data" / "reference_optima.json"
-KINDS = ("pi", "filtered_smith_pi", "fuzzy_pid_smith", "ladrc", "delayed_input_adrc", "padrc", "mpadrc")
+KINDS = ("pi", "filtered_smith_pi", "fuzzy_pid_smith", "ladrc", "ladrc2", "nladrc", "delayed_input_adrc", "padrc",
+         "mpadrc")
 MODEL_ARGS = {"delayed_input_adrc": "delay", "padrc": "model", "mpadrc": "model", "fuzzy_pid_smith": "model",
               "filtered_smith_pi": "model"}
 

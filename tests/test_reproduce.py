@@ -127,7 +127,8 @@ def test_fronts_table_is_what_its_parameters_give(quick_run):
     out, _ = quick_run
     fr = pd.read_csv(out / "fronts.csv")
     assert set(fr.bound) == {"ms_max", "tv_max"}
-    assert set(fr.controller) >= {"M-PADRC", "PADRC", "FuzzyPID-FSmith", "ADRC", "PI (tuned)", "Filtered Smith PI"}
+    assert set(fr.controller) == {"M-PADRC", "PADRC", "FuzzyPID-FSmith", "ADRC", "PI (tuned)", "Filtered Smith PI",
+                                  "LADRC2", "NLADRC"}
     nominal = pc.FOPDT(1.14, 2.43, 8.0)
     plants = uncertainty_set(nominal)
     kinds = {"M-PADRC": "mpadrc", "PI (tuned)": "pi", "Filtered Smith PI": "filtered_smith_pi"}

@@ -14,7 +14,7 @@ __all__ = ["fig_fronts", "ranking", "rank_text", "fig_kicks"]
 
 #: one colour and marker per controller, the same in every figure of the report's fronts
 _STYLE = {"M-PADRC": ("C3", "o"), "PADRC": ("C1", "s"), "FuzzyPID-FSmith": ("C2", "^"), "ADRC": ("C4", "v"),
-          "PI (tuned)": ("C0", "D"), "Filtered Smith PI": ("C5", "P")}
+          "PI (tuned)": ("C0", "D"), "Filtered Smith PI": ("C5", "P"), "LADRC2": ("C6", "X"), "NLADRC": ("C7", "*")}
 
 
 #: colours and markers for controllers added to the comparison later (in the order they are first drawn)

@@ -229,7 +229,9 @@ def _margin_rows(set_name: str, spec: ControllerSpec, cases: dict[str, Any],
 #: gets its two fronts, its limited variant, its Monte Carlo run and its rows in every table and figure; a new kind
 #: (one with a ``search_space``) is compared by adding its row here, nothing else.
 FAIR_KINDS = {"M-PADRC": "mpadrc", "PADRC": "padrc", "FuzzyPID-FSmith": "fuzzy_pid_smith", "ADRC": "ladrc",
-              "PI (tuned)": "pi", "Filtered Smith PI": "filtered_smith_pi"}
+              "PI (tuned)": "pi", "Filtered Smith PI": "filtered_smith_pi",
+              # beyond the paper (issue 22): second-order linear ADRC and Han's nonlinear ADRC
+              "LADRC2": "ladrc2", "NLADRC": "nladrc"}
 
 
 def _workers(quick: bool, n_tasks: int) -> int:
@@ -266,7 +268,7 @@ def _pool_map(fn: Callable[..., Any], tasks: list[tuple], workers: int,
 
 
 #: the Pareto fronts: Ms bounds (TV at the tuner's default) and TV bounds (Ms at MS_MAX)
-MS_FRONT = {"quick": (1.5, 1.7, 2.0), "full": (1.3, 1.4, 1.5, 1.6, 1.7, 1.8, 2.0)}
+MS_FRONT = {"quick": (1.5, 1.7), "full": (1.3, 1.4, 1.5, 1.6, 1.7, 1.8, 2.0)}
 TV_FRONT = {"quick": (3.0,), "full": (1.6, 2.0, 3.0, 4.5)}
 #: actuator limits of the "limited" tuning (illustrative: the paper gives none), see the report
 ACTUATOR = {"u_min": -2.0, "u_max": 2.0, "rate_limit": 0.5}

@@ -337,6 +337,12 @@ def _tuning_section(doc: Document, rep: Any) -> None:
         rows.append(dict(controller=label, kind=d["kind"], box="; ".join(f"{k} [{lo:.4g}, {hi:.4g}]"
                                                                          for k, (lo, hi) in box.items())))
     doc.table(rows)
+    nonlinear = [label for label, d in det.items() if d["kind"] == "nladrc"]
+    if nonlinear:
+        doc.text(f"{', '.join(nonlinear)} is nonlinear (Han's `fal`): the Ms bound and the stability check apply "
+                 "to its linearisation at the origin (`linear_form`, exact while every error stays inside the "
+                 "linear zone |e| <= delta), which the frequency-domain check cannot see beyond; its IAE, TV and "
+                 "kick are those of the simulated nonlinear loop.")
     doc.text("The tuner's evidence of its own convergence: the best objective of each restart (restarts that "
              "agree found the same optimum), the parameters that end on a bound of the box, and the constraints "
              "that bind at the optimum (plants numbered as in `uncertainty_set`: 8 corners, then the nominal, 8):")
