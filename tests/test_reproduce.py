@@ -13,7 +13,9 @@ from papercd.report.claims import FAILS, HOLDS, RETUNE, UNTESTABLE, effective_de
 from papercd.report.specs import table1_specs
 
 
-@pytest.fixture(scope="module")
+# session scope: a module-scoped fixture is set up again whenever an xdist worker comes back to this module
+# after a test of another one (worksteal interleaves them), and the quick run is the suite's longest setup
+@pytest.fixture(scope="session")
 def quick_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("repro") / "report"
     result = CliRunner().invoke(app, ["reproduce", "--quick", "--out", str(out)])

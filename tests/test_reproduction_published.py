@@ -25,10 +25,13 @@ NOMINAL = pc.FOPDT(1.14, 2.43, 8.0)
 REF = {(e["kind"], e["ms_max"]): e
        for e in json.loads((ROOT / "tests" / "data" / "reference_optima.json").read_text())["entries"]}
 LABELS = {"M-PADRC": "mpadrc", "PI (tuned)": "pi", "Filtered Smith PI": "filtered_smith_pi"}
+# issue 22's extra rows: their headline points (LADRC2's Ms <= 1.6 front point is 6.6 % above its reference, so it
+# is not among the converged front points checked below)
+HEADLINE = {**LABELS, "LADRC2": "ladrc2", "NLADRC": "nladrc"}
 
 
 def _objective(kind, params):
-    extra = {"model": NOMINAL} if kind not in ("pi", "ladrc") else {}
+    extra = {"model": NOMINAL} if kind not in ("pi", "ladrc", "ladrc2", "nladrc") else {}
     plants = uncertainty_set(NOMINAL)
     worst = 0.0
     for i in range(plants.batch_size):
@@ -39,9 +42,9 @@ def _objective(kind, params):
     return worst, ms
 
 
-@pytest.mark.parametrize("label", sorted(LABELS))
+@pytest.mark.parametrize("label", sorted(HEADLINE))
 def test_published_headline_parameters_are_converged(label):
-    kind = LABELS[label]
+    kind = HEADLINE[label]
     fair = tomllib.loads((DOC / "parameters.toml").read_text())["fairly tuned"][label]
     params = {k: v for k, v in fair.items() if k not in ("kind", "source", "notes", "ts", "model")}
     worst, ms = _objective(kind, params)
