@@ -23,7 +23,10 @@ Then the dynamic CD-MPC (``--part mpc``):
   (``ratio_to_best``) and against the static oracle (``ratio_to_best_static``),
   and the CD-MPC's performance prediction against the simulated one
   (``benchmarks/study_cd_mpc.py`` studies the gap); ``mpc+kalman`` is the
-  CD-MPC with ``disturbance_model = "kalman"`` and light penalties (``KALMAN``).
+  CD-MPC with ``disturbance_model = "kalman"`` and light penalties (``KALMAN``),
+  ``mpc+kalman+fit`` the same with the joint least-squares MD/CD separation
+  (``separation = "fit"``, its defaults; ``benchmarks/study_cd_separation.py``
+  measures the separation's share of the gap).
 
 BLAS is pinned to one thread and the process to one CPU before numpy is
 imported. Run::
@@ -186,13 +189,17 @@ def _ratios(cfg: dict, kinds: list[str]) -> dict:
     out = {}
     for label in kinds:
         # "mpc+kalman": the CD-MPC with the Kalman disturbance model and light penalties (its filter averages)
-        kind, _, estimate = label.partition("+")
+        # "+fit": the same with the joint least-squares MD/CD separation (separation = "fit", its defaults)
+        kind, *extra = label.split("+")
+        estimate = "kalman" if "kalman" in extra else ""
         c = {**cfg, "control": {k: v for k, v in cfg["control"].items()
                                 if kind == "mpc" or k not in ("horizon", "control_horizon", "weight_move",
                                                               "formulation")}}
         c["control"]["kind"] = kind
         if estimate == "kalman":
             c["control"].update(KALMAN if "beam" not in cfg else {k: v for k, v in KALMAN.items() if k != "weight_u"})
+        if "fit" in extra:
+            c["scanner"] = {**c["scanner"], "separation": "fit"}
         setup = build_cd(c)
         common = dict(gauge=setup.gauge, separator=setup.separator, disturbance=setup.disturbance,
                       dt=c["run"]["dt"], speed=setup.speed)
@@ -237,15 +244,15 @@ def mpc_part(args) -> None:
               f"condensed step {res['condensed+kalman']['step_max']:.3f} s wall, "
               f"{res['condensed+kalman']['cpu_max']:.3f} s CPU, set-up {res['condensed+kalman']['setup']:.2f} s")
     print("\nShipped examples: CD 2-sigma (true profile; measured in brackets) against the best achievable")
-    for name, kinds in (("cd_mpc_64.toml", ["mpc", "mpc+kalman", "qp", "pi", "mpadrc"]),
-                        ("cd_two_beams.toml", ["mpc", "mpc+kalman"])):
+    for name, kinds in (("cd_mpc_64.toml", ["mpc", "mpc+kalman", "mpc+kalman+fit", "qp", "pi", "mpadrc"]),
+                        ("cd_two_beams.toml", ["mpc", "mpc+kalman", "mpc+kalman+fit"])):
         cfg = tomllib.loads((EXAMPLES / name).read_text())
         rat = _ratios(cfg, kinds)
         for kind, r in rat.items():
             pred = "" if r["predicted"] is None else (f", predicted {r['predicted']:.4f} "
                                                       f"({100 * r['prediction_error']:+.1f} %; steady state "
                                                       f"alone {r['steady']:.4f})")
-            print(f"  {name:<18} {kind:<10} after {r['after']:.4f} g/m2 [{r['after_measured']:.4f}], best achievable "
+            print(f"  {name:<18} {kind:<14} after {r['after']:.4f} g/m2 [{r['after_measured']:.4f}], best achievable "
                   f"{r['best']:.4f} (static oracle {r['static']:.4f}, unpredictable {r['unpred']:.4f}) "
                   f"[{r['best_measured']:.4f}: measurement error {r['error_meas']:.4f}], ratio {r['ratio']:.3f} "
                   f"[{r['ratio_measured']:.3f}] (to the static oracle {r['ratio_static']:.3f})"

@@ -105,8 +105,12 @@ class ScannerConfig(Table):
     """[-] Alternate the scan direction."""
     seed: Seed = 0
     """[-] Seed of the scanner noise."""
-    separation: Literal["mean", "trend"] = "trend"
-    """[-] MD/CD separation: `mean` removes each scan's mean, `trend` also its linear MD trend."""
+    separation: Literal["mean", "trend", "fit"] = "trend"
+    """[-] MD/CD separation: `mean` removes each scan's mean, `trend` also its linear MD trend, `fit` a polynomial MD trend in time fitted jointly with a fixed CD profile over the last `fit_scans` scans (each bin at its sample time)."""
+    fit_scans: integer(ge=2, le=50) = 3
+    """[-] `separation = "fit"`: scans in the least-squares window."""
+    fit_degree: integer(ge=1, le=5) = 2
+    """[-] `separation = "fit"`: degree of the MD polynomial (at most `fit_scans - 1`)."""
     filter_factor: _Fraction = 0.6
     """[-] Exponential filter across scans, `cd_f += alpha (cd - cd_f)` (1: none)."""
 
@@ -550,7 +554,7 @@ def build_cd(config: Any) -> CDSetup:
                      shift_mm=cfg.misalignment.shift_mm, shrinkage_error=cfg.misalignment.shrinkage_error)
     gauge = ScanningGauge(mc.n_bins, sc.scan_time, noise_std=sc.noise_std, bidirectional=sc.bidirectional,
                           seed=sc.seed)
-    sep = MDCDSeparator(sc.separation, sc.filter_factor, sc.scan_time)
+    sep = MDCDSeparator(sc.separation, sc.filter_factor, sc.scan_time, sc.fit_scans, sc.fit_degree)
     d = cfg.disturbance
     md = None
     if d.md_amplitude > 0:

@@ -9,10 +9,12 @@ on a CD profile from which the MD part has been separated
 (docs/cd-process.md):
 
 * :class:`ScanningGauge` -- sample times of each bin, white scanner noise;
-* :class:`MDCDSeparator` -- per-scan mean removal (``"mean"``) or mean
+* :class:`MDCDSeparator` -- per-scan mean removal (``"mean"``), mean
   removal plus the causal MD trend within the scan (``"trend"``, removes the
-  tilt of a linear MD change exactly), then exponential filtering across
-  scans;
+  tilt of a linear MD change exactly) or a joint least-squares fit of a
+  polynomial MD trend and a fixed CD profile over the last few scans, each
+  bin at its own sample time (``"fit"``, removes an MD polynomial of the
+  fit's degree exactly), then exponential filtering across scans;
 * :func:`zone_average_matrix` -- the bins-to-zones *average* (bin overlap
   weights on the controller's map, with edge padding for zones that run
   off the sheet).
@@ -32,7 +34,7 @@ from .cd import PADDING_MODES, ZoneMap, padding_matrix
 __all__ = ["ScanningGauge", "MDCDSeparator", "zone_average_matrix", "SEPARATION_METHODS"]
 
 #: MD/CD separation methods.
-SEPARATION_METHODS = ("mean", "trend")
+SEPARATION_METHODS = ("mean", "trend", "fit")
 
 
 @dataclass
@@ -100,20 +102,37 @@ class MDCDSeparator:
 
     Parameters
     ----------
-    method : {"mean", "trend"}
+    method : {"mean", "trend", "fit"}
         ``"mean"``: the MD estimate of a scan is its mean, constant over the
         scan; a change of the MD level *during* the scan leaks into the CD
         profile as a tilt. ``"trend"``: the MD estimate varies linearly within
         the scan, ``md(t) = m_k + (m_k - m_{k-1}) / scan_time (t - tbar)``
         (``tbar`` the scan's mean sample time), the causal extrapolation from
         the last two scan means; it removes the tilt of a linear MD change
-        exactly and most of a slow one.
+        exactly and most of a slow one. ``"fit"``: the MD/CD separation with
+        time alignment, by least squares over the last ``fit_scans`` scans
+        (this one included): every valid bin ``j`` of scan ``i`` is modelled
+        as ``c_j + md(t_ij)``, ``c`` a CD profile fixed over those scans and
+        ``md`` a polynomial of degree ``fit_degree`` in time, ``t_ij`` the
+        bin's own sample time; the CD profile of this scan is the scan minus
+        the fitted ``md`` at its bins' times (then mean-free). It removes an
+        MD polynomial of that degree exactly, whatever the CD profile; the
+        CD profile must not change much over the window (a CD change that is
+        tilted across the scan's path is partly taken for MD).
     filter_factor : float
         Exponential filter across scans, ``cd_f = cd_f + alpha (cd - cd_f)``,
         ``alpha`` in ``(0, 1]`` (1: no filtering). Its mean delay is
         ``(1 - alpha)/alpha`` scans.
     scan_time : float
-        Scan time, seconds (for the trend's slope).
+        Scan time, seconds (for the trend's slope; with ``"fit"``, scan ``i``
+        scans ago started ``i scan_time`` before this one).
+    fit_scans : int
+        ``"fit"``: scans in the least-squares window, in ``[2, 50]``
+        (fewer while the separator has seen fewer). Default 3 with degree 2:
+        the smallest window that removes a curving (quadratic) MD exactly.
+    fit_degree : int
+        ``"fit"``: degree of the MD polynomial, in ``[1, 5]`` (at most
+        ``fit_scans - 1``; lower while the window holds fewer scans).
 
     Notes
     -----
@@ -124,14 +143,20 @@ class MDCDSeparator:
     sheet) take no part: the scan's mean and mean sample time are those of the
     valid bins, such a bin's CD value is NaN, and the filter keeps its last
     value there (a bin with no value yet takes the first valid one). A scan
-    with no valid bin leaves the trend and the filter as they were.
+    with no valid bin leaves the trend and the filter as they were (with
+    ``"fit"`` it takes its place in the window, contributing nothing).
     """
 
     method: str = "trend"
     filter_factor: float = 1.0
     scan_time: float = 20.0
+    fit_scans: int = 3
+    fit_degree: int = 2
     _prev_mean: float | None = field(default=None, init=False, repr=False)
     _filtered: np.ndarray | None = field(default=None, init=False, repr=False)
+    # "fit": the last scans (rows, oldest first) and their bins' sample offsets within their own scan
+    _hist_y: np.ndarray | None = field(default=None, init=False, repr=False)
+    _hist_t: np.ndarray | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         if self.method not in SEPARATION_METHODS:
@@ -141,6 +166,14 @@ class MDCDSeparator:
             raise ValueError(f"filter_factor must be in (0, 1], got {self.filter_factor!r}")
         self.filter_factor = a
         self.scan_time = check_scalar_positive("scan_time", self.scan_time)
+        for name, lo, hi in (("fit_scans", 2, 50), ("fit_degree", 1, 5)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or int(v) != v or not lo <= int(v) <= hi:
+                raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {v!r}")
+            setattr(self, name, int(v))
+        if self.fit_degree > self.fit_scans - 1:
+            raise ValueError(f"fit_degree must be at most fit_scans - 1 = {self.fit_scans - 1}, "
+                             f"got {self.fit_degree!r}")
 
     @property
     def filter_delay_scans(self) -> float:
@@ -151,6 +184,40 @@ class MDCDSeparator:
         """Forget past scans."""
         self._prev_mean = None
         self._filtered = None
+        self._hist_y = None
+        self._hist_t = None
+
+    def _fit_md(self, y: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """``"fit"``: the polynomial MD trend at this scan's sample times (up to a constant)."""
+        s = self.scan_time
+        if self._hist_y is None:
+            ys, ts = y[None, :], t[None, :]
+        else:
+            n_old = self._hist_y.shape[0]
+            ys = np.vstack([self._hist_y, y[None, :]])
+            # scan i scans ago started i scan times before this one
+            ts = np.vstack([self._hist_t - s * np.arange(n_old, 0, -1)[:, None], t[None, :]])
+        n_sc = ys.shape[0]
+        deg = min(self.fit_degree, n_sc - 1)
+        if deg < 1:
+            return np.zeros_like(y)
+        ok = np.isfinite(ys)
+        # time scaled to the window, centred on this scan: a well-conditioned monomial basis
+        tc = float(np.mean(t[ok[-1]])) if ok[-1].any() else float(np.mean(t))
+        tau = (ts - tc) / (s * n_sc)
+        phi = tau[..., None] ** np.arange(1, deg + 1)  # (scans, bins, degree)
+        # the fixed CD profile eliminated exactly: each bin's deviations from its mean over its valid scans
+        use = ok & (ok.sum(axis=0) >= 2)[None, :]
+        if not use.any():
+            return np.zeros_like(y)
+        w = use.astype(float)
+        nb = np.maximum(w.sum(axis=0), 1.0)
+        y0 = np.where(use, ys, 0.0)
+        ybar = y0.sum(axis=0) / nb
+        phibar = (phi * w[..., None]).sum(axis=0) / nb[:, None]
+        # a small least squares in the polynomial's coefficients (numpy's SVD solver: rank-safe)
+        beta, *_ = np.linalg.lstsq((phi - phibar[None, :, :])[use], (y0 - ybar[None, :])[use], rcond=None)
+        return phi[-1] @ beta
 
     def separate(self, scan: Any, offsets: Any) -> tuple[np.ndarray, np.ndarray, float]:
         """Split one scan without updating any state.
@@ -188,6 +255,10 @@ class MDCDSeparator:
         if self.method == "trend" and self._prev_mean is not None:
             slope = (mean - self._prev_mean) / self.scan_time
             md = md + slope * (t - t_ok.mean())
+        elif self.method == "fit":
+            trend = self._fit_md(y, t)
+            # the constant: the fitted MD averaged over the valid bins is the scan's mean
+            md = md + trend - float(np.mean(trend[ok]))
         cd = y - md
         if not whole:
             cd[~ok] = np.nan
@@ -209,6 +280,15 @@ class MDCDSeparator:
         """
         cd, md, mean = self.separate(scan, offsets)
         self.last_raw, self.last_mean = cd, mean
+        if self.method == "fit":
+            y = np.asarray(scan, dtype=float)[None, :]
+            t = np.asarray(offsets, dtype=float)[None, :]
+            if self._hist_y is None or self._hist_y.shape[1] != y.shape[1]:
+                self._hist_y, self._hist_t = y.copy(), t.copy()
+            else:
+                keep = self.fit_scans - 1
+                self._hist_y = np.vstack([self._hist_y, y])[-keep:]
+                self._hist_t = np.vstack([self._hist_t, t])[-keep:]
         if math.isfinite(mean):
             self._prev_mean = mean
         if self._filtered is None:

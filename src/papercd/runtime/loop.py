@@ -690,7 +690,7 @@ class ControlLoop:
         sep = None
         if self.separator is not None:
             sep = {k: copy.deepcopy(getattr(self.separator, k, None)) for k in ("_prev_mean", "_filtered", "last_raw",
-                                                                                 "last_mean")}
+                                                                                 "last_mean", "_hist_y", "_hist_t")}
         cp = lambda a: None if a is None else np.array(a, copy=True)  # noqa: E731
         ctrl = self.controller.state(arrays=True) if self._state_arrays else self.controller.state()
         return {"version": 1, "digest": self.digest, "kind": self.kind, "generation": self._gen,
