@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ast
+import functools
 import importlib
 import inspect
 import pkgutil
@@ -17,14 +18,16 @@ SOURCES = sorted((ROOT / "src").rglob("*.py")) + sorted((ROOT / "tests").rglob("
     + sorted((ROOT / "benchmarks").rglob("*.py"))
 
 
-def _imports(path: Path):
+@functools.lru_cache(maxsize=None)
+def _imports(path: Path) -> tuple:
+    """(line, imported name, alias) of every absolute import in a file (parsed once for both tests below)."""
+    found = []
     for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
         if isinstance(node, ast.Import):
-            for a in node.names:
-                yield node.lineno, a.name, a.asname
+            found += [(node.lineno, a.name, a.asname) for a in node.names]
         elif isinstance(node, ast.ImportFrom) and not node.level:
-            for a in node.names:
-                yield node.lineno, f"{node.module}.{a.name}", a.asname
+            found += [(node.lineno, f"{node.module}.{a.name}", a.asname) for a in node.names]
+    return tuple(found)
 
 
 def test_python_control_is_imported_as_ct():
@@ -94,7 +97,8 @@ def _unknown_keyword_calls():
     from papercd.control.cd import design_cd
     from papercd.control.registry import make_controller
 
-    proc = build_cd({"machine": {"n_zones": 8, "n_bins": 40}}).process
+    # the process only: without kind "none" every case paid for the default controller's design (~1 s of CPU)
+    proc = build_cd({"machine": {"n_zones": 8, "n_bins": 40}, "control": {"kind": "none"}}).process
     return {
         "papercd.control.registry.make_controller": lambda: make_controller("pi", kp=1.0, ki=0.1, ts=0.1, kq=1),
         "papercd.control.base.Controller.set_params": lambda: pc.PI(1.0, 0.1, ts=0.1).set_params(kq=1.0),
