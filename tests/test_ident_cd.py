@@ -16,7 +16,7 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from papercd.app.cd import CDConfig, build_cd, run_cd_config
+from papercd.app.cd import CDConfig, build_cd
 from papercd.app.identify_cd import write_bump_test
 from papercd.cli import app
 from papercd.ident import BumpTest, IdentificationError, identify_cd
@@ -147,7 +147,7 @@ def test_identify_cd_command_and_the_model_in_papercd_cd(tmp_path):
     assert r.exit_code == 2 and "control.model.boundaries has 65 values" in r.stderr
 
 
-def test_a_model_table_equal_to_the_nominal_model_changes_nothing(tmp_path):
+def test_a_model_table_equal_to_the_nominal_model_changes_nothing():
     """[control.model] with the process's own map, response and dynamics gives the default run exactly."""
     base = {"machine": {"n_zones": 24, "n_bins": 120}, "run": {"n_scans": 10},
             "disturbance": {"smooth_std": 0.5, "seed": 2}, "control": {"kind": "pi"}}
@@ -155,8 +155,13 @@ def test_a_model_table_equal_to_the_nominal_model_changes_nothing(tmp_path):
     proc = setup.process
     model = {"gain": 1.14, "time_constant": 2.43, "delay": 8.0, "width": 2.2, "attenuation": 7.0,
              "divergence": 0.15, "boundaries": proc.model_map.boundaries.tolist()}
-    with_model = {**base, "control": {"kind": "pi", "model": model}}
-    a = run_cd_config(base, tmp_path / "a")
-    b = run_cd_config(with_model, tmp_path / "b")
-    for k in ("two_sigma_after", "picketing_after", "actuator_two_sigma"):
-        assert a[k] == b[k]
+    with_model = build_cd({**base, "control": {"kind": "pi", "model": model}})
+    assert with_model.info.pop("controller_model") == "control.model"  # the table was taken, not ignored
+    assert with_model.info == setup.info  # the same design
+    # the closed loop papercd cd runs (its figures and files are tested in test_cd_sim.py): the same bits
+    runs = [simulate_cd(s.process, s.controller, 10, gauge=s.gauge, separator=s.separator,
+                        disturbance=s.disturbance, dt=s.config.run.dt, speed=s.speed,
+                        control_start=s.config.control.start_scan) for s in (setup, with_model)]
+    np.testing.assert_array_equal(runs[0].u, runs[1].u)
+    np.testing.assert_array_equal(runs[0].scan, runs[1].scan)
+    assert np.ptp(runs[0].u) > 0  # the controller acted
