@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import json
+import shutil
 
 import numpy as np
 import pandas as pd
@@ -58,23 +59,35 @@ def _single_run(cfg: dict, values: dict, i: int) -> dict:
     return out
 
 
+def _chunks(out) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(out.glob("chunk-*.parquet"))}
+
+
 def _assert_frames_equal(a: pd.DataFrame, b: pd.DataFrame) -> None:
     assert list(a.columns) == list(b.columns)
     assert len(a) == len(b)
     pd.testing.assert_frame_equal(a.reset_index(drop=True), b.reset_index(drop=True), check_exact=True)
 
 
-def test_rows_match_single_runs(tmp_path):
-    cfg = _config()
+@pytest.fixture(scope="module")
+def pool_sweep(tmp_path_factory):
+    """One sweep (14 runs, chunks of 4, the last of 2) computed on a local pool of two workers, shared by the tests
+    below (each pool worker costs about 1.5 s of CPU to start)."""
+    cfg = _config(runs=14, chunk=4)
+    out = tmp_path_factory.mktemp("pool") / "s"
+    run_sweep(cfg, out, workers=2, progress=False)
+    return cfg, load_sweep(out), out
+
+
+def test_rows_match_single_runs(pool_sweep):
+    cfg, df, out = pool_sweep
     names, values = sweep_runs(cfg)
-    run_sweep(cfg, tmp_path / "s", workers=1, progress=False)
-    df = load_sweep(tmp_path / "s")
-    assert list(df["run_id"]) == list(range(23))
-    assert len(list((tmp_path / "s").glob("chunk-*.parquet"))) == 5  # ceil(23 / 5)
+    assert list(df["run_id"]) == list(range(14))
+    assert len(list(out.glob("chunk-*.parquet"))) == 4  # ceil(14 / 4)
     for p in names:
         assert np.array_equal(df[p].to_numpy(), values[p])
     # every run agrees with the same run simulated alone, with the speed given to the engine
-    for i in (0, 7, 22):
+    for i in (0, 7, 13):
         ref = _single_run(cfg, values, i)
         row = df.iloc[i]
         for col, v in ref.items():
@@ -86,19 +99,10 @@ def test_rows_match_single_runs(tmp_path):
                 assert abs(row[col] - v) <= 1e-9 * max(1.0, abs(v)), (col, row[col], v)
 
 
-@pytest.fixture(scope="module")
-def pool_sweep(tmp_path_factory):
-    """One sweep (14 runs, chunks of 4) computed on the local pool, shared by the tests below."""
-    cfg = _config(runs=14, chunk=4)
-    out = tmp_path_factory.mktemp("pool") / "s"
-    run_sweep(cfg, out, workers=2, progress=False)
-    return cfg, load_sweep(out)
-
-
 def test_local_pool_equals_dask_local_cluster(tmp_path, pool_sweep):
     from distributed import LocalCluster
 
-    cfg, pool = pool_sweep
+    cfg, pool, _ = pool_sweep
     # worker processes, as on a real cluster (Dask's nanny gives them single-threaded BLAS, like the pool)
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
         run_sweep(cfg, tmp_path / "dask", scheduler=cluster.scheduler_address, progress=False)
@@ -106,7 +110,7 @@ def test_local_pool_equals_dask_local_cluster(tmp_path, pool_sweep):
 
 
 def test_resume_after_interruption(tmp_path, pool_sweep):
-    cfg, full = pool_sweep
+    cfg, full, _ = pool_sweep
     part = tmp_path / "part"
     run_sweep(cfg, part, workers=1, progress=False, max_chunks=2)  # "killed" after 2 chunks
     assert len(load_sweep(part, allow_incomplete=True)) == 8  # an incomplete sweep is read only on request
@@ -120,20 +124,23 @@ def test_resume_after_interruption(tmp_path, pool_sweep):
     _assert_frames_equal(full, again)
 
 
-def test_other_config_into_same_dir_is_refused(tmp_path):
-    cfg = _config(runs=4, chunk=2)
-    run_sweep(cfg, tmp_path / "s", workers=1, progress=False)
-    other = _config(runs=4, chunk=2)
+def test_other_config_into_same_dir_is_refused(tmp_path, pool_sweep):
+    cfg, _, done = pool_sweep
+    shutil.copytree(done, tmp_path / "s")  # a folder holding a sweep's chunks (a bare manifest refuses nothing)
+    other = copy.deepcopy(cfg)
     other["sweep"]["seed"] = 8
     with pytest.raises(ValueError, match="different sweep"):
         run_sweep(other, tmp_path / "s", workers=1, progress=False)
     with pytest.raises(ValueError, match="different sweep"):
         run_sweep(cfg, tmp_path / "s", workers=1, progress=False, chunk_size=3)
     manifest = json.loads((tmp_path / "s" / "_manifest.json").read_text())
-    assert manifest["runs"] == 4 and manifest["chunks"] == 2
+    assert manifest["runs"] == 14 and manifest["chunks"] == 4
+    assert _chunks(tmp_path / "s") == _chunks(done)  # neither refused call changed a chunk
 
 
-def test_grid_enumerates_combinations(tmp_path):
+def test_grid_enumerates_combinations_through_a_cli_style_call(tmp_path):
+    from papercd.app.config import dump_toml
+
     cfg = copy.deepcopy(BASE)
     cfg["sweep"] = {"mode": "grid", "chunk_size": 4,
                     "params": {"plant": {"gain": [1.0, 1.2]}, "controller.wc": {"low": 0.2, "high": 0.4, "num": 3}}}
@@ -141,9 +148,14 @@ def test_grid_enumerates_combinations(tmp_path):
     assert names == ["plant.gain", "controller.wc"]
     assert values["plant.gain"].tolist() == [1.0] * 3 + [1.2] * 3
     assert np.allclose(values["controller.wc"], [0.2, 0.3, 0.4] * 2)
-    run_sweep(cfg, tmp_path / "g", workers=1, progress=False)
-    df = load_sweep(tmp_path / "g")
+    # the way the command line calls it: the TOML path, out= and dask="local" (a LocalCluster of its own)
+    path = tmp_path / "sweep.toml"
+    path.write_text(dump_toml(cfg))
+    out = run_sweep(path, out=tmp_path / "g", dask="local", workers=1, progress=False)
+    assert out == tmp_path / "g"
+    df = load_sweep(out)
     assert len(df) == 6 and df["run_id"].tolist() == list(range(6))
+    assert df["plant.gain"].tolist() == values["plant.gain"].tolist()
     # higher plant gain with the same controller gives a larger initial response: IAE of tracking differs
     assert df["tracking.iae"].nunique() == 6
 
@@ -176,13 +188,3 @@ def test_bad_arguments(tmp_path):
         run_sweep(cfg, tmp_path / "a", scheduler="127.0.0.1:8786")
     with pytest.raises(TypeError):
         run_sweep(cfg, tmp_path / "a", chunks=3)  # unknown keyword
-
-
-def test_cli_style_call_with_path(tmp_path):
-    # the command line passes the TOML path, out= and dask="local"
-    from papercd.app.config import dump_toml
-
-    path = tmp_path / "sweep.toml"
-    path.write_text(dump_toml(_config(runs=3, chunk=3)))
-    out = run_sweep(path, out=tmp_path / "cli", dask="local", workers=1, progress=False)
-    assert len(load_sweep(out)) == 3
