@@ -58,17 +58,23 @@ CASES = {
 }
 
 
+#: long enough that every case's peak is over 12 MB (the records dominate), the speed case's step at 50 s inside:
+#: 160 s gave the same ratios within 0.04 at 1.6 times the CPU (the numpy backend's cost is per step).
+#: (numba's own allocations inside a kernel are not traced: its ratio carries their ~1-12 MB the estimate counts)
+T_END = 100.0
+
+
 @pytest.mark.parametrize("backend", ["numba", "numpy"])
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_estimate_matches_what_the_run_allocates(case, backend):
     plant, controller, kw = CASES[case]
     old = set_record_cache(0)  # records from np.empty, so that tracemalloc sees them
     try:
-        peak = _traced_peak(plant, controller, t_end=160.0, dt=0.01, backend=backend, **kw)
+        peak = _traced_peak(plant, controller, t_end=T_END, dt=0.01, backend=backend, **kw)
     finally:
         set_record_cache(old)
     batch = max(plant.batch_size, controller.batch_size)
-    est = estimate_memory(plant, controller, steps_of(160.0, 0.01), batch, dt=0.01,
+    est = estimate_memory(plant, controller, steps_of(T_END, 0.01), batch, dt=0.01,
                           signals={"setpoint": 1.0, "noise": kw.get("noise")}, speed=kw.get("speed"),
                           compiled=backend != "numpy")
     assert peak > 10 << 20  # large enough that the counted parts dominate
