@@ -6,7 +6,8 @@ user's cache folder can be written. The package is copied to a temporary
 folder and made unwritable; the tests run as root here, for whom ``chmod``
 does not stop a write, so every ``__pycache__`` is also a plain file (no
 folder can be made there) and ``HOME`` / ``XDG_CACHE_HOME`` point below a
-file. Each check runs in a fresh interpreter.
+file. Each check runs in a fresh interpreter; one runs the import checks, a simulation and the commands
+(a sweep among them, whose pool worker is another fresh interpreter importing the read-only package).
 """
 
 from __future__ import annotations
@@ -55,6 +56,7 @@ def _run(ro, code: str, *args: str) -> subprocess.CompletedProcess:
 def test_import_compiles_nothing_and_commands_run_without_a_cache(readonly):
     work = readonly["work"]
     (work / "sim.toml").write_text(CONFIG)
+    (work / "sweep.toml").write_text(SWEEP)
     out = _run(readonly, """
         import sys
         import numba
@@ -73,19 +75,24 @@ def test_import_compiles_nothing_and_commands_run_without_a_cache(readonly):
         b = pc.simulate(plant, pc.PI(0.3, 0.1, 0.1), 20, 0.1, backend="numpy")
         assert (a.u == b.u).all()
         from papercd.cli import app
-        # one command that runs the compiled path; the others' imports (their work is not numba's)
-        for args in (["simulate", "sim.toml", "--out", "out-simulate"], ["analyze", "--help"],
-                     ["reproduce", "--help"], ["tune", "--help"], ["cd", "--help"], ["sweep", "--help"]):
+        # one command that runs the compiled path; a sweep, whose pool worker is a fresh interpreter importing
+        # the read-only package too; the others' imports (their work is not numba's)
+        for args in (["simulate", "sim.toml", "--out", "out-simulate"],
+                     ["sweep", "sweep.toml", "--out", "out-sweep", "--workers", "1"], ["analyze", "--help"],
+                     ["reproduce", "--help"], ["tune", "--help"], ["cd", "--help"]):
             try:
-                app(args, prog_name="papercd", standalone_mode=False)
+                code = app(args, prog_name="papercd", standalone_mode=False)
             except SystemExit as exc:
-                assert exc.code in (0, None), (args, exc.code)
+                code = exc.code
+            assert code in (0, None), (args, code)
         print("ok")
     """, str(readonly["package"]))
     assert out.returncode == 0, (out.stdout[-2000:], out.stderr[-3000:])
     assert out.stdout.strip().endswith("ok")
     assert not any(readonly["package"].rglob("*.nbi"))  # nothing was written into the install
     assert (work / "out-simulate" / "metrics.csv").is_file()
+    assert sorted(p.name for p in (work / "out-sweep").glob("chunk-*.parquet")) == ["chunk-000000.parquet",
+                                                                                   "chunk-000001.parquet"]
 
 
 CONFIG = """
@@ -115,16 +122,6 @@ chunk_size = 2
 [sweep.params]
 "plant.gain" = { low = 1.0, high = 1.3 }
 """
-
-
-def test_sweep_runs_on_a_readonly_install(readonly):
-    # the sweep's pool workers are fresh interpreters importing the read-only package too
-    work = readonly["work"]
-    (work / "sweep.toml").write_text(SWEEP)
-    out = _run(readonly, "import sys; from papercd.cli import app; app(prog_name='papercd')",
-               "sweep", "sweep.toml", "--out", "out-sweep", "--workers", "1")
-    assert out.returncode == 0, (out.stdout[-2000:], out.stderr[-3000:])
-    assert any((work / "out-sweep").iterdir())
 
 
 def test_cache_key_covers_the_modules_kernels_inline_from(tmp_path):
