@@ -293,8 +293,8 @@ def test_replay_of_a_papercd_cd_output_folder(tmp_path):
     from papercd.app.cd import run_cd_config
 
     cfg = {"machine": {"n_zones": 8, "n_bins": 40, "zone_width_mm": 70.0}, "run": {"dt": 0.5, "n_scans": 10},
-           "control": {"kind": "mpadrc", "start_scan": 3}, "limits": {"u_min": -1.0, "u_max": 1.0}}
-    out = tmp_path / "cd"
+           "control": {"kind": "pi", "start_scan": 3}, "limits": {"u_min": -1.0, "u_max": 1.0}}
+    out = tmp_path / "cd"  # (a PI loop: what is read back does not depend on the kind, whose design takes CPU)
     run_cd_config(cfg, out)
     r = load_replay(out, heatmap_scans=5)
     import pandas as pd
@@ -384,14 +384,13 @@ def test_view_command_refuses_without_password_and_serves_a_replay(tmp_path):
     cfg.write_text(dump_toml(_cfg() | {"view": {**_cfg()["view"], "port": port}}))
     env = _env()
     env.pop(VIEW_ENV, None)
-    bad = subprocess.run([sys.executable, "-m", "papercd.cli", "view", str(cfg)], env=env, capture_output=True,
-                         text=True, timeout=120)
-    assert bad.returncode == 2 and VIEW_ENV in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
-    # (in-process: one subprocess less)
+    # the refusals in-process (the command's own Typer app; the process boundary is tested by the served replay)
     from typer.testing import CliRunner
 
     from papercd.cli import app
 
+    bad = CliRunner().invoke(app, ["view", str(cfg)], env={VIEW_ENV: None})
+    assert bad.exit_code == 2 and VIEW_ENV in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
     missing = CliRunner().invoke(app, ["view", str(cfg), "--replay", str(tmp_path / "none.csv")])
     assert missing.exit_code == 2 and "does not exist" in missing.output
     assert len(missing.output.strip().splitlines()) == 1
