@@ -20,6 +20,10 @@ from papercd.runtime import load_history
 from view_support import CHROMIUM, VIEW_PASSWORD, VIEW_USER, Machine, launch_chromium
 
 LOOPBACK = {"127.0.0.1", "localhost", "[::1]", "::1"}
+#: the bound of every wait (Playwright's own waits included): each returns as soon as its condition holds, so the
+#: bound costs nothing on a quiet machine; on a loaded one a login, a scan or a redraw took longer than
+#: Playwright's default 30 s (the test failed waiting, not checking)
+WAIT = 120.0
 
 
 @pytest.fixture(scope="module")
@@ -31,6 +35,7 @@ def machine(tmp_path_factory):
     pw = sync_playwright().start()
     browser = launch_chromium(pw)
     context = browser.new_context(viewport={"width": 1600, "height": 1000})
+    context.set_default_timeout(WAIT * 1000)  # ms: page.wait_for_selector, click, fill, goto
     m.requests, m.outside = [], []
     attack_port = m.view_port + 1 if m.view_port < 65535 else m.view_port - 1
     m.attack_url = f"http://127.0.0.1:{attack_port}/attack.html"  # another port of the same site
@@ -56,7 +61,7 @@ def machine(tmp_path_factory):
     page = context.new_page()
     page.on("pageerror", lambda e: m.requests.append(f"pageerror: {e}"))
     page.goto(m.url)
-    _until(page, "() => !!(window.papercd && window.papercd.ready && window.papercd.state.seq !== null)", 60)
+    _until(page, "() => !!(window.papercd && window.papercd.ready && window.papercd.state.seq !== null)")
     m.page, m.context = page, context
     yield m
     context.close()
@@ -65,7 +70,7 @@ def machine(tmp_path_factory):
     m.stop()
 
 
-def _until(page, js, timeout=30.0):
+def _until(page, js, timeout=WAIT):
     """Poll a JavaScript predicate (``() => bool``) until true. Playwright's wait_for_function compiles its
     predicate with eval inside the page, which the page's Content-Security-Policy forbids (as it should)."""
     import time
@@ -97,7 +102,7 @@ def _shown(page):
 def test_a_new_scan_appears_in_the_profile_and_the_heat_map(machine):
     m, page = machine, machine.page
     before = _shown(page)
-    _until(page, f"() => window.papercd.state.seq >= {before['seq'] + 2}", 30)
+    _until(page, f"() => window.papercd.state.seq >= {before['seq'] + 2}")
     now = _shown(page)
     seq = now["seq"]
     assert now["heat_y"][-1] == seq and len(now["heat_y"]) > len(before["heat_y"])
@@ -137,7 +142,7 @@ def test_writes_without_a_login_and_cross_site_posts_are_refused(machine):
     n = len(m.view.refused)
     attacker = m.context.new_page()
     attacker.goto(m.attack_url)
-    m.wait_for(lambda: len(m.view.refused) > n, what="the cross-site post to reach the view")
+    m.wait_for(lambda: len(m.view.refused) > n, timeout=WAIT, what="the cross-site post to reach the view")
     path, status, reason = m.view.refused[-1]
     assert (path, status) == ("/api/command", 403) and "cross-site" in reason
     attacker.close()
@@ -155,9 +160,9 @@ def test_manual_and_back_from_the_page(machine):
     page.wait_for_selector("#ops-actions:not([hidden])")
     loop = m.runtime.loop
     page.click("#btn-manual")
-    m.wait_for(lambda: loop.mode.value == "manual", what="manual mode at the runtime")
+    m.wait_for(lambda: loop.mode.value == "manual", timeout=WAIT, what="manual mode at the runtime")
     u_at_switch = loop.u_manual.copy()
-    _until(page, "() => document.getElementById('mode').textContent === 'MANUAL'", 20)
+    _until(page, "() => document.getElementById('mode').textContent === 'MANUAL'")
     # bumpless: manual starts at the output the controller had
     np.testing.assert_array_equal(u_at_switch, loop.u)
     # the operator sets zones 3..6 to 1.5 (the others keep theirs); the runtime's output follows
@@ -167,26 +172,27 @@ def test_manual_and_back_from_the_page(machine):
     page.click("#out-form button[type=submit]")
     want = u_at_switch.copy()
     want[2:6] = 1.5
-    m.wait_for(lambda: np.array_equal(loop.u_manual, want), what="the manual output at the runtime")
+    m.wait_for(lambda: np.array_equal(loop.u_manual, want), timeout=WAIT, what="the manual output at the runtime")
     # in manual the output is the operator's (through the beam's limit projection), the same every scan; the
     # page's actuator profile is the runtime's output
     seq0 = loop.last_seq
-    m.wait_for(lambda: loop.last_seq is not None and loop.last_seq >= seq0 + 1, what="a scan in manual")
+    m.wait_for(lambda: loop.last_seq is not None and loop.last_seq >= seq0 + 1, timeout=WAIT,
+               what="a scan in manual")
     u1, seq1 = loop.u.copy(), loop.last_seq
-    m.wait_for(lambda: loop.last_seq >= seq1 + 1, what="a second scan in manual")
+    m.wait_for(lambda: loop.last_seq >= seq1 + 1, timeout=WAIT, what="a second scan in manual")
     np.testing.assert_allclose(loop.u, u1, rtol=0, atol=1e-12)  # the projection, to rounding
     assert np.all(u1[2:6] > np.delete(u1, range(2, 6)).max())  # the four zones set to 1.5 stand out
     _until(page, f"() => window.papercd.state.seq >= {seq1 + 1}")
     shown = page.evaluate("() => Array.from(document.getElementById('actuators').data[0].y)")
     np.testing.assert_allclose(shown, u1.astype(np.float32), rtol=1e-6, atol=1e-7)
     page.click("#btn-auto")
-    m.wait_for(lambda: loop.mode.value == "auto", what="auto mode at the runtime")
-    _until(page, "() => document.getElementById('mode').textContent === 'AUTO'", 20)
+    m.wait_for(lambda: loop.mode.value == "auto", timeout=WAIT, what="auto mode at the runtime")
+    _until(page, "() => document.getElementById('mode').textContent === 'AUTO'")
     # the runtime's audit log names the operator of each action; the page lists them
     audit = [json.loads(x) for x in (m.tmp / "audit.jsonl").read_text().splitlines()]
     mine = [(e["event"], e.get("new") if e["event"] == "mode" else None) for e in audit if e.get("user") == VIEW_USER]
     assert mine == [("mode", "manual"), ("manual_output", None), ("mode", "auto")]
-    _until(page, "() => document.querySelectorAll('#event-list li[data-event=mode] .who').length >= 2", 20)
+    _until(page, "() => document.querySelectorAll('#event-list li[data-event=mode] .who').length >= 2")
     assert [c["action"] for c in m.view.commands] == ["mode", "manual_output", "mode"]
     _no_outside_request(m)
 
