@@ -32,7 +32,7 @@ BASE = {
 }
 
 
-def _config(runs: int = 18, chunk: int = 4, **params) -> dict:
+def _config(runs: int = 200, chunk: int = 4, **params) -> dict:
     cfg = copy.deepcopy(BASE)
     cfg["sweep"] = {"mode": "random", "runs": runs, "seed": 3, "chunk_size": chunk,
                     "params": params or {"plant.gain": {"low": 0.9, "high": 1.4},
@@ -54,9 +54,11 @@ def _one_line(text: str) -> str:
 
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
-    """The uninterrupted sweep (18 runs, chunks of 4: five chunks, the last of 2 runs)."""
+    """The uninterrupted sweep (200 runs, chunks of 4: 50 chunks, enough for the sweeps below to be interrupted),
+    shared by the damaged, finished and interrupted sweeps."""
     out = tmp_path_factory.mktemp("ref") / "s"
-    # one pool worker: each costs ~1.5 s of CPU to start, and the datasets are the same for any number
+    # one pool worker: each costs ~1.5 s of CPU to start, and the datasets are the same for any number (the
+    # interrupted sweeps below run on two, and the datasets must be equal bit for bit)
     run_sweep(_config(), out, workers=1, progress=False)
     return load_sweep(out), out
 
@@ -70,7 +72,7 @@ def test_overwrite_with_a_bad_config_touches_nothing(tmp_path):
     out = tmp_path / "out"
     out.mkdir()
     (out / "notes.txt").write_text("precious")
-    bad = _config()
+    bad = _config(runs=18)
     bad["controller"]["wo"] = -1.0  # rejected by the constructor, not by the schema
     res = CliRunner().invoke(app, ["sweep", str(_write(tmp_path / "bad.toml", bad)), "--out", str(out),
                                    "--overwrite"])
@@ -162,31 +164,32 @@ def test_resume_repairs_every_kind_of_damaged_chunk(tmp_path, reference):
     out = tmp_path / "s"
     shutil.copytree(ref_dir, out)
     good = _chunks(out)
-    c0, c1, c2, c3, c4 = sorted(good)
+    names = sorted(good)
+    c0, c1, c2, c3, c4 = names[0], names[1], names[2], names[3], names[-1]
     (out / c1).write_bytes(good[c0])                              # a valid chunk copied over another
     garbled = bytearray(good[c2])
     garbled[len(garbled) // 3] ^= 0xFF
     (out / c2).write_bytes(bytes(garbled))                        # one byte garbled
     (out / c3).write_bytes(good[c3][: len(good[c3]) // 2])        # truncated
     (out / c4).write_bytes(b"")                                   # empty last chunk
-    (out / "chunk-000009.parquet").write_bytes(good[c0])          # a stray extra chunk
+    (out / "chunk-000050.parquet").write_bytes(good[c0])          # a stray extra chunk (beyond the last)
     (out / "chunk-000000 (copy).parquet").write_bytes(good[c0])   # a duplicate
 
     with pytest.raises(ValueError) as info:
         load_sweep(out)
     msg = str(info.value)
     assert "\n" not in msg and str(out) in msg
-    for name in (c1, c2, c3, c4, "chunk-000009.parquet", "chunk-000000 (copy).parquet"):
+    for name in (c1, c2, c3, c4, "chunk-000050.parquet", "chunk-000000 (copy).parquet"):
         assert name in msg
     part = load_sweep(out, allow_incomplete=True)
-    assert part["run_id"].tolist() == list(range(4))  # only chunk 0 is sound
-    assert part.attrs["missing_runs"] == list(range(4, 18))
+    assert part["run_id"].tolist() == list(range(4)) + list(range(16, 196))  # chunks 0 and 4-48 are sound
+    assert part.attrs["missing_runs"] == list(range(4, 16)) + list(range(196, 200))
 
     run_sweep(_config(), out, workers=1, progress=False)
     assert _chunks(out) == good
     pd.testing.assert_frame_equal(load_sweep(out), ref, check_exact=True)
     assert sorted(p.name for p in (out / "_stray").iterdir()) == ["chunk-000000 (copy).parquet",
-                                                                  "chunk-000009.parquet"]
+                                                                  "chunk-000050.parquet"]
 
 
 def test_a_finished_sweep_ends_with_a_summary_and_how_to_load_it(tmp_path, reference):
@@ -196,7 +199,7 @@ def test_a_finished_sweep_ends_with_a_summary_and_how_to_load_it(tmp_path, refer
     res = CliRunner().invoke(app, ["sweep", str(_write(tmp_path / "s.toml", _config())), "--out", str(out)])
     assert res.exit_code == 0, res.stderr
     text = " ".join(res.stdout.split())
-    assert f"sweep complete: 18 of 18 runs in 5 of 5 chunks, {int(ref['unstable'].sum())} unstable" in text
+    assert f"sweep complete: 200 of 200 runs in 50 of 50 chunks, {int(ref['unstable'].sum())} unstable" in text
     assert f"load it with papercd.app.sweep.load_sweep({str(out)!r})" in text
 
 
@@ -213,12 +216,12 @@ def test_a_chunk_renamed_but_not_yet_logged_is_kept(tmp_path, reference):
     out = tmp_path / "s"
     shutil.copytree(ref_dir, out)
     log = (out / "_chunks.jsonl").read_text().splitlines()
-    assert len(log) == 5
+    assert len(log) == 50
     (out / "_chunks.jsonl").write_text("\n".join(log[:-1]) + "\n" + log[-1][:17])  # a torn last line
     pd.testing.assert_frame_equal(load_sweep(out), ref, check_exact=True)
     run_sweep(_config(), out, workers=1, progress=False)  # nothing to compute: no pool is started
     assert _chunks(out) == _chunks(ref_dir)
-    assert len([ln for ln in (out / "_chunks.jsonl").read_text().splitlines() if ln.endswith("}")]) == 5
+    assert len([ln for ln in (out / "_chunks.jsonl").read_text().splitlines() if ln.endswith("}")]) == 50
 
 
 # ------------------------------------------------------------------ processes: lock, Ctrl-C, kill -9
@@ -281,17 +284,8 @@ def _start_cli_sweep(config: Path, out: Path, n_chunks: int):
     return main, workers
 
 
-@pytest.fixture(scope="module")
-def long_reference(tmp_path_factory):
-    """A sweep of 50 chunks (long enough to be interrupted), computed without interruption."""
-    out = tmp_path_factory.mktemp("long") / "s"
-    # on one worker: the interrupted sweeps below run on two, and the datasets must be equal bit for bit
-    run_sweep(_config(runs=200, chunk=4), out, workers=1, progress=False)
-    return load_sweep(out)
-
-
-def test_lock_ctrl_c_and_kill_9_then_the_rerun_gives_the_uninterrupted_dataset(tmp_path, long_reference):
-    config = _write(tmp_path / "s.toml", _config(runs=200, chunk=4))
+def test_lock_ctrl_c_and_kill_9_then_the_rerun_gives_the_uninterrupted_dataset(tmp_path, reference):
+    config = _write(tmp_path / "s.toml", _config())
     out = tmp_path / "s"
 
     # 1. a second sweep into a folder in use is refused (was: a race deleting the other's temporary chunk)
@@ -323,5 +317,5 @@ def test_lock_ctrl_c_and_kill_9_then_the_rerun_gives_the_uninterrupted_dataset(t
     assert not _wait_gone(workers), "workers outlived their parent"
 
     # 4. the rerun completes it, equal to the uninterrupted sweep bit for bit
-    run_sweep(_config(runs=200, chunk=4), out, workers=1, progress=False)
-    pd.testing.assert_frame_equal(load_sweep(out), long_reference, check_exact=True)
+    run_sweep(_config(), out, workers=1, progress=False)
+    pd.testing.assert_frame_equal(load_sweep(out), reference[0], check_exact=True)
