@@ -69,6 +69,22 @@ def _warm_numba_cache(group: int) -> None:
     batch.metrics(windows=[(0.0, 5.0), (5.0, 10.0)], backend="numba")
 
 
+def pytest_collection_finish(session):
+    """Move everything alive after collection out of the cyclic garbage collector's reach (``gc.freeze``).
+
+    After collection a process holds every test module and the libraries they
+    import (over 200 000 objects), and each full collection walked them all:
+    on three test files the collector took 2.6 s of CPU, 1.0 s with them
+    frozen. What the tests allocate is collected as before (``gc.collect()``
+    in a test still frees its cycles); only objects created before the tests
+    ran, which live for the whole session anyway, are no longer scanned.
+    """
+    import gc
+
+    gc.collect()
+    gc.freeze()
+
+
 def pytest_configure(config):
     # Only in the process that hands the tests to two or more xdist workers (see _warm_numba_cache),
     # one half in a helper process while this one compiles the other.
