@@ -2,7 +2,7 @@
 
 import os
 
-from hypothesis import given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 
@@ -10,7 +10,10 @@ def test_the_profile_named_by_the_environment_is_loaded_and_ci_is_the_default():
     name = os.environ.get("HYPOTHESIS_PROFILE", "ci")
     loaded = settings.default
     assert loaded.derandomize == settings.get_profile(name).derandomize
-    assert settings.get_profile("ci").derandomize and settings.get_profile("ci").database is None
+    ci = settings.get_profile("ci")
+    assert ci.derandomize and ci.database is None
+    # nothing timed: a loaded machine draws the same examples and reaches the same verdict
+    assert ci.deadline is None and HealthCheck.too_slow in ci.suppress_health_check
     assert not settings.get_profile("dev").derandomize
 
 
