@@ -55,8 +55,9 @@ def child(n_steps: int, generic: bool) -> None:
     a = kernel_args(lambda: pc.simulate(pc.FOPDT(K, T, L), ctrl, 1.0, DT, disturbance=pc.Step(0.5, -0.5),
                                         backend="numba"))
     a[0] = n_steps
-    # setpoint and input disturbance as (N, 1) signals of the new length; fresh records
-    a[16], a[17] = np.ones((n_steps + 1, 1)), np.zeros((n_steps + 1, 1))
+    # setpoint and input disturbance as (N, 1) signals of the new length; fresh records. Indexed from the
+    # end (..., r, d_in, d_out, noise, yf, uf, B): the kernel's leading arguments change more often
+    a[-7], a[-6] = np.ones((n_steps + 1, 1)), np.zeros((n_steps + 1, 1))
     a[-3], a[-2] = np.zeros((n_steps + 1) * BATCH), np.zeros((n_steps + 1) * BATCH)
     fast._adrc_kernel(*a)
 
