@@ -15,6 +15,7 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import time
 
 import numpy as np
 import pytest
@@ -381,8 +382,13 @@ def test_unauthenticated_writes_are_refused_users_write_and_browse_lists_nodes(t
                 out["cleared"] = list(twin.faults)
                 await good.get_node("ns=2;s=Actuator.Setpoint").write_value(
                     ua.DataValue(ua.Variant([3.0] * 16, ua.VariantType.Double)))
-                await asyncio.sleep(0.5)  # the position is published with the next scan (20 s at 50x)
-                out["position"] = await good.get_node("ns=2;s=Actuator.Position").read_value()
+                # the position is published with a later scan (20 s at 50x: 0.4 s; the twin computes a scan
+                # in a worker thread, so the write shows one or two scans on): wait for it, up to 25 scans
+                pos = good.get_node("ns=2;s=Actuator.Position")
+                deadline = time.monotonic() + 10.0
+                while (out.setdefault("position", None) != [3.0] * 16) and time.monotonic() < deadline:
+                    await asyncio.sleep(0.1)
+                    out["position"] = await pos.read_value()
             out["rejected"] = twin.server.iserver.user_manager.rejected
             out["nodes"] = await browse(ep)
         finally:

@@ -550,6 +550,17 @@ def _front_findings(rep: Any) -> list[str]:
                f"restarts: {', '.join(conv)}; the test suite holds the tuner within 2 % of reference optima from "
                f"a far larger search). At Ms <= {rep.ms_max:g} and the default TV bound the ranking by worst-case "
                f"IAE is {' > '.join(order)}: M-PADRC ranks {order.index('M-PADRC') + 1} of {len(order)}.")
+    # A ranking is published only with the evidence that its tuning converged: name the kinds whose restarts
+    # disagree. A tuner minimises, so their values are upper bounds and their places can only rise.
+    loose = [(k, 100 * d["result"]["spread"]) for k, d in det.items()
+             if len(d["result"]["restart_best"]) > 1 and int(d["result"].get("agree", 2)) < 2]
+    if loose:
+        names = ", ".join(f"{k} ({s:.2g} %)" for k, s in loose)
+        out.append(f"Not converged at the tuner's defaults: the restarts of {names} do not agree within 1 % of "
+                   f"each other, so their worst-case IAE here and along the fronts is an upper bound on what the "
+                   f"kind reaches: a stronger search can only move them up the ranking, past controllers now ranked "
+                   f"ahead of them; the order of the other kinds among themselves stands. "
+                   f"`pc.tune(..., restarts=N)` with a larger N is the stronger search.")
     parts = []
     for bound, vals, name in (("ms_max", (1.3, 1.4, 1.6, 1.8, 2.0), "Ms <= {:g}"),
                               ("tv_max", tuple(sorted(fr.loc[fr.bound == "tv_max", "value"].unique())),
