@@ -101,7 +101,15 @@ class Machine:
         while not cond():
             if time.monotonic() > end:
                 raise AssertionError(f"timed out waiting for {what or cond}")
-            time.sleep(0.02)
+            page = getattr(self, "page", None)
+            if page is not None:
+                # the context routes every request through a handler in this process (test_view_browser's
+                # outside-request guard); Playwright's sync API runs such handlers only while this thread is
+                # inside a Playwright call, so a plain sleep here would hold the page's own fetch (a click's
+                # POST) until the wait times out: wait inside Playwright instead
+                page.wait_for_timeout(20)
+            else:
+                time.sleep(0.02)
 
     @property
     def url(self) -> str:
