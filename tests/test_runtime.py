@@ -386,7 +386,8 @@ def test_unauthenticated_writes_are_refused_users_write_and_browse_lists_nodes(t
                 # in a worker thread, so the write shows one or two scans on): wait for it, up to 25 scans
                 pos = good.get_node("ns=2;s=Actuator.Position")
                 deadline = time.monotonic() + 10.0
-                while (out.setdefault("position", None) != [3.0] * 16) and time.monotonic() < deadline:
+                out["position"] = await pos.read_value()
+                while out["position"] != [3.0] * 16 and time.monotonic() < deadline:
                     await asyncio.sleep(0.1)
                     out["position"] = await pos.read_value()
             out["rejected"] = twin.server.iserver.user_manager.rejected

@@ -553,7 +553,7 @@ def _front_findings(rep: Any) -> list[str]:
     # A ranking is published only with the evidence that its tuning converged: name the kinds whose restarts
     # disagree. A tuner minimises, so their values are upper bounds and their places can only rise.
     loose = [(k, 100 * d["result"]["spread"]) for k, d in det.items()
-             if len(d["result"]["restart_best"]) > 1 and int(d["result"].get("agree", 2)) < 2]
+             if len(d["result"]["restart_best"]) > 1 and int(d["result"]["agree"]) < 2]
     if loose:
         names = ", ".join(f"{k} ({s:.2g} %)" for k, s in loose)
         out.append(f"Not converged at the tuner's defaults: the restarts of {names} do not agree within 1 % of "
